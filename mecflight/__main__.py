@@ -1,0 +1,5 @@
+import sys
+
+from mecflight.cli import main
+
+sys.exit(main())

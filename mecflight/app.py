@@ -1,0 +1,67 @@
+"""Typed jobs behind the CLI: each takes plain values and returns results."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from planner.constraints import ConstraintReport, check_constraints
+from planner.errors import InputError
+from planner.instance import generate_instance
+from planner.methods import run_method
+from planner.model import Metrics, evaluate
+from planner.plan import Plan, read_plan
+from planner.result import PlanResult
+from planner.scenario import Scenario, load_scenario
+
+__all__ = ["PlanFailed", "PlanCheck", "check_plan", "make_plan"]
+
+
+class PlanFailed(Exception):
+    """A method ran but gave no plan (infeasible, solver failure)."""
+
+    def __init__(self, result: PlanResult) -> None:
+        self.result = result
+        super().__init__(f"{result.method}: {result.status.value}: {result.reason}")
+
+
+def make_plan(
+    scenario: Scenario | str | Path | None = None,
+    method: str = "local",
+    seed: int = 0,
+    progress: Callable[[int, float], None] | None = None,
+    **options: Any,
+) -> Plan:
+    """Draw the instance for ``seed`` and plan it with ``method``."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    instance = generate_instance(scenario, seed)
+    if progress is not None:
+        options["progress"] = progress
+    result = run_method(method, scenario, instance, **options)
+    if not result.status.has_plan:
+        raise PlanFailed(result)
+    return Plan.from_result(scenario, instance, result)
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    plan: Plan
+    recomputed: Metrics
+    constraints: ConstraintReport
+    metrics_match: bool  # the stored metrics equal what the plan's decisions give
+
+
+def check_plan(plan: Plan | str | Path) -> PlanCheck:
+    """Re-compute a plan's metrics from its own scenario and decisions and check every constraint."""
+    if not isinstance(plan, Plan):
+        plan = read_plan(plan)
+    try:
+        report = check_constraints(plan.scenario, plan.instance, plan.decisions)
+    except ValueError as exc:
+        raise InputError("plan", "trajectory", str(exc)) from None
+    metrics = evaluate(plan.scenario, plan.instance, plan.decisions).metrics
+    stored, fresh = plan.metrics.to_dict(), metrics.to_dict()
+    match = all(abs(stored[k] - fresh[k]) <= 1e-9 * max(1.0, abs(fresh[k])) for k in fresh)
+    return PlanCheck(plan, metrics, report, match)

@@ -1,0 +1,162 @@
+"""`mecflight` command line: parses, calls a typed job, prints.
+
+Exit codes: 0 ok; 1 the job ran and failed (infeasible, violations); 2 bad
+input (one line ``PATH: key: what is wrong`` on stderr); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from rich.console import Console
+from rich.table import Table
+
+from planner.errors import InputError
+from planner.methods import METHODS
+from planner.plan import write_plan
+from planner.scenario import Scenario
+
+from mecflight import __version__
+from mecflight.app import PlanFailed, check_plan, make_plan
+
+__all__ = ["build_parser", "main"]
+
+out = Console(highlight=False)
+err = Console(stderr=True, highlight=False)
+
+
+def _error_line(message: str) -> None:
+    """One unwrapped line on stderr, whatever the terminal width."""
+    sys.stderr.write(message.replace("\n", " ") + "\n")
+
+
+def _metrics_table(title: str, rows: dict[str, dict[str, float]]) -> Table:
+    table = Table(title=title)
+    table.add_column("metric")
+    for column in rows:
+        table.add_column(column, justify="right")
+    keys = next(iter(rows.values())).keys()
+    for key in keys:
+        table.add_row(key, *(_fmt(rows[c][key]) for c in rows))
+    return table
+
+
+def _fmt(value: float) -> str:
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.6g}"
+
+
+def cmd_scenario_init(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if path.exists() and not args.force:
+        raise InputError(str(path), "", "already exists (use --force to overwrite)")
+    path.write_text(Scenario().to_toml(), encoding="utf-8")
+    out.print(f"wrote the default scenario to {path}")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    options = {}
+    if args.offloading is not None:
+        options["offloading"] = args.offloading
+    if args.solver is not None:
+        options["solver"] = args.solver
+
+    def progress(iteration: int, objective: float) -> None:
+        err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}")
+
+    try:
+        plan = make_plan(args.scenario, args.method, args.seed, progress=progress if args.method != "local" else None, **options)
+    except PlanFailed as exc:
+        _error_line(f"no plan: {exc}")
+        return 1
+    write_plan(plan, args.output)
+    timings = plan.history["timings"]
+    out.print(_metrics_table(f"{plan.method} plan, seed {plan.instance.seed} ({plan.status.value})",
+                             {"value": plan.metrics.to_dict()}))
+    out.print(f"outer iterations {plan.history['outer_iterations']}, wall {timings['wall_s']:.3f} s, "
+              f"solver {timings['solver_s']:.3f} s; wrote {args.output}")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    check = check_plan(args.plan)
+    out.print(_metrics_table(f"{args.plan}: {check.plan.method}", {
+        "stored": check.plan.metrics.to_dict(), "recomputed": check.recomputed.to_dict()}))
+    table = Table(title="constraints (worst violation per family)")
+    for column in ("family", "worst", "unit", "where", "ok"):
+        table.add_column(column)
+    for v in check.constraints.worst.values():
+        ok = v not in check.constraints.violations
+        table.add_row(v.family, f"{v.amount:.3g}", v.unit, v.where, "yes" if ok else "[red]NO[/red]")
+    out.print(table)
+    bad = check.constraints.violations
+    if not check.metrics_match:
+        _error_line(f"{args.plan}: metrics: stored values differ from the recomputed ones")
+    if bad:
+        _error_line(f"{args.plan}: {len(bad)} constraint famil{'y' if len(bad) == 1 else 'ies'} violated; first: {bad[0]}")
+    else:
+        out.print("0 violations")
+    return 1 if bad or not check.metrics_match else 0
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    from sitl.cli import main as sitl_main
+
+    return sitl_main(args.sitl_args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mecflight", description="Plan, compare and fly multi-UAV MEC missions (JTORATC).")
+    parser.add_argument("--version", action="version", version=f"mecflight {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    scen = sub.add_parser("scenario", help="scenario files")
+    scen_sub = scen.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
+    init = scen_sub.add_parser("init", help="write the paper's default scenario as TOML")
+    init.add_argument("path", nargs="?", default="scenario.toml")
+    init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    init.set_defaults(func=cmd_scenario_init)
+
+    plan = sub.add_parser("plan", help="plan a mission and write PLAN.json")
+    plan.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the embedded paper default)")
+    plan.add_argument("--method", default=_default_method(), choices=sorted(METHODS))
+    plan.add_argument("--seed", type=int, default=0, help="instance seed (default 0)")
+    plan.add_argument("--offloading", choices=["assignment", "rounding"], default=None)
+    plan.add_argument("--solver", default=None, help="convex solver for the trajectory step (clarabel, osqp, scs)")
+    plan.add_argument("-o", "--output", default="plan.json")
+    plan.set_defaults(func=cmd_plan)
+
+    ev = sub.add_parser("evaluate", help="re-compute a plan's metrics and check its constraints")
+    ev.add_argument("plan")
+    ev.set_defaults(func=cmd_evaluate)
+
+    sitl = sub.add_parser("sitl", help="run the built-in SITL autopilots (see `mecflight sitl --help`)", add_help=False)
+    sitl.add_argument("sitl_args", nargs=argparse.REMAINDER)
+    sitl.set_defaults(func=cmd_sitl)
+    return parser
+
+
+def _default_method() -> str:
+    return "jtoratc" if "jtoratc" in METHODS else "local"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        _error_line(str(exc))
+        return 2
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+"""Registry of planning methods, so front ends can run any of them by name."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from planner.errors import InputError
+from planner.instance import Instance
+from planner.local import plan_local
+from planner.result import PlanResult
+from planner.scenario import Scenario
+
+__all__ = ["METHODS", "run_method"]
+
+Method = Callable[..., PlanResult]
+
+METHODS: dict[str, Method] = {
+    "local": plan_local,
+}
+
+
+def run_method(name: str, scenario: Scenario, instance: Instance, **options: Any) -> PlanResult:
+    try:
+        method = METHODS[name]
+    except KeyError:
+        raise InputError("--method", name, f"unknown method (known: {', '.join(METHODS)})") from None
+    return method(scenario, instance, **options)

@@ -1,0 +1,218 @@
+"""System model of DESIGN §3, vectorised over slots × users × UAVs.
+
+Array conventions (0-based everywhere):
+  pos_m, vel_m_s, acc_m_s2: (n_uav, n_slot, 2), area frame, x east, y north;
+  user_pos_m: (n_user, 2); task_bits: (n_slot, n_user);
+  offload: (n_slot, n_user, n_uav) bool; cpu_hz: (n_slot, n_user, n_uav).
+Gains, rates and delays are (n_slot, n_user, n_uav).
+
+Planning uses the *average* channel (|h|² = 1, no shadowing); the dispatcher
+samples it (Nakagami-w power and log-normal shadowing) — see :func:`channel_gain`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.instance import Instance
+from planner.scenario import Channel, Propulsion, Scenario
+
+__all__ = [
+    "SPEED_OF_LIGHT_M_S",
+    "Decisions",
+    "Evaluation",
+    "Metrics",
+    "Weights",
+    "channel_gain",
+    "dbm_to_w",
+    "evaluate",
+    "los_probability",
+    "objective_weights",
+    "pathloss_linear",
+    "propulsion_power_w",
+    "rate_bps",
+    "uav_user_distance_m",
+]
+
+SPEED_OF_LIGHT_M_S = 299_792_458.0
+
+
+def dbm_to_w(power_dbm: float | np.ndarray) -> float | np.ndarray:
+    return 10.0 ** ((np.asarray(power_dbm, dtype=float) - 30.0) / 10.0)
+
+
+def propulsion_power_w(speed_m_s: np.ndarray | float, prop: Propulsion) -> np.ndarray:
+    """Rotary-wing propulsion power P(V) (Zeng 2019; paper eq. 11 without its stray ``|``)."""
+    v = np.asarray(speed_m_s, dtype=float)
+    v2 = v * v
+    v0 = prop.induced_velocity_m_s
+    blade = prop.blade_profile_power_w * (1.0 + 3.0 * v2 / prop.tip_speed_m_s**2)
+    induced = prop.induced_power_w * np.sqrt(np.sqrt(1.0 + v2 * v2 / (4.0 * v0**4)) - v2 / (2.0 * v0**2))
+    parasite = 0.5 * prop.fuselage_drag_ratio * prop.air_density_kg_m3 * prop.rotor_solidity * prop.rotor_disc_area_m2 * v2 * v
+    return blade + induced + parasite
+
+
+def uav_user_distance_m(pos_m: np.ndarray, user_pos_m: np.ndarray, altitude_m: float) -> np.ndarray:
+    """3-D distance, (n_slot, n_user, n_uav), from (n_uav, n_slot, 2) and (n_user, 2)."""
+    diff = pos_m.transpose(1, 0, 2)[:, None, :, :] - user_pos_m[None, :, None, :]
+    return np.sqrt(np.einsum("...k,...k->...", diff, diff) + altitude_m**2)
+
+
+def los_probability(distance_m: np.ndarray, altitude_m: float, ch: Channel) -> np.ndarray:
+    """Al-Hourani LoS probability with the elevation angle in degrees."""
+    elevation_deg = np.degrees(np.arcsin(np.clip(altitude_m / distance_m, -1.0, 1.0)))
+    return 1.0 / (1.0 + ch.los_a * np.exp(-ch.los_b * (elevation_deg - ch.los_a)))
+
+
+def pathloss_linear(distance_m: np.ndarray, exponent: float, ch: Channel) -> np.ndarray:
+    """(4π d0 f_c / c)² (d/d0)^β as a linear power ratio (≥ 1 beyond d0)."""
+    free_space_ref = (4.0 * np.pi * ch.reference_distance_m * ch.carrier_hz / SPEED_OF_LIGHT_M_S) ** 2
+    return free_space_ref * (distance_m / ch.reference_distance_m) ** exponent
+
+
+def channel_gain(
+    distance_m: np.ndarray,
+    altitude_m: float,
+    ch: Channel,
+    rng: np.random.Generator | None = None,
+    *,
+    fading: bool = True,
+    shadowing: bool = True,
+) -> np.ndarray:
+    """Channel power gain g (eq. 2–6), any shape.
+
+    With ``rng=None`` the average channel (|h|² = 1, J = 0); otherwise |h|² is
+    drawn from Gamma(w, 1/w) and J from N(0, σ²) in dB, per element and link
+    type, unless ``fading``/``shadowing`` are switched off.
+    """
+    p_los = los_probability(distance_m, altitude_m, ch)
+    g_los = 1.0 / pathloss_linear(distance_m, ch.pathloss_exp_los, ch)
+    g_nlos = 1.0 / pathloss_linear(distance_m, ch.pathloss_exp_nlos, ch)
+    if rng is not None:
+        shape = np.shape(distance_m)
+        if fading:
+            g_los = g_los * rng.gamma(ch.nakagami_los, 1.0 / ch.nakagami_los, size=shape)
+            g_nlos = g_nlos * rng.gamma(ch.nakagami_nlos, 1.0 / ch.nakagami_nlos, size=shape)
+        if shadowing:
+            g_los = g_los * 10.0 ** (-rng.normal(0.0, ch.shadowing_los_db, size=shape) / 10.0)
+            g_nlos = g_nlos * 10.0 ** (-rng.normal(0.0, ch.shadowing_nlos_db, size=shape) / 10.0)
+    return p_los * g_los + (1.0 - p_los) * g_nlos
+
+
+def rate_bps(gain: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """Shannon rate B log2(1 + p g / σ²), no interference (as in the paper)."""
+    snr = dbm_to_w(scenario.users.transmit_power_dbm) * gain / dbm_to_w(scenario.channel.noise_power_dbm)
+    return scenario.channel.bandwidth_hz * np.log2(1.0 + snr)
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Objective weights in SI units: ρ = delay_per_s·T + energy_per_j·E − bits_per_bit·K."""
+
+    delay_per_s: float
+    energy_per_j: float
+    bits_per_bit: float
+
+
+def objective_weights(scenario: Scenario, instance: Instance) -> Weights:
+    """Weights scaled by the normalisers T_ref (all-local delay), E_ref (hover energy), K_ref (all bits)."""
+    obj = scenario.objective
+    if not obj.normalise:
+        return Weights(obj.weight_delay, obj.weight_energy, obj.weight_bits)
+    work = instance.task_bits * instance.cycles_per_bit[None, :]
+    t_ref = float(work.sum() / scenario.users.cpu_hz) or 1.0
+    e_ref = float(scenario.uav.count * scenario.time.horizon_s * propulsion_power_w(0.0, scenario.propulsion)) or 1.0
+    k_ref = float(instance.task_bits.sum()) or 1.0
+    return Weights(obj.weight_delay / t_ref, obj.weight_energy / e_ref, obj.weight_bits / k_ref)
+
+
+@dataclass(frozen=True, eq=False)
+class Decisions:
+    """A complete plan's decision variables.
+
+    pos_m, vel_m_s, acc_m_s2: (n_uav, n_slot, 2) trajectory Q and its dynamics.
+    offload: (n_slot, n_user, n_uav) bool, the offloading A.
+    cpu_hz: (n_slot, n_user, n_uav) CPU share F (0 where not offloaded).
+    """
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    acc_m_s2: np.ndarray
+    offload: np.ndarray
+    cpu_hz: np.ndarray
+
+
+@dataclass(frozen=True)
+class Metrics:
+    objective: float
+    delay_s: float
+    uav_energy_j: float
+    offloaded_bits: float
+    deadline_misses: int
+    flight_energy_j: float
+    compute_energy_j: float
+    tasks: int
+
+    def to_dict(self) -> dict[str, float | int]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """Metrics plus the per-task arrays they came from.
+
+    rate_bps: (n_slot, n_user, n_uav) average-channel rate.
+    delay_s: (n_slot, n_user) delay of each task as decided (0 where no task).
+    local_delay_s: (n_slot, n_user); offload_delay_s: (n_slot, n_user, n_uav) at the given cpu.
+    missed: (n_slot, n_user) bool.
+    """
+
+    metrics: Metrics
+    rate_bps: np.ndarray
+    delay_s: np.ndarray
+    local_delay_s: np.ndarray
+    offload_delay_s: np.ndarray
+    missed: np.ndarray
+
+
+def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, rate_bps_override: np.ndarray | None = None) -> Evaluation:
+    """Totals and the normalised objective of eq. 14, each task counted once."""
+    bits = instance.task_bits  # (N, U)
+    work = bits * instance.cycles_per_bit[None, :]
+    has_task = bits > 0
+    if rate_bps_override is None:
+        dist = uav_user_distance_m(decisions.pos_m, instance.user_pos_m, scenario.uav.altitude_m)
+        rate = rate_bps(channel_gain(dist, scenario.uav.altitude_m, scenario.channel), scenario)
+    else:
+        rate = rate_bps_override
+    offload = decisions.offload.astype(bool) & has_task[:, :, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        comp_s = np.where(offload, work[:, :, None] / decisions.cpu_hz, 0.0)
+        trans_s = np.where(offload, bits[:, :, None] / rate, 0.0)
+        offload_delay = np.where(offload, comp_s + trans_s, 0.0)
+    local_delay = work / scenario.users.cpu_hz
+    is_off = offload.any(axis=2)
+    delay = np.where(is_off, offload_delay.sum(axis=2), np.where(has_task, local_delay, 0.0))
+    missed = has_task & (delay > instance.deadline_s[None, :] * (1 + 1e-9))
+
+    speed = np.linalg.norm(decisions.vel_m_s, axis=2)  # (M, N)
+    flight_j = float(propulsion_power_w(speed, scenario.propulsion).sum() * scenario.time.slot_s)
+    compute_j = float(np.sum(np.where(offload, scenario.uav.switched_capacitance * decisions.cpu_hz**2 * work[:, :, None], 0.0)))
+    offloaded_bits = float(np.sum(np.where(is_off, bits, 0.0)))
+    delay_total = float(delay.sum())
+    w = objective_weights(scenario, instance)
+    energy = flight_j + compute_j
+    objective = w.delay_per_s * delay_total + w.energy_per_j * energy - w.bits_per_bit * offloaded_bits
+    metrics = Metrics(
+        objective=float(objective),
+        delay_s=delay_total,
+        uav_energy_j=energy,
+        offloaded_bits=offloaded_bits,
+        deadline_misses=int(missed.sum()),
+        flight_energy_j=flight_j,
+        compute_energy_j=compute_j,
+        tasks=int(has_task.sum()),
+    )
+    return Evaluation(metrics, rate, delay, local_delay, offload_delay, missed)
