@@ -36,6 +36,10 @@ def make_plan(
     """Draw the instance for ``seed`` and plan it with ``method``."""
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    solver = options.pop("solver", None)
+    if solver is not None:
+        # Recorded in the plan's scenario, so the plan says how it was made.
+        scenario = scenario.replace(solver={"backend": solver})
     instance = generate_instance(scenario, seed)
     if progress is not None:
         options["progress"] = progress

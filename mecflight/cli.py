@@ -67,7 +67,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         options["solver"] = args.solver
 
     def progress(iteration: int, objective: float) -> None:
-        err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}")
+        err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}", markup=False)
 
     try:
         plan = make_plan(args.scenario, args.method, args.seed, progress=progress if args.method != "local" else None, **options)
@@ -127,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--method", default=_default_method(), choices=sorted(METHODS))
     plan.add_argument("--seed", type=int, default=0, help="instance seed (default 0)")
     plan.add_argument("--offloading", choices=["assignment", "rounding"], default=None)
-    plan.add_argument("--solver", default=None, help="convex solver for the trajectory step (clarabel, osqp, scs)")
+    plan.add_argument("--solver", default=None, choices=["clarabel", "osqp", "scs", "ecos"],
+                      help="convex solver: the offloading LP takes any; the trajectory step takes clarabel or scs")
     plan.add_argument("-o", "--output", default="plan.json")
     plan.set_defaults(func=cmd_plan)
 

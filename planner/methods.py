@@ -6,6 +6,7 @@ from typing import Any, Callable
 
 from planner.errors import InputError
 from planner.instance import Instance
+from planner.jtoratc import plan_jtoratc
 from planner.local import plan_local
 from planner.result import PlanResult
 from planner.scenario import Scenario
@@ -15,6 +16,7 @@ __all__ = ["METHODS", "run_method"]
 Method = Callable[..., PlanResult]
 
 METHODS: dict[str, Method] = {
+    "jtoratc": plan_jtoratc,
     "local": plan_local,
 }
 

@@ -46,8 +46,8 @@ class ReferenceLoop:
 
 
 def circle_loop(start_m: np.ndarray, direction_rad: float, speed_m_s: float, n_slot: int, slot_s: float,
-                counter_clockwise: bool = True) -> ReferenceLoop:
-    """One lap through each start point in n_slot − 1 slots, exact under (1a, 1b).
+                counter_clockwise: bool = True, laps: int = 1) -> ReferenceLoop:
+    """``laps`` laps through each start point in n_slot − 1 slots, exact under (1a, 1b).
 
     start_m: (n_uav, 2). The centre lies at ``direction_rad`` from each start.
     """
@@ -56,7 +56,7 @@ def circle_loop(start_m: np.ndarray, direction_rad: float, speed_m_s: float, n_s
     if speed_m_s <= 0:
         zeros = np.zeros((n_uav, n_slot, 2))
         return ReferenceLoop(np.repeat(start_m[:, None, :], n_slot, axis=1), zeros, zeros.copy(), start_m.copy(), 0.0, 0.0)
-    phi = 2 * math.pi / (n_slot - 1)
+    phi = 2 * math.pi * laps / (n_slot - 1)
     sign = 1.0 if counter_clockwise else -1.0
     radius = speed_m_s * slot_s / (2 * math.tan(phi / 2))
     to_centre = np.array([math.cos(direction_rad), math.sin(direction_rad)])
@@ -80,24 +80,31 @@ def reference_loop(scenario: Scenario) -> ReferenceLoop:
     start = np.asarray(uav.start_pos_m, dtype=float)
     if n_slot < 3 or uav.speed_min_m_s <= 0:
         return circle_loop(start, 0.0, 0.0, n_slot, slot_s)
-    phi = 2 * math.pi / (n_slot - 1)
-    speed = uav.speed_min_m_s / math.cos(phi / 2) * (1 + 1e-3)
-    if speed > uav.speed_max_m_s:
-        raise Infeasible(f"a closed loop at V_min = {uav.speed_min_m_s:g} m/s needs {speed:.2f} m/s > V_max = {uav.speed_max_m_s:g} m/s")
-    accel = 2 * math.sin(phi / 2) * speed / slot_s
-    if accel > uav.accel_max_m_s2:
-        raise Infeasible(f"a closed loop at V_min in {n_slot - 1} slots needs {accel:.2f} m/s² > a_max = {uav.accel_max_m_s2:g} m/s²")
-    if accel * 2 * math.sin(phi / 2) > 0.5 * uav.jerk_max_m_s3 * slot_s:
-        raise Infeasible("a closed loop at V_min breaks the acceleration-jump bound 0.5·j_max·dt")
-    radius = speed * slot_s / (2 * math.tan(phi / 2))
     size = np.array([scenario.area.size_x_m, scenario.area.size_y_m])
-    best_dir, best_margin = None, -math.inf
-    for k in range(16):
-        direction = 2 * math.pi * k / 16
-        centre = start + radius * np.array([math.cos(direction), math.sin(direction)])
-        margin = float(min((centre - radius).min(), (size - centre - radius).min()))
-        if margin > best_margin:
-            best_dir, best_margin = direction, margin
-    if best_margin < 0:
-        raise Infeasible(f"the V_min loop (radius {radius:.0f} m) does not fit the area from every UAV start")
-    return circle_loop(start, best_dir, speed, n_slot, slot_s)
+    reason = ""
+    # More laps make a smaller circle at the same speed, at the cost of more acceleration.
+    for laps in range(1, max(2, (n_slot - 1) // 4)):
+        phi = 2 * math.pi * laps / (n_slot - 1)
+        speed = uav.speed_min_m_s / math.cos(phi / 2) * (1 + 1e-3)
+        accel = 2 * math.sin(phi / 2) * speed / slot_s
+        if speed > uav.speed_max_m_s:
+            reason = f"a closed loop at V_min = {uav.speed_min_m_s:g} m/s needs {speed:.2f} m/s > V_max = {uav.speed_max_m_s:g} m/s"
+            break
+        if accel > uav.accel_max_m_s2:
+            reason = reason or (f"a closed loop at V_min in {n_slot - 1} slots needs {accel:.2f} m/s² > a_max = {uav.accel_max_m_s2:g} m/s²")
+            break
+        if accel * 2 * math.sin(phi / 2) > 0.5 * uav.jerk_max_m_s3 * slot_s:
+            reason = reason or "a closed loop at V_min breaks the acceleration-jump bound 0.5·j_max·dt"
+            break
+        radius = speed * slot_s / (2 * math.tan(phi / 2))
+        best_dir, best_margin = 0.0, -math.inf
+        for k in range(16):
+            direction = 2 * math.pi * k / 16
+            centre = start + radius * np.array([math.cos(direction), math.sin(direction)])
+            margin = float(min((centre - radius).min(), (size - centre - radius).min()))
+            if margin > best_margin:
+                best_dir, best_margin = direction, margin
+        if best_margin >= 0:
+            return circle_loop(start, best_dir, speed, n_slot, slot_s, laps=laps)
+        reason = f"the V_min loop (radius {radius:.0f} m) does not fit the area from every UAV start"
+    raise Infeasible(reason)

@@ -1,0 +1,199 @@
+"""JTORATC (paper Algorithm 2): block-coordinate descent over A, F, Q.
+
+Each outer iteration solves P1.1 (offloading), P1.2 (KKT CPU allocation) and
+P1.3 (SCA trajectory) in turn. Every block only accepts a change that lowers
+the true objective ρ, so ρ never increases from one outer iteration to the
+next; the loop stops when |Δρ|/|ρ| ≤ ε or at the iteration cap.
+
+The blocks are parameterised so the baselines can swap one of them
+(random/nearest/matching offloading, equal CPU shares, fixed trajectories).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from planner.allocation import allocate_cpu
+from planner.instance import Instance
+from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
+from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
+from planner.reference import Infeasible, reference_loop
+from planner.result import PlanResult, Status, Timings
+from planner.scenario import Scenario
+from planner.trajectory import optimise_trajectory
+
+__all__ = ["Blocks", "OffloadStep", "deadline_floor_hz", "feasible_allocation", "plan_jtoratc", "run_bcd"]
+
+
+@dataclass(frozen=True)
+class OffloadStep:
+    offload: np.ndarray
+    solver_s: float = 0.0
+    violation: float = 0.0
+
+
+# (scenario, instance, current decisions, evaluation of them, weights, outer index) -> new offloading
+OffloadFn = Callable[[Scenario, Instance, Decisions, Evaluation, Weights, int], OffloadStep]
+# (scenario, instance, offload, rate_bps, weights) -> cpu_hz
+AllocateFn = Callable[[Scenario, Instance, np.ndarray, np.ndarray, Weights], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Blocks:
+    name: str
+    offload: OffloadFn
+    allocate: AllocateFn
+    optimise_trajectory: bool = True
+    # A fixed trajectory replacing the reference loop as Q⁰ (JORACT/JORAPT); None: the loop.
+    start: Callable[[Scenario], Decisions] | None = None
+    # Methods whose offloading ignores the objective (random, nearest, matching) take their A as given.
+    offload_must_improve: bool = True
+
+
+def deadline_floor_hz(instance: Instance, rate_bps: np.ndarray) -> np.ndarray:
+    """(n_slot, n_user, n_uav): the least CPU that keeps T_off ≤ τ (inf if none can)."""
+    bits = instance.task_bits[:, :, None]
+    work = bits * instance.cycles_per_bit[None, :, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slack = instance.deadline_s[None, :, None] - bits / rate_bps
+        return np.where(slack > 0, work / np.where(slack > 0, slack, 1.0), np.inf)
+
+
+def feasible_allocation(
+    scenario: Scenario, instance: Instance, offload: np.ndarray, rate_bps: np.ndarray, w: Weights,
+    share: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """KKT allocation (or ``share``) with deadline floors; drops tasks that cannot fit.
+
+    Returns (offload, cpu_hz). Where a server's floors exceed f_max, the task
+    with the largest floor goes back to its device, until all groups fit.
+    """
+    offload = offload & (instance.task_bits[:, :, None] > 0)
+    floor = deadline_floor_hz(instance, rate_bps)
+    offload = offload & np.isfinite(floor) & (floor <= scenario.uav.cpu_max_hz)
+    work = instance.task_bits * instance.cycles_per_bit[None, :]
+    for _ in range(scenario.users.count + 1):
+        floor_sum = np.where(offload, floor, 0.0).sum(axis=1)  # (N, M)
+        over = floor_sum > scenario.uav.cpu_max_hz
+        if not over.any():
+            break
+        n_idx, m_idx = np.nonzero(over)
+        worst_user = np.argmax(np.where(offload[n_idx, :, m_idx], floor[n_idx, :, m_idx], -1.0), axis=1)
+        offload[n_idx, worst_user, m_idx] = False
+    if share is not None:
+        cpu = share(offload, work, floor)
+    else:
+        cpu = allocate_cpu(offload, work, scenario.uav.cpu_max_hz, w.delay_per_s, w.energy_per_j,
+                           scenario.uav.switched_capacitance, floor_hz=np.where(offload, floor, 0.0)).cpu_hz
+    # A share below its floor (only possible for a non-KKT rule) would miss the deadline: send it home.
+    late = offload & (cpu < floor * (1 - 1e-9))
+    offload = offload & ~late
+    return offload, np.where(offload, cpu, 0.0)
+
+
+def _kkt(scenario, instance, offload, rate_bps, w):
+    return feasible_allocation(scenario, instance, offload, rate_bps, w)
+
+
+def optimal_offload(strategy: Strategy) -> OffloadFn:
+    def step(scenario, instance, d, ev, w, outer):
+        work = instance.task_bits * instance.cycles_per_bit[None, :]
+        estimate = cpu_estimate(d.offload, d.cpu_hz, scenario.uav.cpu_max_hz)
+        costs = offload_costs(instance.task_bits, work, instance.deadline_s, ev.rate_bps, estimate,
+                              scenario.users.cpu_hz, scenario.uav.switched_capacitance,
+                              w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+        result = solve_offloading(costs, scenario.uav.tasks_per_slot_max, strategy,
+                                  scenario.solver.rounding_threshold, _lp_solver(scenario))
+        return OffloadStep(result.offload, result.solver_s, result.violation)
+
+    return step
+
+
+def _lp_solver(scenario: Scenario) -> str:
+    return scenario.solver.backend if scenario.solver.backend in ("clarabel", "osqp", "scs", "ecos") else "clarabel"
+
+
+def run_bcd(
+    scenario: Scenario,
+    instance: Instance,
+    blocks: Blocks,
+    progress: Callable[[int, float], None] | None = None,
+) -> PlanResult:
+    """Algorithm 2 with pluggable blocks; the true objective is monotone."""
+    wall0 = time.perf_counter()
+    try:
+        if blocks.start is not None:
+            base = blocks.start(scenario)
+        else:
+            loop = reference_loop(scenario)
+            base = Decisions(loop.pos_m, loop.vel_m_s, loop.acc_m_s2, None, None)  # type: ignore[arg-type]
+    except Infeasible as exc:
+        return PlanResult(Status.INFEASIBLE, blocks.name, None, None, reason=exc.reason)
+    shape = (scenario.time.n_slots, scenario.users.count, scenario.uav.count)
+    current = Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, np.zeros(shape, dtype=bool), np.zeros(shape))
+    w = objective_weights(scenario, instance)
+    ev = evaluate(scenario, instance, current)
+    rho = ev.metrics.objective
+    history = [rho]
+    solver_s = 0.0
+    sca_total = 0
+    max_violation = 0.0
+    status = Status.ITERATION_LIMIT
+    outer = 0
+    for outer in range(1, scenario.solver.outer_iterations_max + 1):
+        rho_start = rho
+        # P1.1 then P1.2 — keep the old A/F unless the pair lowers ρ.
+        step = blocks.offload(scenario, instance, current, ev, w, outer)
+        solver_s += step.solver_s
+        max_violation = max(max_violation, step.violation)
+        offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
+        candidate = replace(current, offload=offload, cpu_hz=cpu)
+        ev_c = evaluate(scenario, instance, candidate)
+        if ev_c.metrics.objective < rho or (not blocks.offload_must_improve and outer == 1):
+            current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+        else:
+            # Re-allocate the kept A: KKT is optimal for it, so this cannot raise ρ.
+            offload, cpu = blocks.allocate(scenario, instance, current.offload, ev.rate_bps, w)
+            candidate = replace(current, offload=offload, cpu_hz=cpu)
+            ev_c = evaluate(scenario, instance, candidate)
+            if ev_c.metrics.objective <= rho:
+                current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+        # P1.3
+        if blocks.optimise_trajectory:
+            sca = optimise_trajectory(scenario, instance, current)
+            solver_s += sca.solver_s
+            sca_total += sca.iterations
+            if sca.objective < rho:
+                current = sca.decisions
+                ev = evaluate(scenario, instance, current)
+                rho = ev.metrics.objective
+        history.append(rho)
+        if progress is not None:
+            progress(outer, rho)
+        if abs(rho_start - rho) <= scenario.solver.outer_tolerance * max(abs(rho_start), 1e-12):
+            status = Status.CONVERGED
+            break
+    return PlanResult(
+        status, blocks.name, current, ev.metrics,
+        objective_history=tuple(history),
+        timings=Timings(wall_s=time.perf_counter() - wall0, solver_s=solver_s),
+        outer_iterations=outer,
+        sca_iterations=sca_total,
+        details={"rounding_violation": max_violation} if max_violation else {},
+    )
+
+
+def plan_jtoratc(
+    scenario: Scenario,
+    instance: Instance,
+    offloading: str = "assignment",
+    progress: Callable[[int, float], None] | None = None,
+) -> PlanResult:
+    """The paper's method; ``offloading`` is ``assignment`` (exact) or ``rounding`` (the paper's)."""
+    strategy = Strategy(offloading)
+    result = run_bcd(scenario, instance, Blocks("jtoratc", optimal_offload(strategy), _kkt), progress)
+    return replace(result, details={**result.details, "offloading": strategy.value})

@@ -1,0 +1,181 @@
+"""P1.1: task offloading with F and Q fixed, two strategies behind one interface.
+
+Per slot the problem is a bipartite b-matching of users to UAV servers
+(capacity S_max each) or to their own device. With a CPU share fixed per
+(slot, user, UAV) pair the cost is linear in the decision:
+
+    c[n,u,m]   = w_d·(D/R + W/f) + w_e·κ f² W − w_k·D     (offload; +∞ if T_off > τ)
+    c_loc[n,u] = w_d·W/f_u                                 (local)
+
+``assignment`` solves it exactly (min-cost assignment on S_max copies of each
+UAV plus one local column per user; the LP is totally unimodular so this is
+the LP optimum). ``rounding`` is the paper's: solve the LP relaxation with a
+convex solver (Clarabel's interior point, or OSQP), threshold at δ, report the
+violation Δ and repair it. Interior-point and ADMM solutions of a degenerate
+LP can be fractional, which is where rounding loses to the exact assignment.
+
+Pairs not yet assigned need a CPU estimate: the share they would get joining
+the UAV, f_max / (|S| + 1), since the KKT shares of equal tasks are equal.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "offload_costs", "solve_offloading"]
+
+_BIG = 1e18  # stands for +∞ in the assignment matrix (scipy rejects rows of all-inf)
+
+
+class Strategy(enum.Enum):
+    ASSIGNMENT = "assignment"
+    ROUNDING = "rounding"
+
+
+@dataclass(frozen=True, eq=False)
+class OffloadCosts:
+    """offload: (n_slot, n_user, n_uav) with inf where infeasible; local: (n_slot, n_user)."""
+
+    offload: np.ndarray
+    local: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class OffloadResult:
+    """offload: (n_slot, n_user, n_uav) bool; cost: the linear objective Σ c of the decision."""
+
+    offload: np.ndarray
+    cost: float
+    violation: float  # rounding's Δ before repair (0 for assignment)
+    solver_s: float
+
+
+def cpu_estimate(current_offload: np.ndarray, current_cpu_hz: np.ndarray, cpu_max_hz: float) -> np.ndarray:
+    """(n_slot, n_user, n_uav): the current share where assigned, else f_max/(|S|+1)."""
+    count = current_offload.sum(axis=1, keepdims=True)  # (N, 1, M)
+    newcomer = cpu_max_hz / (count + 1.0)
+    return np.where(current_offload, current_cpu_hz, np.broadcast_to(newcomer, current_offload.shape))
+
+
+def offload_costs(
+    task_bits: np.ndarray,
+    work_cycles: np.ndarray,
+    deadline_s: np.ndarray,
+    rate_bps: np.ndarray,
+    cpu_hz: np.ndarray,
+    user_cpu_hz: float,
+    kappa: float,
+    w_delay: float,
+    w_energy: float,
+    w_bits: float,
+) -> OffloadCosts:
+    """Linear costs of each decision; shapes as in the module docstring."""
+    D = task_bits[:, :, None]
+    W = work_cycles[:, :, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_off = D / rate_bps + W / cpu_hz
+    cost = w_delay * t_off + w_energy * kappa * cpu_hz**2 * W - w_bits * D
+    ok = (task_bits[:, :, None] > 0) & (cpu_hz > 0) & np.isfinite(t_off) & (t_off <= deadline_s[None, :, None])
+    return OffloadCosts(np.where(ok, cost, np.inf), w_delay * work_cycles / user_cpu_hz)
+
+
+def _assignment(costs: OffloadCosts, capacity: int) -> np.ndarray:
+    n_slot, n_user, n_uav = costs.offload.shape
+    offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
+    local_block = np.full((n_user, n_user), _BIG)
+    diag = np.arange(n_user)
+    for n in range(n_slot):  # one small assignment per slot; scipy's LAPJV is C
+        uav_block = np.repeat(np.where(np.isfinite(costs.offload[n]), costs.offload[n], _BIG), capacity, axis=1)
+        local_block[diag, diag] = costs.local[n]
+        rows, cols = linear_sum_assignment(np.hstack([uav_block, local_block]))
+        chosen = cols < n_uav * capacity
+        users = rows[chosen]
+        uavs = cols[chosen] // capacity
+        real = np.isfinite(costs.offload[n, users, uavs])
+        offload[n, users[real], uavs[real]] = True
+    return offload
+
+
+def _relaxation_constraints(n_slot: int, n_user: int, n_uav: int) -> sp.csc_matrix:
+    """Rows: Σ_m x ≤ 1 per (slot, user), then Σ_u x ≤ S_max per (slot, UAV); x is (n, u, m) in C order."""
+    per_user = sp.kron(sp.eye(n_slot * n_user), np.ones((1, n_uav)))
+    per_uav = sp.kron(sp.eye(n_slot), sp.kron(np.ones((1, n_user)), sp.eye(n_uav)))
+    return sp.vstack([per_user, per_uav], format="csc")
+
+
+def _solve_lp(c: np.ndarray, upper: np.ndarray, capacity: int, shape: tuple[int, int, int], solver: str) -> tuple[np.ndarray, float]:
+    """min cᵀx, 0 ≤ x ≤ upper, assignment rows ≤ 1 and capacity rows ≤ S_max. Returns (x, solve s)."""
+    n_slot, n_user, n_uav = shape
+    n = c.size
+    G = _relaxation_constraints(n_slot, n_user, n_uav)
+    rhs = np.concatenate([np.ones(n_slot * n_user), np.full(n_slot * n_uav, float(capacity))])
+    if solver == "osqp":
+        import osqp
+
+        A = sp.vstack([G, sp.eye(n)], format="csc")
+        lower = np.concatenate([np.full(G.shape[0], -np.inf), np.zeros(n)])
+        upper_all = np.concatenate([rhs, upper])
+        problem = osqp.OSQP()
+        problem.setup(P=sp.csc_matrix((n, n)), q=c, A=A, l=lower, u=upper_all, verbose=False,
+                      eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polishing=True)
+        res = problem.solve()
+        if res.x is None or not np.isfinite(res.x).all():
+            raise RuntimeError(f"rounding LP (osqp): {res.info.status}")
+        return np.asarray(res.x), float(res.info.solve_time)
+    import clarabel
+
+    A = sp.vstack([G, sp.eye(n), -sp.eye(n)], format="csc")
+    b = np.concatenate([rhs, upper, np.zeros(n)])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    solution = clarabel.DefaultSolver(sp.csc_matrix((n, n)), c, A, b, [clarabel.NonnegativeConeT(A.shape[0])], settings).solve()
+    if "Solved" not in str(solution.status):
+        raise RuntimeError(f"rounding LP (clarabel): {solution.status}")
+    return np.asarray(solution.x), float(solution.solve_time)
+
+
+def _rounding(costs: OffloadCosts, capacity: int, threshold: float, solver: str) -> tuple[np.ndarray, float, float]:
+    shape = costs.offload.shape
+    feasible = np.isfinite(costs.offload)
+    delta_cost = np.where(feasible, costs.offload - costs.local[:, :, None], 0.0)
+    scale = max(float(np.abs(delta_cost).max(initial=0.0)), 1e-300)
+    x, solve_s = _solve_lp((delta_cost / scale).reshape(-1), feasible.reshape(-1).astype(float), capacity, shape, solver)
+    relaxed = np.clip(x.reshape(shape), 0.0, 1.0)
+    rounded = (relaxed >= threshold) & feasible
+    # Δ: worst excess of the rounded decision over the relaxed constraints.
+    violation = float(max((rounded.sum(axis=2) - 1).max(initial=0), (rounded.sum(axis=1) - capacity).max(initial=0), 0))
+    # Repair: keep each user's best UAV, then each server's S_max best tasks; drop non-improving ones.
+    cost_off = np.where(rounded, costs.offload, np.inf)
+    best = np.argmin(cost_off, axis=2)
+    keep = np.zeros_like(rounded)
+    n_idx, u_idx = np.nonzero(rounded.any(axis=2))
+    keep[n_idx, u_idx, best[n_idx, u_idx]] = True
+    keep &= costs.offload < costs.local[:, :, None]
+    for n, m in zip(*np.nonzero(keep.sum(axis=1) > capacity)):
+        users = np.nonzero(keep[n, :, m])[0]
+        saving = costs.local[n, users] - costs.offload[n, users, m]
+        keep[n, users[np.argsort(-saving)[capacity:]], m] = False
+    return keep, violation, solve_s
+
+
+def solve_offloading(
+    costs: OffloadCosts,
+    capacity: int,
+    strategy: Strategy = Strategy.ASSIGNMENT,
+    threshold: float = 0.5,
+    solver: str = "clarabel",
+) -> OffloadResult:
+    start = time.perf_counter()
+    if strategy is Strategy.ASSIGNMENT:
+        offload, violation = _assignment(costs, capacity), 0.0
+        solve_s = time.perf_counter() - start
+    else:
+        offload, violation, solve_s = _rounding(costs, capacity, threshold, solver)
+    cost = float(np.where(offload, costs.offload, 0.0).sum() + np.where(offload.any(axis=2), 0.0, costs.local).sum())
+    return OffloadResult(offload, cost, violation, solve_s)

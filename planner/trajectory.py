@@ -1,0 +1,362 @@
+"""P1.3: UAV trajectories by successive convex approximation (SCA).
+
+With the offloading A and CPU shares F fixed, each SCA step solves one convex
+conic program, assembled directly as sparse conic data (no modelling-layer
+compile per step) and handed to Clarabel (default) or SCS:
+
+* transmission delay D/R: R is convex in z = ‖q − w‖² + H² (with p_LoS frozen
+  at the current point), so the tangent R_lb(z) ≤ R(z) is concave in q and
+  t ≥ D/R_lb is a rotated second-order cone;
+* induced power Pi·(…)^½ → Pi·y with y⁻² ≤ y_r² + 2y_r(y − y_r) + (2v_rᵀv − ‖v_r‖²)/v0²,
+  a power cone; the parasite term ‖v‖³ is a power cone on the speed epigraph;
+* V_max, a_max, the acceleration-jump bound and the per-slot distance stay
+  exact (SOC); V_min and separation are linearised (inner approximations —
+  the paper's eq. 36 sign fixed);
+* offloaded tasks keep their deadlines, R_lb ≥ D/(τ − W/f);
+* a box trust region, and a step is accepted only if the *true* objective
+  drops and the true constraints hold; otherwise the region shrinks.
+
+Internal units: positions in hectometres, rates in Mbit/s, sizes in Mbit, so
+the conic data is well scaled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from planner.constraints import check_constraints
+from planner.instance import Instance
+from planner.model import Decisions, dbm_to_w, evaluate, los_probability, objective_weights, pathloss_linear
+from planner.scenario import Scenario
+
+__all__ = ["RateTangent", "ScaResult", "induced_bound", "optimise_trajectory", "rate_tangent"]
+
+_L = 100.0  # metres per internal length unit
+_MBIT = 1e6
+_FAMILIES_Q = ("speed_max", "speed_min", "accel_max", "accel_jump", "dynamics", "slot_distance",
+               "separation", "periodic", "area", "offload_deadline")
+
+
+@dataclass(frozen=True, eq=False)
+class RateTangent:
+    """R_lb(z) = c0 + c1·z (bit/s, z in m²) at z_r; value/slope are R(z_r), R'(z_r)."""
+
+    c0: np.ndarray
+    c1: np.ndarray
+    value: np.ndarray
+    p_los: np.ndarray
+
+
+def _rate_and_slope(z: np.ndarray, p_los: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    ch = scenario.channel
+    snr_per_gain = dbm_to_w(scenario.users.transmit_power_dbm) / dbm_to_w(ch.noise_power_dbm)
+    d = np.sqrt(z)
+    g_los = p_los / pathloss_linear(d, ch.pathloss_exp_los, ch)
+    g_nlos = (1 - p_los) / pathloss_linear(d, ch.pathloss_exp_nlos, ch)
+    gain = g_los + g_nlos
+    dgain_dz = -(ch.pathloss_exp_los / 2) * g_los / z - (ch.pathloss_exp_nlos / 2) * g_nlos / z
+    rate = ch.bandwidth_hz * np.log2(1 + snr_per_gain * gain)
+    slope = ch.bandwidth_hz / np.log(2) * snr_per_gain * dgain_dz / (1 + snr_per_gain * gain)
+    return rate, slope
+
+
+def rate_tangent(z_r_m2: np.ndarray, scenario: Scenario, p_los: np.ndarray | None = None) -> RateTangent:
+    """Tangent of R(z) at z_r with p_LoS frozen (by default at its value at z_r)."""
+    z_r = np.asarray(z_r_m2, dtype=float)
+    if p_los is None:
+        p_los = los_probability(np.sqrt(z_r), scenario.uav.altitude_m, scenario.channel)
+    value, slope = _rate_and_slope(z_r, p_los, scenario)
+    return RateTangent(value - slope * z_r, slope, value, p_los)
+
+
+def induced_bound(y: np.ndarray, v: np.ndarray, y_r: np.ndarray, v_r: np.ndarray, v0: float) -> np.ndarray:
+    """Affine lower bound of y² + ‖v‖²/v0² at (y_r, v_r); v shapes (..., 2)."""
+    return y_r**2 + 2 * y_r * (y - y_r) + (2 * np.sum(v_r * v, axis=-1) - np.sum(v_r * v_r, axis=-1)) / v0**2
+
+
+def _induced_y(speed: np.ndarray, v0: float) -> np.ndarray:
+    v2 = speed**2
+    return np.sqrt(np.sqrt(1 + v2**2 / (4 * v0**4)) - v2 / (2 * v0**2))
+
+
+@dataclass(frozen=True, eq=False)
+class ScaResult:
+    decisions: Decisions
+    objective: float
+    iterations: int  # convex solves
+    accepted: int
+    solver_s: float
+    objective_history: tuple[float, ...]
+
+
+class _Conic:
+    """Rows of A x + s = b, s ∈ K, gathered block by block in cone order."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.b: list[np.ndarray] = []
+        self.n_rows = 0
+
+    def add(self, cols: np.ndarray, vals: np.ndarray, b: np.ndarray) -> None:
+        """cols, vals: (n_rows, k) terms per row (val 0 = absent); b: (n_rows,)."""
+        cols = np.asarray(cols).reshape(len(b), -1)
+        vals = np.broadcast_to(np.asarray(vals, dtype=float).reshape(len(b), -1) if np.ndim(vals) else vals, cols.shape)
+        rows = np.broadcast_to(self.n_rows + np.arange(len(b))[:, None], cols.shape)
+        keep = vals != 0
+        self.rows.append(rows[keep])
+        self.cols.append(cols[keep])
+        self.vals.append(vals[keep])
+        self.b.append(np.asarray(b, dtype=float))
+        self.n_rows += len(b)
+
+    def matrix(self, n_var: int) -> tuple[sp.csc_matrix, np.ndarray]:
+        A = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+                          shape=(self.n_rows, n_var))
+        return A, np.concatenate(self.b)
+
+
+def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
+    """Returns (x or None, solve time in s)."""
+    if backend == "clarabel":
+        import clarabel
+
+        cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
+        cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
+        cones += [clarabel.PowerConeT(float(a)) for a in pow_alphas]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.max_iter = 200
+        solution = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
+        ok = str(solution.status) in ("Solved", "AlmostSolved", "SolverStatus.Solved", "SolverStatus.AlmostSolved")
+        return (np.asarray(solution.x) if ok else None), float(solution.solve_time)
+    if backend == "scs":
+        import scs
+
+        data = {"P": sp.triu(P, format="csc"), "A": A, "b": b, "c": q}
+        cone = {"z": n_zero, "l": n_nonneg, "q": [int(d) for d in soc_dims], "p": [float(a) for a in pow_alphas]}
+        solver = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000)
+        sol = solver.solve()
+        ok = sol["info"]["status"] in ("solved", "solved_inaccurate")
+        return (sol["x"] if ok else None), float(sol["info"]["solve_time"]) / 1000.0
+    raise ValueError(f"unknown trajectory backend {backend!r} (clarabel, scs)")
+
+
+def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float, w):
+    """Assemble the convex step at the current point d. Returns data and unpacking indices."""
+    uav, dt = scenario.uav, scenario.time.slot_s
+    prop = scenario.propulsion
+    M, N = uav.count, scenario.time.n_slots
+    H = uav.altitude_m
+    q_r = d.pos_m / _L
+    v_r = d.vel_m_s
+    speed_r = np.linalg.norm(v_r, axis=2)
+    y_r = _induced_y(speed_r, prop.induced_velocity_m_s)
+
+    # Offloaded pairs k = (n, u, m) — the only ones whose rate matters.
+    kn, ku, km = np.nonzero(d.offload & (instance.task_bits[:, :, None] > 0))
+    K = len(kn)
+
+    # Variable layout.
+    n_q = M * N * 2
+    o_q, o_v = 0, n_q
+    o_a = o_v + n_q
+    o_y = o_a + M * (N - 1) * 2
+    o_w = o_y + M * N
+    o_s = o_w + M * N
+    o_t = o_s + M * N
+    o_e = o_t + K
+    n_var = o_e + K
+    iq = o_q + np.arange(n_q).reshape(M, N, 2)
+    iv = o_v + np.arange(n_q).reshape(M, N, 2)
+    ia = o_a + np.arange(M * (N - 1) * 2).reshape(M, N - 1, 2)
+    iy = o_y + np.arange(M * N).reshape(M, N)
+    iw = o_w + np.arange(M * N).reshape(M, N)
+    i_s = o_s + np.arange(M * N).reshape(M, N)
+    it = o_t + np.arange(K)
+    ie = o_e + np.arange(K)
+
+    con = _Conic()
+    # --- zero cone: dynamics (1a, 1b) and fixed periodic start/end.
+    cols = np.stack([iq[:, 1:], iq[:, :-1], iv[:, :-1], ia], axis=-1).reshape(-1, 4)
+    con.add(cols, np.tile([1.0, -1.0, -dt / _L, -0.5 * dt**2 / _L], (len(cols), 1)), np.zeros(len(cols)))
+    cols = np.stack([iv[:, 1:], iv[:, :-1], ia], axis=-1).reshape(-1, 3)
+    con.add(cols, np.tile([1.0, -1.0, -dt], (len(cols), 1)), np.zeros(len(cols)))
+    start = np.asarray(uav.start_pos_m) / _L
+    ends = np.stack([iq[:, 0], iq[:, -1]], axis=1)  # (M, 2, 2)
+    con.add(ends.reshape(-1, 1), np.ones((ends.size, 1)), np.repeat(start[:, None, :], 2, axis=1).reshape(-1))
+    n_zero = con.n_rows
+
+    # --- nonnegative cone (A x ≤ b).
+    size = np.array([scenario.area.size_x_m, scenario.area.size_y_m]) / _L
+    flat_q = iq.reshape(-1, 1)
+    upper = np.minimum(np.broadcast_to(size, q_r.shape), q_r + trust_m / _L).reshape(-1)
+    lower = np.maximum(0.0, q_r - trust_m / _L).reshape(-1)
+    con.add(flat_q, np.ones_like(flat_q, dtype=float), upper)
+    con.add(flat_q, -np.ones_like(flat_q, dtype=float), -lower)
+    con.add(iw.reshape(-1, 1), np.ones((M * N, 1)), np.full(M * N, uav.speed_max_m_s))
+    if uav.speed_min_m_s > 0:
+        unit = v_r / np.maximum(speed_r, 1e-9)[..., None]
+        con.add(iv.reshape(-1, 2), -unit.reshape(-1, 2), np.full(M * N, -uav.speed_min_m_s))
+    if M > 1:
+        mi, mj = np.triu_indices(M, 1)
+        delta = q_r[mi] - q_r[mj]  # (P, N, 2)
+        cols = np.concatenate([iq[mi], iq[mj]], axis=-1).reshape(-1, 4)
+        vals = np.concatenate([-2 * delta, 2 * delta], axis=-1).reshape(-1, 4)
+        b = (-(uav.separation_min_m / _L) ** 2 - np.sum(delta**2, axis=-1)).reshape(-1)
+        con.add(cols, vals, b)
+    # Rate tangents and deadline rows R_lb ≥ D/(τ − W/f).
+    bits = instance.task_bits[kn, ku]
+    work = bits * instance.cycles_per_bit[ku]
+    z_r = np.sum((d.pos_m[km, kn] - instance.user_pos_m[ku]) ** 2, axis=-1) + H**2
+    tan = rate_tangent(z_r, scenario)
+    r0 = (tan.c0 + tan.c1 * H**2) / _MBIT  # Mbit/s at e = 0
+    r1 = tan.c1 * _L**2 / _MBIT  # Mbit/s per hm² (negative)
+    slack_s = instance.deadline_s[ku] - work / d.cpu_hz[kn, ku, km]
+    r_min = bits / _MBIT / np.maximum(slack_s, 1e-9)
+    if K:
+        con.add(ie.reshape(-1, 1), -r1.reshape(-1, 1), r0 - r_min)
+    n_nonneg = con.n_rows - n_zero
+
+    # --- second-order cones.
+    soc_dims: list[int] = []
+    # speed epigraph ‖v‖ ≤ w
+    cols = np.stack([iw, iv[..., 0], iv[..., 1]], axis=-1).reshape(-1, 1)
+    con.add(cols, -np.ones((len(cols), 1)), np.zeros(len(cols)))
+    soc_dims += [3] * (M * N)
+    # ‖a‖ ≤ a_max
+    cols = np.stack([ia[..., 0], ia[..., 0], ia[..., 1]], axis=-1).reshape(-1, 1)
+    vals = np.tile([0.0, -1.0, -1.0], M * (N - 1)).reshape(-1, 1)
+    con.add(cols, vals, np.tile([uav.accel_max_m_s2, 0.0, 0.0], M * (N - 1)))
+    soc_dims += [3] * (M * (N - 1))
+    jump = 0.5 * uav.jerk_max_m_s3 * dt
+    if jump < 2 * uav.accel_max_m_s2 and N > 2:  # otherwise ‖a‖ ≤ a_max implies it
+        soc_dims += _add_difference_cones(con, ia, jump)
+    soc_dims += _add_difference_cones(con, iq, uav.speed_max_m_s * dt / _L)  # ‖q[n+1] − q[n]‖ ≤ V_max dt
+    if K:
+        # e ≥ ‖q − w‖²:  ‖(2(q − w), e − 1)‖ ≤ e + 1
+        w_u = instance.user_pos_m[ku] / _L
+        qk = iq[km, kn]  # (K, 2)
+        cols = np.stack([ie, qk[:, 0], qk[:, 1], ie], axis=-1).reshape(-1, 1)
+        vals = np.tile([-1.0, -2.0, -2.0, -1.0], K).reshape(-1, 1)
+        b = np.stack([np.ones(K), -2 * w_u[:, 0], -2 * w_u[:, 1], -np.ones(K)], axis=-1).reshape(-1)
+        con.add(cols, vals, b)
+        soc_dims += [4] * K
+        # t·r ≥ D with r = r0 + r1·e:  ‖(2√D, t − r)‖ ≤ t + r
+        cols = np.stack([np.stack([it, ie], -1), np.stack([it, ie], -1), np.stack([it, ie], -1)], axis=1).reshape(-1, 2)
+        vals = np.stack([np.stack([-np.ones(K), -r1], -1), np.zeros((K, 2)), np.stack([-np.ones(K), r1], -1)], axis=1).reshape(-1, 2)
+        b = np.stack([r0, 2 * np.sqrt(bits / _MBIT), -r0], axis=-1).reshape(-1)
+        con.add(cols, vals, b)
+        soc_dims += [3] * K
+
+    # --- power cones.
+    pow_alphas: list[float] = []
+    v0 = prop.induced_velocity_m_s
+    # (y, L(y, v), 1) ∈ K_pow(2/3):  y² L ≥ 1
+    cols = np.stack([np.stack([iy, iy, iy], -1), np.stack([iy, iv[..., 0], iv[..., 1]], -1),
+                     np.stack([iy, iy, iy], -1)], axis=2).reshape(-1, 3)
+    vals = np.stack([
+        np.stack([-np.ones((M, N)), np.zeros((M, N)), np.zeros((M, N))], -1),
+        np.stack([-2 * y_r, -2 * v_r[..., 0] / v0**2, -2 * v_r[..., 1] / v0**2], -1),
+        np.zeros((M, N, 3)),
+    ], axis=2).reshape(-1, 3)
+    b = np.stack([np.zeros((M, N)), -y_r**2 - speed_r**2 / v0**2, np.ones((M, N))], axis=-1).reshape(-1)
+    con.add(cols, vals, b)
+    pow_alphas += [2.0 / 3.0] * (M * N)
+    # (s, 1, w/10) ∈ K_pow(1/3):  s ≥ (w/10)³
+    cols = np.stack([i_s, i_s, iw], axis=-1).reshape(-1, 1)
+    vals = np.tile([-1.0, 0.0, -0.1], M * N).reshape(-1, 1)
+    con.add(cols, vals, np.tile([0.0, 1.0, 0.0], M * N))
+    pow_alphas += [1.0 / 3.0] * (M * N)
+
+    A, b = con.matrix(n_var)
+    # --- objective, scaled so one UAV-slot of hover costs ~1.
+    hover = w.energy_per_j * dt * (prop.blade_profile_power_w + prop.induced_power_w)
+    scale = 1.0 / hover if hover > 0 else 1.0 / max(w.delay_per_s, 1e-300)
+    parasite = 0.5 * prop.fuselage_drag_ratio * prop.air_density_kg_m3 * prop.rotor_solidity * prop.rotor_disc_area_m2
+    qvec = np.zeros(n_var)
+    qvec[iy.reshape(-1)] = scale * w.energy_per_j * dt * prop.induced_power_w
+    qvec[i_s.reshape(-1)] = scale * w.energy_per_j * dt * parasite * 1000.0
+    qvec[it] = scale * w.delay_per_s
+    p_diag = np.zeros(n_var)
+    p_diag[iv.reshape(-1)] = scale * w.energy_per_j * dt * prop.blade_profile_power_w * 3 / prop.tip_speed_m_s**2 * 2
+    P = sp.diags(p_diag, format="csc")
+    return (P, qvec, A, b, n_zero, n_nonneg, soc_dims, pow_alphas), (iq, iv, ia)
+
+
+def _add_difference_cones(con: _Conic, index: np.ndarray, bound: float) -> list[int]:
+    """‖x[n+1] − x[n]‖ ≤ bound for an (M, T, 2) index array; returns the cone dims."""
+    nxt, prev = index[:, 1:], index[:, :-1]
+    pairs = [np.stack([nxt[..., 0], prev[..., 0]], -1), np.stack([nxt[..., 0], prev[..., 0]], -1),
+             np.stack([nxt[..., 1], prev[..., 1]], -1)]
+    cols = np.stack(pairs, axis=2).reshape(-1, 2)  # rows: bound (no terms), dx, dy
+    count = nxt.shape[0] * nxt.shape[1]
+    vals = np.tile([[0.0, 0.0], [-1.0, 1.0], [-1.0, 1.0]], (count, 1))
+    con.add(cols, vals, np.tile([bound, 0.0, 0.0], count))
+    return [3] * count
+
+
+def _unpack(x: np.ndarray, idx, d: Decisions) -> Decisions:
+    iq, iv, ia = idx
+    pos = x[iq] * _L
+    vel = x[iv]
+    acc = np.concatenate([x[ia], x[ia][:, -1:]], axis=1)  # a[N−1] drives nothing; keep it continuous
+    return Decisions(pos, vel, acc, d.offload, d.cpu_hz)
+
+
+def _acceptable(scenario: Scenario, instance: Instance, d: Decisions) -> bool:
+    report = check_constraints(scenario, instance, d)
+    return not any(v.family in _FAMILIES_Q for v in report.violations)
+
+
+def optimise_trajectory(
+    scenario: Scenario,
+    instance: Instance,
+    d: Decisions,
+    *,
+    iterations: int | None = None,
+    trust_m: float | None = None,
+    backend: str | None = None,
+    tol: float = 1e-5,
+) -> ScaResult:
+    """SCA on Q with A and F fixed; the true objective never increases."""
+    iterations = iterations or scenario.solver.sca_iterations_max
+    trust = trust_m or scenario.solver.trust_region_m
+    backend = backend or scenario.solver.backend
+    if backend not in ("clarabel", "scs"):
+        backend = "clarabel"  # OSQP/ECOS cannot take the power cones; the LP step may still use them
+    w = objective_weights(scenario, instance)
+    current = d
+    rho = evaluate(scenario, instance, current).metrics.objective
+    history = [rho]
+    solver_s = 0.0
+    solves = accepted = 0
+    for _ in range(iterations):
+        data, idx = _step_problem(scenario, instance, current, trust, w)
+        x, solve_s = _solve_conic(*data, backend)
+        solves += 1
+        solver_s += solve_s
+        if x is None:
+            trust *= 0.5
+            if trust < 1.0:
+                break
+            continue
+        candidate = _unpack(x, idx, current)
+        rho_new = evaluate(scenario, instance, candidate).metrics.objective
+        if rho_new < rho and _acceptable(scenario, instance, candidate):
+            improvement = (rho - rho_new) / max(abs(rho), 1e-12)
+            current, rho = candidate, rho_new
+            history.append(rho)
+            accepted += 1
+            if improvement < tol:
+                break
+        else:
+            trust *= 0.5
+            if trust < 1.0:
+                break
+    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history))
+
