@@ -7,6 +7,7 @@ input (one line ``PATH: key: what is wrong`` on stderr); 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -136,10 +137,17 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("plan")
     ev.set_defaults(func=cmd_evaluate)
 
+    for module_name in _COMMAND_MODULES:
+        importlib.import_module(module_name).add_parsers(sub)
+
     sitl = sub.add_parser("sitl", help="run the built-in SITL autopilots (see `mecflight sitl --help`)", add_help=False)
     sitl.add_argument("sitl_args", nargs=argparse.REMAINDER)
     sitl.set_defaults(func=cmd_sitl)
     return parser
+
+
+# Modules that each register their own subcommands via add_parsers(subparsers).
+_COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _default_method() -> str:
