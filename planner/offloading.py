@@ -124,7 +124,7 @@ def _solve_lp(c: np.ndarray, upper: np.ndarray, capacity: int, shape: tuple[int,
         problem = osqp.OSQP()
         problem.setup(P=sp.csc_matrix((n, n)), q=c, A=A, l=lower, u=upper_all, verbose=False,
                       eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polishing=True)
-        res = problem.solve()
+        res = problem.solve(raise_error=False)
         if res.x is None or not np.isfinite(res.x).all():
             raise RuntimeError(f"rounding LP (osqp): {res.info.status}")
         return np.asarray(res.x), float(res.info.solve_time)
