@@ -1,0 +1,445 @@
+"""Edge-compute job dispatch that follows the offload plan (DESIGN §6).
+
+On the mission clock, at each slot every generated task is routed where the
+plan says: the user's device, or UAV m's edge server with the planned CPU
+share. Executors are pluggable (``submit(task, route) -> awaitable result``);
+the default emulates:
+
+* device: ``D·C / f_u`` — devices run each task on its own, as in the paper;
+* UAV server: upload at the rate of the *sampled* channel (Nakagami fading,
+  shadowing, LoS probability) at the UAV's *flown* position at release, then
+  compute ``D·C / f`` with the planned share f. A server has f_max in all;
+  a task starts computing only when its share is free (FIFO), so tasks that
+  outlast their slot make later ones queue — the paper's model ignores this,
+  so the realised delay shows what the plan did not see.
+
+Every task ends in exactly one terminal state — ``done_local``, ``done_uav``
+(deadline met) or ``missed_deadline`` — and ``rerouted`` tags tasks whose UAV
+was lost: queued ones restart on their device, future ones are re-assigned by
+the planner's exact slot assignment over the remaining UAVs (or go local).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import enum
+import hashlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Awaitable, Callable, Protocol
+
+import numpy as np
+
+from planner.jtoratc import feasible_allocation
+from planner.model import channel_gain, objective_weights, rate_bps, uav_user_distance_m
+from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
+from planner.plan import Plan
+
+__all__ = [
+    "DaskExecutor",
+    "Dispatcher",
+    "EmulatedExecutor",
+    "Executor",
+    "JobState",
+    "Ledger",
+    "Task",
+    "TaskResult",
+    "server_admit",
+    "tasks_from_plan",
+]
+
+# (uav index, mission time s) -> flown (x, y) in the area frame, or None if unknown.
+PositionSource = Callable[[int, float], "np.ndarray | None"]
+
+
+class JobState(enum.Enum):
+    DONE_LOCAL = "done_local"
+    DONE_UAV = "done_uav"
+    MISSED_DEADLINE = "missed_deadline"
+
+
+@dataclass(frozen=True)
+class Task:
+    task_id: int
+    slot: int
+    user: int
+    bits: float
+    cycles_per_bit: float
+    deadline_s: float
+    release_s: float
+    planned_uav: int | None
+    planned_cpu_hz: float
+    planned_delay_s: float
+
+    @property
+    def work_cycles(self) -> float:
+        return self.bits * self.cycles_per_bit
+
+
+@dataclass(frozen=True)
+class Route:
+    uav: int | None  # None: the user's device
+    cpu_hz: float
+    rerouted: bool = False
+    not_before_s: float = 0.0  # a rerouted task restarts no earlier than the loss
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    task: Task
+    where: str  # "local" or "uav<i>"
+    start_s: float  # when it was (re)started — later than release for rerouted tasks
+    finish_s: float
+    rate_bps: float = 0.0
+    queue_wait_s: float = 0.0
+    compute_energy_j: float = 0.0
+    rerouted: bool = False
+    proof: str = ""  # set by executors that really ran a payload
+
+    @property
+    def delay_s(self) -> float:
+        return self.finish_s - self.task.release_s
+
+    @property
+    def met_deadline(self) -> bool:
+        return self.delay_s <= self.task.deadline_s * (1 + 1e-9)
+
+    @property
+    def state(self) -> JobState:
+        if not self.met_deadline:
+            return JobState.MISSED_DEADLINE
+        return JobState.DONE_LOCAL if self.where == "local" else JobState.DONE_UAV
+
+
+def tasks_from_plan(plan: Plan) -> list[Task]:
+    """Every generated task (bits > 0), in (slot, user) order, with its planned route and delay."""
+    from planner.model import evaluate
+
+    ev = evaluate(plan.scenario, plan.instance, plan.decisions)
+    dt = plan.scenario.time.slot_s
+    inst, d = plan.instance, plan.decisions
+    tasks = []
+    for n, u in zip(*np.nonzero(inst.task_bits > 0)):
+        uavs = np.nonzero(d.offload[n, u])[0]
+        m = int(uavs[0]) if len(uavs) else None
+        tasks.append(Task(
+            task_id=len(tasks), slot=int(n), user=int(u), bits=float(inst.task_bits[n, u]),
+            cycles_per_bit=float(inst.cycles_per_bit[u]), deadline_s=float(inst.deadline_s[u]),
+            release_s=float(n * dt), planned_uav=m, planned_cpu_hz=float(d.cpu_hz[n, u, m]) if m is not None else 0.0,
+            planned_delay_s=float(ev.delay_s[n, u]),
+        ))
+    return tasks
+
+
+def server_admit(running: tuple[tuple[float, float], ...], capacity_hz: float, share_hz: float,
+                 ready_s: float) -> tuple[float, tuple[tuple[float, float], ...]]:
+    """Pure FIFO admission: when can a task needing ``share_hz`` start, given jobs (finish_s, share_hz)?
+
+    Returns the start time and the jobs still running at that time (the new
+    one not yet added). Shares above capacity are clipped to capacity.
+    """
+    share = min(share_hz, capacity_hz)
+    jobs = sorted(j for j in running if j[0] > ready_s)
+    start = ready_s
+    used = sum(s for _, s in jobs)
+    while used + share > capacity_hz * (1 + 1e-12) and jobs:
+        finish, s = jobs.pop(0)
+        start = max(start, finish)
+        used -= s
+    return start, tuple(jobs)
+
+
+class Executor(Protocol):
+    """Where tasks run. ``submit`` returns when the task has finished (on the mission clock)."""
+
+    def submit(self, task: Task, route: Route) -> Awaitable[TaskResult]: ...
+
+    def cancel_uav(self, uav: int, now_s: float) -> list[Task]:
+        """Drop the UAV's unfinished tasks; return them for rerouting."""
+        ...
+
+
+class MissionClock(Protocol):
+    def now(self) -> float: ...
+
+    async def sleep_until(self, t_s: float) -> None: ...
+
+
+class EmulatedExecutor:
+    """Device and UAV-server emulation; results are a pure function of seed, routes and positions."""
+
+    def __init__(self, plan: Plan, positions: PositionSource, clock: MissionClock, seed: int = 0,
+                 fading: bool = True, shadowing: bool = True) -> None:
+        self.scenario = plan.scenario
+        self.plan = plan
+        self.positions = positions
+        self.clock = clock
+        self.fading, self.shadowing = fading, shadowing
+        self._seed = seed
+        self._running: dict[int, tuple[tuple[float, float], ...]] = {}
+        self._pending: dict[int, dict[int, tuple[Task, float]]] = {}  # uav -> task_id -> (task, finish)
+        self._cancelled: set[int] = set()
+
+    def _rng(self, task: Task) -> np.random.Generator:
+        # One stream per task: results do not depend on the order tasks complete in.
+        return np.random.default_rng([self._seed, task.slot, task.user])
+
+    def plan_result(self, task: Task, route: Route, now_s: float) -> TaskResult:
+        """Compute where/when the task finishes, and book it on the server."""
+        s = self.scenario
+        if route.uav is None:
+            finish = now_s + task.work_cycles / s.users.cpu_hz
+            return TaskResult(task, "local", now_s, finish, rerouted=route.rerouted)
+        m = route.uav
+        pos = self.positions(m, now_s)
+        if pos is None:
+            pos = self.plan.decisions.pos_m[m, task.slot]
+        pos = np.asarray(pos, dtype=float).reshape(1, 1, 2)
+        dist = uav_user_distance_m(pos, self.plan.instance.user_pos_m[task.user:task.user + 1], s.uav.altitude_m)
+        rng = self._rng(task) if (self.fading or self.shadowing) else None
+        gain = channel_gain(dist, s.uav.altitude_m, s.channel, rng, fading=self.fading, shadowing=self.shadowing)
+        rate = float(rate_bps(gain, s).reshape(()))
+        uploaded = now_s + task.bits / rate
+        share = min(route.cpu_hz, s.uav.cpu_max_hz)
+        start, still = server_admit(self._running.get(m, ()), s.uav.cpu_max_hz, share, uploaded)
+        finish = start + task.work_cycles / share
+        self._running[m] = still + ((finish, share),)
+        energy = s.uav.switched_capacitance * share**2 * task.work_cycles
+        self._pending.setdefault(m, {})[task.task_id] = (task, finish)
+        return TaskResult(task, f"uav{m}", now_s, finish, rate, start - uploaded, energy, route.rerouted)
+
+    def queue_length(self, uav: int, now_s: float) -> int:
+        return sum(1 for _, finish in self._pending.get(uav, {}).values() if finish > now_s)
+
+    async def submit(self, task: Task, route: Route) -> TaskResult:
+        # Scheduled, not observed, times: the ledger must not depend on event-loop latency.
+        result = self.plan_result(task, route, max(task.release_s, route.not_before_s))
+        await self.clock.sleep_until(result.finish_s)
+        if route.uav is not None:
+            self._pending.get(route.uav, {}).pop(task.task_id, None)
+            if task.task_id in self._cancelled:
+                raise asyncio.CancelledError
+        return result
+
+    def cancel_uav(self, uav: int, now_s: float) -> list[Task]:
+        lost = [task for task, finish in self._pending.pop(uav, {}).values() if finish > now_s]
+        self._cancelled.update(t.task_id for t in lost)
+        self._running[uav] = ()
+        return lost
+
+
+def _payload(task_id: int, bits: float, cycles_per_bit: float) -> str:
+    """A real (scaled-down) compute job: hash a buffer sized by the task's work."""
+    size = max(1, int(bits * cycles_per_bit / 1e6))  # 1 byte per Mcycle
+    return hashlib.sha256(bytes(size) + task_id.to_bytes(8, "little")).hexdigest()[:16]
+
+
+class DaskExecutor(EmulatedExecutor):
+    """Runs each offloaded task's payload on a Dask cluster; timing follows the emulator.
+
+    The ledger is the emulator's for the same seed (the cluster's own run time
+    is not the UAV's), and each result carries the worker's proof of execution.
+    """
+
+    def __init__(self, plan: Plan, positions: PositionSource, clock: MissionClock, client, seed: int = 0,
+                 fading: bool = True, shadowing: bool = True) -> None:
+        super().__init__(plan, positions, clock, seed, fading, shadowing)
+        self.client = client
+
+    async def submit(self, task: Task, route: Route) -> TaskResult:
+        result = await super().submit(task, route)
+        future = self.client.submit(_payload, task.task_id, task.bits, task.cycles_per_bit, pure=False)
+        proof = await asyncio.wrap_future(_as_concurrent(future))
+        return replace(result, proof=proof)
+
+
+def _as_concurrent(dask_future):
+    import concurrent.futures
+
+    out: concurrent.futures.Future = concurrent.futures.Future()
+
+    def done(f):
+        try:
+            out.set_result(f.result())
+        except BaseException as exc:  # noqa: BLE001 — handed to the awaiting task
+            out.set_exception(exc)
+
+    dask_future.add_done_callback(done)
+    return out
+
+
+@dataclass
+class Ledger:
+    """Terminal results by task id; each task appears exactly once."""
+
+    tasks: list[Task]
+    results: dict[int, TaskResult] = field(default_factory=dict)
+    rerouted: set[int] = field(default_factory=set)
+
+    def record(self, result: TaskResult) -> None:
+        if result.task.task_id in self.results:
+            raise RuntimeError(f"task {result.task.task_id} finished twice")
+        self.results[result.task.task_id] = result
+
+    def summary(self) -> dict[str, int]:
+        states = [r.state for r in self.results.values()]
+        return {
+            "total": len(self.tasks),
+            "done_local": sum(s is JobState.DONE_LOCAL for s in states),
+            "done_uav": sum(s is JobState.DONE_UAV for s in states),
+            "missed_deadline": sum(s is JobState.MISSED_DEADLINE for s in states),
+            "rerouted": len(self.rerouted),
+            "lost": len(self.tasks) - len(self.results),
+        }
+
+    def realized(self, flown_energy_j: float | None = None) -> dict[str, float]:
+        done = list(self.results.values())
+        compute = sum(r.compute_energy_j for r in done)
+        return {
+            "delay_s": float(sum(r.delay_s for r in done)),
+            "compute_energy_j": float(compute),
+            "uav_energy_j": float(compute + (flown_energy_j or 0.0)),
+            "offloaded_bits": float(sum(r.task.bits for r in done if r.where != "local")),
+            "deadline_misses": sum(not r.met_deadline for r in done),
+        }
+
+    def write_csv(self, path: str | Path) -> None:
+        columns = ["task_id", "slot", "user", "bits", "deadline_s", "planned_where", "planned_delay_s", "where",
+                   "realized_delay_s", "met_deadline", "state", "rerouted", "rate_bps", "cpu_hz", "queue_wait_s"]
+        with open(path, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(columns)
+            for task in self.tasks:
+                r = self.results.get(task.task_id)
+                planned = "local" if task.planned_uav is None else f"uav{task.planned_uav}"
+                if r is None:
+                    writer.writerow([task.task_id, task.slot, task.user, task.bits, task.deadline_s, planned,
+                                     task.planned_delay_s, "", "", "", "lost", task.task_id in self.rerouted, "", "", ""])
+                    continue
+                writer.writerow([task.task_id, task.slot, task.user, task.bits, task.deadline_s, planned,
+                                 f"{task.planned_delay_s:.6f}", r.where, f"{r.delay_s:.6f}", r.met_deadline,
+                                 r.state.value, r.rerouted, f"{r.rate_bps:.1f}",
+                                 task.planned_cpu_hz if r.where != "local" else "", f"{r.queue_wait_s:.6f}"])
+
+
+class Dispatcher:
+    """Routes each slot's tasks on the mission clock; reroutes when a UAV is lost."""
+
+    def __init__(self, plan: Plan, executor: Executor, clock: MissionClock,
+                 on_result: Callable[[TaskResult], None] | None = None) -> None:
+        self.plan = plan
+        self.executor = executor
+        self.clock = clock
+        self.on_result = on_result
+        self.ledger = Ledger(tasks_from_plan(plan))
+        self.lost_uavs: set[int] = set()
+        self._by_slot: dict[int, list[Task]] = {}
+        for task in self.ledger.tasks:
+            self._by_slot.setdefault(task.slot, []).append(task)
+        self._routes: dict[int, Route] = {
+            t.task_id: Route(t.planned_uav, t.planned_cpu_hz) for t in self.ledger.tasks
+        }
+        self._jobs: dict[int, asyncio.Task] = {}
+        self.events: list[str] = []
+
+    def route_of(self, task: Task) -> Route:
+        return self._routes[task.task_id]
+
+    async def run(self) -> Ledger:
+        """Release every slot at its start time; returns when every task has a terminal state."""
+        dt = self.plan.scenario.time.slot_s
+        try:
+            for slot in range(self.plan.scenario.time.n_slots):
+                await self.clock.sleep_until(slot * dt)
+                for task in self._by_slot.get(slot, []):
+                    self._start(task, self._routes[task.task_id])
+            while self._jobs:
+                await asyncio.gather(*list(self._jobs.values()), return_exceptions=True)
+        finally:
+            for job in self._jobs.values():
+                job.cancel()
+        return self.ledger
+
+    def _start(self, task: Task, route: Route) -> None:
+        job = asyncio.ensure_future(self.executor.submit(task, route))
+        self._jobs[task.task_id] = job
+
+        def done(fut: asyncio.Future, task_id: int = task.task_id) -> None:
+            if self._jobs.get(task_id) is fut:
+                del self._jobs[task_id]
+            if fut.cancelled() or fut.exception() is not None:
+                return  # rerouted (a new job owns the task) or failed: never recorded twice
+            result = fut.result()
+            self.ledger.record(result)
+            if self.on_result is not None:
+                self.on_result(result)
+
+        job.add_done_callback(done)
+
+    def uav_lost(self, uav: int) -> None:
+        """Reroute the UAV's unfinished and future tasks (exact assignment over the others, else local)."""
+        if uav in self.lost_uavs:
+            return
+        now = self.clock.now()
+        self.lost_uavs.add(uav)
+        queued = self.executor.cancel_uav(uav, now)
+        for task in queued:
+            job = self._jobs.pop(task.task_id, None)
+            if job is not None:
+                job.cancel()
+            self.ledger.rerouted.add(task.task_id)
+            route = Route(None, 0.0, rerouted=True, not_before_s=now)
+            self._routes[task.task_id] = route
+            self._start(task, route)
+        future = [t for t in self.ledger.tasks if t.release_s > now and self._routes[t.task_id].uav == uav]
+        self._reassign(future, now)
+        self.events.append(f"t={now:.1f}s: uav{uav} lost; {len(queued)} queued tasks restarted locally, "
+                           f"{len(future)} future tasks re-assigned")
+
+    def _reassign(self, tasks: list[Task], now: float) -> None:
+        if not tasks:
+            return
+        s, inst, d = self.plan.scenario, self.plan.instance, self.plan.decisions
+        slots = sorted({t.slot for t in tasks})
+        w = objective_weights(s, inst)
+        alive = np.array([m not in self.lost_uavs for m in range(s.uav.count)])
+        dist = uav_user_distance_m(d.pos_m[:, slots], inst.user_pos_m, s.uav.altitude_m)
+        rate = rate_bps(channel_gain(dist, s.uav.altitude_m, s.channel), s)
+        offload = np.zeros((len(slots), s.users.count, s.uav.count), dtype=bool)
+        cpu = np.zeros_like(offload, dtype=float)
+        for i, n in enumerate(slots):  # the plan's surviving assignments stay as they are
+            for t in self._by_slot.get(n, []):
+                r = self._routes[t.task_id]
+                if r.uav is not None and alive[r.uav]:
+                    offload[i, t.user, r.uav] = True
+                    cpu[i, t.user, r.uav] = r.cpu_hz
+        bits = inst.task_bits[slots]
+        work = bits * inst.cycles_per_bit[None, :]
+        costs = offload_costs(bits, work, inst.deadline_s, rate, cpu_estimate(offload, cpu, s.uav.cpu_max_hz),
+                              s.users.cpu_hz, s.uav.switched_capacitance, w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+        costs.offload[:, :, ~alive] = np.inf
+        choice = solve_offloading(costs, s.uav.tasks_per_slot_max, Strategy.ASSIGNMENT).offload
+        # Survivors keep their UAV; a rerouted task takes its new UAV if a place is left.
+        rerouted = {(t.slot, t.user) for t in tasks}
+        final = offload.copy()
+        for t in tasks:
+            i = slots.index(t.slot)
+            m = np.nonzero(choice[i, t.user])[0]
+            if len(m) and final[i, :, m[0]].sum() < s.uav.tasks_per_slot_max:
+                final[i, t.user, m[0]] = True
+        sub = replace(inst, task_bits=bits)
+        final, cpu_new = feasible_allocation(s, sub, final, rate, w)
+        index = {n: i for i, n in enumerate(slots)}
+        for t in self.ledger.tasks:
+            if t.slot not in index or t.release_s <= now:
+                continue
+            i = index[t.slot]
+            m = np.nonzero(final[i, t.user])[0]
+            new = Route(int(m[0]), float(cpu_new[i, t.user, m[0]])) if len(m) else Route(None, 0.0)
+            if (t.slot, t.user) in rerouted:
+                self._routes[t.task_id] = replace(new, rerouted=True)
+                self.ledger.rerouted.add(t.task_id)
+            elif self._routes[t.task_id].uav is not None:
+                # Survivors' shares change when a rerouted task joins their server (or it was dropped).
+                self._routes[t.task_id] = replace(new, rerouted=self._routes[t.task_id].rerouted)

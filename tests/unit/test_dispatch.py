@@ -1,0 +1,143 @@
+"""Dispatch ledger: conservation, plan fidelity, queueing, UAV loss, Dask parity."""
+
+import asyncio
+import csv
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mecflight.app import make_plan
+from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState, server_admit
+from planner.model import Decisions
+from planner.scenario import Scenario
+
+
+class FastClock:
+    """Mission time at a large speed-up: a 100 s mission in a fraction of a second."""
+
+    def __init__(self, speedup: float = 2000.0) -> None:
+        self.speedup = speedup
+        self._t0 = time.perf_counter()
+
+    def now(self) -> float:
+        return (time.perf_counter() - self._t0) * self.speedup
+
+    async def sleep_until(self, t_s: float) -> None:
+        delay = (t_s - self.now()) / self.speedup
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+
+def _planned_positions(plan):
+    dt = plan.scenario.time.slot_s
+
+    def at(uav, t):
+        n = min(int(round(t / dt)), plan.scenario.time.n_slots - 1)
+        return plan.decisions.pos_m[uav, n]
+
+    return at
+
+
+def _dispatch(plan, *, fading=True, seed=0, lose=None, speedup=2000.0):
+    async def go():
+        clock = FastClock(speedup)
+        executor = EmulatedExecutor(plan, _planned_positions(plan), clock, seed=seed, fading=fading, shadowing=fading)
+        dispatcher = Dispatcher(plan, executor, clock)
+        if lose is not None:
+            uav, at_s = lose
+
+            async def kill():
+                await clock.sleep_until(at_s)
+                dispatcher.uav_lost(uav)
+
+            killer = asyncio.ensure_future(kill())
+        ledger = await asyncio.wait_for(dispatcher.run(), timeout=60)
+        if lose is not None:
+            await killer
+        return dispatcher, ledger
+
+    return asyncio.run(go())
+
+
+@pytest.fixture(scope="module")
+def small_plan():
+    s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0})
+    return make_plan(s, "jtoratc", 1)
+
+
+def test_every_task_once_and_summary_adds_up(small_plan):
+    _, ledger = _dispatch(small_plan)
+    summary = ledger.summary()
+    assert summary["lost"] == 0
+    assert summary["total"] == int((small_plan.instance.task_bits > 0).sum())
+    assert summary["done_local"] + summary["done_uav"] + summary["missed_deadline"] == summary["total"]
+
+
+def _fast_compute(plan):
+    """The same plan with servers fast enough that no task outlasts its slot."""
+    s = plan.scenario.replace(uav={"cpu_max_hz": plan.scenario.uav.cpu_max_hz * 1000, "start_pos_m": [list(p) for p in plan.scenario.uav.start_pos_m]})
+    d = plan.decisions
+    return dataclasses.replace(plan, scenario=s, decisions=Decisions(d.pos_m, d.vel_m_s, d.acc_m_s2, d.offload, d.cpu_hz * 1000))
+
+
+def test_no_fading_perfect_tracking_matches_plan(small_plan):
+    plan = _fast_compute(small_plan)
+    _, ledger = _dispatch(plan, fading=False)
+    for task in ledger.tasks:
+        r = ledger.results[task.task_id]
+        assert r.queue_wait_s == 0
+        assert abs(r.delay_s - task.planned_delay_s) <= 0.01 * task.planned_delay_s
+
+
+def test_queueing_appears_when_compute_outlasts_the_slot(small_plan):
+    # Default shares: ~5 s of compute per task, slots of 2 s, so later tasks wait.
+    _, ledger = _dispatch(small_plan, fading=False)
+    waits = [r.queue_wait_s for r in ledger.results.values() if r.where != "local"]
+    assert max(waits) > 0
+    assert sum(r.delay_s for r in ledger.results.values()) > sum(t.planned_delay_s for t in ledger.tasks)
+
+
+def test_same_seed_same_ledger_different_seed_differs(small_plan):
+    _, a = _dispatch(small_plan, seed=4)
+    _, b = _dispatch(small_plan, seed=4)
+    _, c = _dispatch(small_plan, seed=5)
+    delays = lambda led: [led.results[t.task_id].delay_s for t in led.tasks]  # noqa: E731
+    assert delays(a) == delays(b)
+    assert delays(a) != delays(c)
+
+
+def test_uav_lost_mid_mission_reroutes_everything(small_plan, tmp_path):
+    dispatcher, ledger = _dispatch(small_plan, lose=(0, 15.0), speedup=500.0)
+    summary = ledger.summary()
+    assert summary["lost"] == 0 and summary["rerouted"] > 0
+    late = [r for r in ledger.results.values() if r.task.release_s > 15.5]
+    assert late and all(r.where != "uav0" for r in late)
+    assert all(ledger.results[i].rerouted for i in ledger.rerouted)
+    assert "uav0 lost" in dispatcher.events[0]
+    ledger.write_csv(tmp_path / "jobs.csv")
+    rows = list(csv.DictReader(open(tmp_path / "jobs.csv")))
+    assert len(rows) == summary["total"] and {r["state"] for r in rows} <= {s.value for s in JobState}
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 1000), n_user=st.integers(1, 6), lose=st.booleans())
+def test_conservation_on_random_plans(seed, n_user, lose):
+    s = Scenario().replace(users={"count": n_user, "task_probability": 0.6}, time={"n_slots": 20, "horizon_s": 40.0},
+                           solver={"outer_iterations_max": 2, "sca_iterations_max": 2})
+    plan = make_plan(s, "jtoratc", seed)
+    _, ledger = _dispatch(plan, seed=seed, lose=(1, 11.0) if lose else None, speedup=1000.0)
+    summary = ledger.summary()
+    assert summary["lost"] == 0
+    assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]
+
+
+def test_server_admit_is_fifo_within_capacity():
+    running = ((5.0, 0.6e9), (8.0, 0.6e9))
+    start, still = server_admit(running, 1.2e9, 0.5e9, 1.0)
+    assert start == 5.0 and still == ((8.0, 0.6e9),)
+    start, _ = server_admit((), 1.2e9, 0.5e9, 1.0)
+    assert start == 1.0
