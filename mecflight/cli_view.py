@@ -1,0 +1,51 @@
+"""``mecflight view PLAN.json [--rerun spawn|serve|save:PATH.rrd]``: look at a plan in rerun.
+
+The sink defaults to ``spawn`` (the native viewer in the rerun-sdk wheel): running
+``view`` on a plan is asking to see it. Without a display that is a one-line error
+that names ``serve`` and ``save:PATH.rrd``. ``serve`` prints the web viewer's
+localhost URL and keeps serving until Ctrl-C. rerun is imported only when the
+command runs, so other commands do not pay for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from planner.plan import read_plan
+
+__all__ = ["add_parsers", "cmd_view"]
+
+SINK_HELP = ("where the recording goes: spawn (native viewer; default), serve (web viewer on localhost, "
+             "prints the URL) or save:PATH.rrd")
+
+
+def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    view = subparsers.add_parser("view", help="show a plan in rerun: trajectories, offloads, metrics",
+                                 description="Show PLAN.json in rerun. " + SINK_HELP + ".")
+    view.add_argument("plan", help="a plan file written by `mecflight plan`")
+    view.add_argument("--rerun", default="spawn", metavar="SINK", help=SINK_HELP)
+    view.set_defaults(func=cmd_view)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from mecflight.viz import RecorderError, parse_sink, view_plan
+
+    sink = parse_sink(args.rerun)  # bad specs fail before the plan is read
+    plan = read_plan(args.plan)
+    say = lambda line: print(line, flush=True)  # noqa: E731
+    rec = view_plan(plan, sink, announce=say)
+    try:
+        if sink.kind == "serve":
+            say("serving; press Ctrl-C to stop")
+            rec.wait()
+        rec.close()
+    except RecorderError as exc:
+        sys.stderr.write(f"{exc}\n")
+        return 1
+    except KeyboardInterrupt:
+        rec.close()
+    sc = plan.scenario
+    say(f"logged {args.plan}: {plan.method}, {sc.uav.count} UAVs, {sc.users.count} users, "
+        f"{sc.time.n_slots} slots -> {sink}")
+    return 0

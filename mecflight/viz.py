@@ -1,0 +1,985 @@
+"""rerun visualisation of plans and flights (DESIGN §7).
+
+One recorder per run. Build it from the ``--rerun`` sink spec and hand it to
+whatever produces data::
+
+    from mecflight.viz import make_recorder
+
+    with make_recorder(args.rerun, layout="flight", announce=print) as rec:   # None -> NullRecorder
+        rec.log_plan(plan, planned_links=False)        # once, before the live calls
+        ...                                            # in the fly loop, per UAV, at 20 Hz:
+        rec.log_setpoint(m, t_s, (x, y, z))            #   the setpoint just sent
+        rec.log_flown(m, t_s, (x, y, z))               #   the telemetry position
+        rec.log_tracking_error(m, t_s, err_m)
+        ...                                            # from the dispatcher:
+        rec.log_link(u, m, t_s)                        #   user u starts uploading to UAV m
+        rec.log_link(u, None, t_s)                     #   the upload ended
+        rec.log_queue(m, t_s, n_tasks)
+        rec.log_metric("task_delay_s", t_s, delay_s)   # -> metrics/task_delay_s
+        rec.log_event(t_s, "UAV 0: OFFBOARD")          # -> events (text log)
+    # leaving the block = rec.close(): flush and finish the sink
+
+Sinks (``make_recorder(spec)``):
+  ``None``            :class:`NullRecorder`; every method is an empty function, rerun
+                      is not even imported. ``rec.enabled`` is False so callers can
+                      skip computing what they would log.
+  ``"spawn"``         the native viewer shipped in the rerun-sdk wheel, bound to
+                      127.0.0.1:9876 (an already running viewer there is reused).
+                      Needs a display; without one this is an :class:`InputError`
+                      naming the alternatives, raised before anything is logged.
+  ``"serve"``         the bundled web viewer on localhost: a ``rerun --serve-web
+                      --bind 127.0.0.1`` child process (the SDK's own serve_grpc binds
+                      0.0.0.0), ports 9090 (HTTP) and 9876 (gRPC) or free ones if
+                      taken. ``rec.url`` is the address to open; ``rec.wait()`` blocks
+                      until Ctrl-C so late viewers can still connect; ``close()``
+                      stops the server.
+  ``"save:PATH.rrd"`` a recording file, opened later with ``rerun PATH.rrd``.
+
+Every sink gets the blueprint of :func:`make_blueprint` with the recording.
+
+Frames and times. Positions are in the area frame: x east, y north, z up,
+metres, z = height above the ground (the plan flies at ``scenario.uav.altitude_m``).
+Telemetry in LOCAL_NED must be converted before logging. ``t_s`` is on the
+``mission_time`` timeline: seconds on the plan's clock, slot n starts at
+``n * scenario.time.slot_s``; take-off and run-up may use negative times.
+UAVs are identified by their 0-based index (an ``int``; a ``str`` also works),
+users by their 0-based index.
+
+Entities:
+  world                           view coordinates (right-handed, z up)
+  world/area                      the area outline at z = 0 (static)
+  world/users/<u>                 ground point (static); colour over mission_time:
+                                  the UAV's colour while offloading, light grey local,
+                                  dark grey no task
+  world/uav/<id>/plan             planned trajectory, 3-D line strip (static)
+  world/uav/<id>/planned          planned position, one row per slot
+  world/uav/<id>/setpoint         setpoints sent, one row per log_setpoint
+  world/uav/<id>/flown            telemetry position, one row per log_flown
+  world/uav/<id>/flown_trail/<k>  the flown path so far, in segments of up to 400 points
+  world/links/<u>                 line user -> UAV: per slot from the plan
+                                  (``planned_links=True``), or live from log_link,
+                                  following the UAV's flown position while active
+  metrics/objective               objective per outer iteration (timeline ``iteration``)
+  metrics/delay_s                 planned total task delay per slot
+  metrics/uav_energy_j            planned energy per slot, one series per UAV
+  metrics/offloaded_bits          planned offloaded bits per slot
+  metrics/tracking_error_m/<id>   from log_tracking_error
+  metrics/queue/<id>              from log_queue
+  metrics/<name>                  from log_metric (the planned names above are reserved)
+  events                          from log_event
+  plan/summary                    the plan's metrics as a markdown table (static)
+
+Cost. The live methods append to Python lists (about a microsecond per call)
+and the buffers go to rerun with ``send_columns``, one chunk per entity, when
+``batch_rows`` calls have accumulated or ``flush_interval_s`` of wall time has
+passed since the last flush (checked on each call, no thread). The recorder is
+not thread-safe: call it from one thread (the fly loop's event loop).
+``tools/bench_viz.py`` measures the overhead.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Literal, Sequence
+from urllib.parse import quote
+
+import numpy as np
+
+from planner.errors import InputError
+from planner.model import evaluate, propulsion_power_w
+from planner.plan import Plan
+
+__all__ = [
+    "RESERVED_METRICS",
+    "UAV_COLORS",
+    "NullRecorder",
+    "PlanSeries",
+    "Recorder",
+    "RecorderError",
+    "RrdEntity",
+    "SinkSpec",
+    "make_blueprint",
+    "make_recorder",
+    "parse_sink",
+    "plan_series",
+    "read_rrd",
+    "uav_color",
+    "view_plan",
+]
+
+Rgb = tuple[int, int, int]
+
+# matplotlib's tab10 without its grey, which users use for "local".
+UAV_COLORS: tuple[Rgb, ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
+)
+USER_LOCAL_COLOR: Rgb = (170, 170, 170)
+USER_IDLE_COLOR: Rgb = (90, 90, 90)
+AREA_COLOR: Rgb = (200, 200, 200)
+RESERVED_METRICS = ("objective", "delay_s", "uav_energy_j", "offloaded_bits")
+TIMELINE = "mission_time"
+ITERATION_TIMELINE = "iteration"
+TRAIL_SEGMENT_POINTS = 400
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+_LOCAL, _NO_TASK = -1, -2
+
+
+class RecorderError(RuntimeError):
+    """The sink failed while recording (the viewer went away, the file cannot be written)."""
+
+
+def uav_color(uav_id: int | str) -> Rgb:
+    """The colour of a UAV everywhere in the recording."""
+    if isinstance(uav_id, (int, np.integer)):
+        return UAV_COLORS[int(uav_id) % len(UAV_COLORS)]
+    return UAV_COLORS[zlib.crc32(str(uav_id).encode()) % len(UAV_COLORS)]
+
+
+def _dim(color: Rgb, factor: float = 0.6) -> Rgb:
+    return tuple(int(round(c * factor + 255 * (1 - factor) * 0.15)) for c in color)  # type: ignore[return-value]
+
+
+def _light(color: Rgb, factor: float = 0.5) -> Rgb:
+    return tuple(int(round(c + (255 - c) * factor)) for c in color)  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------- sinks
+
+
+@dataclass(frozen=True)
+class SinkSpec:
+    kind: Literal["spawn", "serve", "save"]
+    path: Path | None = None  # for "save"
+
+    def __str__(self) -> str:
+        return f"save:{self.path}" if self.kind == "save" else self.kind
+
+
+def parse_sink(spec: str) -> SinkSpec:
+    """``"spawn"``, ``"serve"`` or ``"save:PATH.rrd"``; anything else is an :class:`InputError`."""
+    if not isinstance(spec, str):
+        raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
+    text = spec.strip()
+    if text in ("spawn", "serve"):
+        return SinkSpec(text)  # type: ignore[arg-type]
+    if text.startswith("save:"):
+        raw = text[len("save:"):]
+        if not raw:
+            raise InputError("--rerun", "save", "needs a path: save:PATH.rrd")
+        path = Path(raw).expanduser()
+        if path.suffix != ".rrd":
+            raise InputError("--rerun", "save", f"{raw}: the recording file must end in .rrd")
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise InputError("--rerun", "save", f"{raw}: directory {parent} does not exist")
+        if path.is_dir():
+            raise InputError("--rerun", "save", f"{raw}: is a directory")
+        return SinkSpec("save", path)
+    raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
+
+
+def _viewer_binary(sink: str) -> str:
+    """The rerun CLI/viewer executable that ships in the rerun-sdk wheel."""
+    override = os.environ.get("RERUN_CLI_PATH")
+    if override:
+        return override
+    exe = "rerun.exe" if sys.platform.startswith("win") else "rerun"
+    try:
+        import rerun_cli
+
+        candidate = Path(rerun_cli.__file__).parent / exe
+        if candidate.is_file():
+            return str(candidate)
+    except ImportError:
+        pass
+    found = shutil.which("rerun")
+    if found:
+        return found
+    raise InputError("--rerun", sink, "no rerun viewer executable found (rerun-sdk without rerun_cli); "
+                     "use --rerun save:PATH.rrd")
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _pick_port(preferred: int, avoid: int | None = None) -> int:
+    if preferred != avoid and _port_free(preferred):
+        return preferred
+    while True:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        if port != avoid:
+            return port
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def _last_line(log: Any) -> str:
+    log.flush()
+    log.seek(0)
+    lines = [ln.strip() for ln in log.read().decode(errors="replace").splitlines() if ln.strip()]
+    for line in reversed(lines):
+        if "error" in line.lower():
+            return line
+    return lines[-1] if lines else "no output"
+
+
+def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, settle_s: float,
+                          timeout_s: float = 20.0) -> subprocess.Popen:
+    """Start the rerun executable and wait until it listens on ``ports`` and survives ``settle_s``.
+
+    The window of a native viewer fails only after its gRPC listener is up, hence the settle time.
+    A process that exits is an :class:`InputError` quoting its last error line; one that never
+    listens is killed (it is ours) and reported the same way.
+    """
+    binary = _viewer_binary(sink)
+    log = tempfile.TemporaryFile()
+    env = {**os.environ, "RERUN_APP_ONLY": "true"}  # what rr.spawn sets: no analytics prompt
+    try:
+        proc = subprocess.Popen([binary, *args], stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                                env=env, start_new_session=True)
+    except OSError as exc:
+        log.close()
+        raise InputError("--rerun", sink, f"cannot start {binary}: {exc}") from None
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not all(_listening(p) for p in ports):
+            if time.monotonic() > deadline:
+                raise InputError("--rerun", sink, f"the rerun viewer did not listen on 127.0.0.1:{ports[0]} "
+                                 f"within {timeout_s:.0f} s")
+            try:
+                proc.wait(timeout=0.05)
+            except subprocess.TimeoutExpired:
+                continue
+            raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
+        try:
+            proc.wait(timeout=settle_s)
+        except subprocess.TimeoutExpired:
+            return proc
+        raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
+    except BaseException:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        raise
+    finally:
+        log.close()
+
+
+def _no_display() -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("WAYLAND_SOCKET"))
+
+
+# --------------------------------------------------------------------------- plan data
+
+
+@dataclass(frozen=True, eq=False)
+class PlanSeries:
+    """Per-slot views of a plan, as they are logged.
+
+    t_s: (n_slot,) slot start times; pos_xyz_m: (n_uav, n_slot, 3) planned positions at altitude;
+    user_xyz_m: (n_user, 3) on the ground; serving: (n_slot, n_user) int, the UAV index a task
+    is offloaded to, -1 local, -2 no task; delay_s: (n_slot,) total task delay;
+    uav_energy_j: (n_slot, n_uav) flight + compute energy; offloaded_bits: (n_slot,).
+    """
+
+    t_s: np.ndarray
+    pos_xyz_m: np.ndarray
+    user_xyz_m: np.ndarray
+    serving: np.ndarray
+    delay_s: np.ndarray
+    uav_energy_j: np.ndarray
+    offloaded_bits: np.ndarray
+
+
+def plan_series(plan: Plan) -> PlanSeries:
+    """Slot-level series of a plan; sums over slots give the plan's metrics."""
+    sc, inst, d = plan.scenario, plan.instance, plan.decisions
+    n_uav, n_slot = d.pos_m.shape[:2]
+    slot_s = sc.time.slot_s
+    pos = np.concatenate([d.pos_m, np.full((n_uav, n_slot, 1), sc.uav.altitude_m)], axis=2)
+    users = np.concatenate([inst.user_pos_m, np.zeros((inst.user_pos_m.shape[0], 1))], axis=1)
+    has_task = inst.task_bits > 0
+    offload = d.offload.astype(bool) & has_task[:, :, None]  # (N, U, M)
+    is_off = offload.any(axis=2)
+    serving = np.where(is_off, offload.argmax(axis=2), np.where(has_task, _LOCAL, _NO_TASK))
+    ev = evaluate(sc, inst, d)
+    work = inst.task_bits * inst.cycles_per_bit[None, :]
+    flight_j = propulsion_power_w(np.linalg.norm(d.vel_m_s, axis=2), sc.propulsion).T * slot_s  # (N, M)
+    compute_j = np.where(offload, sc.uav.switched_capacitance * d.cpu_hz**2 * work[:, :, None], 0.0).sum(axis=1)
+    return PlanSeries(
+        t_s=np.arange(n_slot) * slot_s,
+        pos_xyz_m=pos,
+        user_xyz_m=users,
+        serving=serving.astype(np.int64),
+        delay_s=ev.delay_s.sum(axis=1),
+        uav_energy_j=flight_j + compute_j,
+        offloaded_bits=np.where(is_off, inst.task_bits, 0.0).sum(axis=1),
+    )
+
+
+def _plan_summary(plan: Plan) -> str:
+    sc, m = plan.scenario, plan.metrics
+    history = plan.history.get("objective") or []
+    rows = [
+        ("method", f"{plan.method} ({plan.status.value})"),
+        ("seed", str(plan.instance.seed)),
+        ("UAVs × users × slots", f"{sc.uav.count} × {sc.users.count} × {sc.time.n_slots} (slot {sc.time.slot_s:g} s)"),
+        ("area", f"{sc.area.size_x_m:g} × {sc.area.size_y_m:g} m, altitude {sc.uav.altitude_m:g} m"),
+        ("objective", f"{m.objective:.6g}"),
+        ("total delay", f"{m.delay_s:.6g} s"),
+        ("UAV energy", f"{m.uav_energy_j:.6g} J (flight {m.flight_energy_j:.6g}, compute {m.compute_energy_j:.6g})"),
+        ("offloaded", f"{m.offloaded_bits:.6g} bit"),
+        ("deadline misses", f"{m.deadline_misses} of {m.tasks} tasks"),
+        ("outer iterations", str(len(history))),
+    ]
+    table = "\n".join(f"| {k} | {v} |" for k, v in rows)
+    return f"## {plan.method} plan\n\n| | |\n|---|---|\n{table}\n"
+
+
+# --------------------------------------------------------------------------- blueprint
+
+
+def make_blueprint(layout: Literal["plan", "flight"] = "flight") -> Any:
+    """The default layout: the 3-D world on the left, metrics on the right, time panel on mission_time."""
+    import rerun.blueprint as rrb
+
+    world = rrb.Spatial3DView(name="World (x east, y north, z up) [m]", origin="/world")
+    planned = [
+        rrb.TimeSeriesView(name="Delay per slot [s]", origin="/metrics/delay_s"),
+        rrb.TimeSeriesView(name="UAV energy per slot [J]", origin="/metrics/uav_energy_j"),
+        rrb.TimeSeriesView(name="Offloaded bits per slot", origin="/metrics/offloaded_bits"),
+    ]
+    objective = rrb.TimeSeriesView(name="Objective per outer iteration (timeline: iteration)",
+                                   origin="/metrics/objective")
+    summary = rrb.TextDocumentView(name="Plan", origin="/plan/summary")
+    if layout == "plan":
+        right = rrb.Vertical(rrb.Tabs(*planned), objective, summary, row_shares=[2, 1, 1])
+    elif layout == "flight":
+        known = ["/metrics/objective", "/metrics/delay_s", "/metrics/uav_energy_j", "/metrics/offloaded_bits",
+                 "/metrics/tracking_error_m/**", "/metrics/queue/**"]
+        live = rrb.TimeSeriesView(name="Live metrics", origin="/metrics",
+                                  contents=["+ $origin/**", *(f"- {p}" for p in known)])
+        right = rrb.Vertical(
+            rrb.TimeSeriesView(name="Tracking error [m]", origin="/metrics/tracking_error_m"),
+            rrb.TimeSeriesView(name="Queue length [tasks]", origin="/metrics/queue"),
+            rrb.Tabs(live, *planned, objective),
+            rrb.Tabs(rrb.TextLogView(name="Events", origin="/events"), summary),
+            row_shares=[1, 1, 1, 1],
+        )
+    else:
+        raise ValueError(f"layout must be 'plan' or 'flight', got {layout!r}")
+    return rrb.Blueprint(
+        rrb.Horizontal(world, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline=TIMELINE, state="expanded"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+# --------------------------------------------------------------------------- recorders
+
+
+class NullRecorder:
+    """The recorder for "no ``--rerun``": every method does nothing and costs a function call."""
+
+    enabled = False
+    url: str | None = None
+    sink: SinkSpec | None = None
+
+    def log_plan(self, plan: Plan, *, planned_links: bool = True) -> None:
+        pass
+
+    def log_setpoint(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
+        pass
+
+    def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
+        pass
+
+    def log_flown(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
+        pass
+
+    def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
+        pass
+
+    def log_link(self, user: int, uav_id: int | str | None, t_s: float) -> None:
+        pass
+
+    def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
+        pass
+
+    def log_metric(self, name: str, t_s: float, value: float) -> None:
+        pass
+
+    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def wait(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "NullRecorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Buffer:
+    """Pending rows of one entity: times and a flat list of values."""
+
+    __slots__ = ("path", "t", "v")
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.t: list[float] = []
+        self.v: list[float] = []
+
+
+class Recorder(NullRecorder):
+    """Logs to a rerun recording stream; see the module docstring for entities and sinks.
+
+    Build it with :func:`make_recorder`. ``batch_rows`` and ``flush_interval_s`` set how
+    often buffered live rows go out; ``clock`` (wall seconds) is injectable for tests.
+    """
+
+    enabled = True
+
+    def __init__(self, sink: SinkSpec, *, layout: Literal["plan", "flight"] = "flight",
+                 recording_name: str | None = None, batch_rows: int = 512, flush_interval_s: float = 0.25,
+                 announce: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic,
+                 application_id: str = "mecflight") -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self.sink = sink
+        self.url = None
+        self._server: subprocess.Popen | None = None
+        self._batch_rows = int(batch_rows)
+        self._interval_s = float(flush_interval_s)
+        self._clock = clock
+        self._pending = 0
+        self._closed = False
+        self._uavs: set[int | str] = set()
+        self._setpoint: dict[int | str, _Buffer] = {}
+        self._flown: dict[int | str, _Buffer] = {}
+        self._tracking: dict[int | str, _Buffer] = {}
+        self._queue: dict[int | str, _Buffer] = {}
+        self._metric: dict[str, _Buffer] = {}
+        self._events: list[tuple[float, str, str]] = []
+        self._link_events: dict[int, list[tuple[float, int | str | None]]] = {}
+        self._link_state: dict[int, int | str | None] = {}
+        self._last_pos: dict[int | str, np.ndarray] = {}  # last flushed position per UAV (flown, else setpoint)
+        self._trail: dict[int | str, tuple[int, list[np.ndarray]]] = {}
+        self._user_xyz: np.ndarray | None = None
+        self._plan_pos: np.ndarray | None = None  # (n_uav, n_slot, 3)
+        self._slot_s = 1.0
+        blueprint = make_blueprint(layout)
+
+        if sink.kind == "spawn" and not _listening(DEFAULT_GRPC_PORT) and _no_display():
+            raise InputError("--rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
+                             "are unset); use --rerun serve or --rerun save:PATH.rrd")
+        self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+        if sink.kind == "save":
+            assert sink.path is not None
+            self._rec.save(sink.path, default_blueprint=blueprint)
+            message = f"rerun: recording to {sink.path}"
+        elif sink.kind == "spawn":
+            if _listening(DEFAULT_GRPC_PORT):
+                message = f"rerun: streaming to the viewer already on 127.0.0.1:{DEFAULT_GRPC_PORT}"
+            else:
+                # Started detached, in its own session: the window is the user's to close.
+                _start_viewer_process("spawn", ["--bind", "127.0.0.1", "--port", str(DEFAULT_GRPC_PORT),
+                                                "--expect-data-soon"], [DEFAULT_GRPC_PORT], settle_s=1.0)
+                message = f"rerun: streaming to a new native viewer on 127.0.0.1:{DEFAULT_GRPC_PORT}"
+            self._rec.connect_grpc(f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy", default_blueprint=blueprint)
+        elif sink.kind == "serve":
+            grpc_port = _pick_port(DEFAULT_GRPC_PORT)
+            web_port = _pick_port(DEFAULT_WEB_PORT, avoid=grpc_port)
+            self._server = _start_viewer_process(
+                "serve", ["--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+                          "--web-viewer-port", str(web_port)], [grpc_port, web_port], settle_s=0.2)
+            atexit.register(_stop_process, self._server)
+            grpc_uri = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+            self._rec.connect_grpc(grpc_uri, default_blueprint=blueprint)
+            self.url = f"http://127.0.0.1:{web_port}/?url={quote(grpc_uri, safe='')}"
+            message = f"rerun: web viewer at {self.url}"
+        else:  # pragma: no cover - SinkSpec is validated by parse_sink
+            raise ValueError(f"unknown sink {sink!r}")
+        if recording_name:
+            self._rec.send_recording_name(recording_name)
+        self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._flush_at = clock() + self._interval_s
+        if announce is not None:
+            announce(message)
+
+    # ---------------------------------------------------------------- plan
+
+    def log_plan(self, plan: Plan, *, planned_links: bool = True) -> None:
+        """Log the area, users, planned trajectories, per-slot metrics and the objective history.
+
+        ``planned_links=True`` (plan view) draws ``world/links/<u>`` and colours users per slot
+        from the offload plan; a flight passes False so :meth:`log_link` owns those entities.
+        """
+        rr = self._rr
+        rec = self._rec
+        sc = plan.scenario
+        series = plan_series(plan)
+        n_uav, n_slot = series.pos_xyz_m.shape[:2]
+        n_user = series.user_xyz_m.shape[0]
+        self._user_xyz = series.user_xyz_m
+        self._plan_pos = series.pos_xyz_m
+        self._slot_s = sc.time.slot_s
+        slot_time = [rr.TimeColumn(TIMELINE, duration=series.t_s)]
+
+        lx, ly = sc.area.size_x_m, sc.area.size_y_m
+        outline = np.array([[0, 0, 0], [lx, 0, 0], [lx, ly, 0], [0, ly, 0], [0, 0, 0]], dtype=float)
+        rec.log("world/area", rr.LineStrips3D([outline], colors=[AREA_COLOR], radii=rr.Radius.ui_points(1.0),
+                                              labels=[f"area {lx:g} × {ly:g} m"], show_labels=False), static=True)
+
+        for u in range(n_user):
+            rec.log(f"world/users/{u}", rr.Points3D.from_fields(
+                positions=series.user_xyz_m[u:u + 1], radii=rr.Radius.ui_points(6.0), labels=[f"user {u}"]),
+                static=True)
+        if planned_links:
+            self._log_planned_links(series, slot_time)
+        else:
+            for u in range(n_user):
+                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(TIMELINE, duration=[0.0])],
+                                 rr.Points3D.columns(colors=[USER_LOCAL_COLOR]))
+
+        for m in range(n_uav):
+            color = uav_color(m)
+            rec.log(f"world/uav/{m}/plan", rr.LineStrips3D(
+                [series.pos_xyz_m[m]], colors=[_dim(color)], radii=rr.Radius.ui_points(1.5),
+                labels=[f"UAV {m} plan"], show_labels=False), static=True)
+            rec.log(f"world/uav/{m}/planned", rr.Points3D.from_fields(
+                colors=[_dim(color)], radii=rr.Radius.ui_points(5.0)), static=True)
+            rec.send_columns(f"world/uav/{m}/planned", slot_time,
+                             rr.Points3D.columns(positions=series.pos_xyz_m[m]))
+
+        history = plan.history.get("objective") if isinstance(plan.history, dict) else None
+        if history:
+            try:
+                values = np.asarray(history, dtype=float)
+            except (TypeError, ValueError):
+                raise InputError("plan", "history.objective", "expected a list of numbers") from None
+            if values.ndim != 1 or not np.isfinite(values).all():
+                raise InputError("plan", "history.objective", "expected a list of finite numbers")
+            rec.log("metrics/objective", rr.SeriesLines(names=["objective"], colors=[(230, 230, 230)]), static=True)
+            rec.send_columns("metrics/objective",
+                             [rr.TimeColumn(ITERATION_TIMELINE, sequence=np.arange(len(values)))],
+                             rr.Scalars.columns(scalars=values))
+
+        white = [(230, 230, 230)]
+        rec.log("metrics/delay_s", rr.SeriesLines(names=["planned delay per slot [s]"], colors=white), static=True)
+        rec.send_columns("metrics/delay_s", slot_time, rr.Scalars.columns(scalars=series.delay_s))
+        rec.log("metrics/uav_energy_j", rr.SeriesLines(names=[f"UAV {m}" for m in range(n_uav)],
+                                                       colors=[uav_color(m) for m in range(n_uav)]), static=True)
+        rec.send_columns("metrics/uav_energy_j", slot_time,
+                         rr.Scalars.columns(scalars=series.uav_energy_j.ravel()).partition(np.full(n_slot, n_uav)))
+        rec.log("metrics/offloaded_bits", rr.SeriesLines(names=["planned offloaded bits per slot"], colors=white),
+                static=True)
+        rec.send_columns("metrics/offloaded_bits", slot_time, rr.Scalars.columns(scalars=series.offloaded_bits))
+        rec.log("plan/summary", rr.TextDocument(_plan_summary(plan), media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def _log_planned_links(self, series: PlanSeries, slot_time: list[Any]) -> None:
+        """Per user, one row per slot: a line to the serving UAV's planned position, or none."""
+        rr, rec = self._rr, self._rec
+        n_slot, n_user = series.serving.shape
+        for u in range(n_user):
+            serving = series.serving[:, u]
+            colors = [uav_color(int(m)) if m >= 0 else (USER_LOCAL_COLOR if m == _LOCAL else USER_IDLE_COLOR)
+                      for m in serving]
+            rec.send_columns(f"world/users/{u}", slot_time, rr.Points3D.columns(colors=colors))
+            slots = np.flatnonzero(serving >= 0)
+            strips = [np.stack([series.user_xyz_m[u], series.pos_xyz_m[serving[n], n]]) for n in slots]
+            columns = rr.LineStrips3D.columns(strips=strips, colors=[uav_color(int(serving[n])) for n in slots],
+                                              radii=np.full(len(strips), -1.5, dtype=np.float32))
+            rec.send_columns(f"world/links/{u}", slot_time, columns.partition((serving >= 0).astype(np.int64)))
+
+    # ---------------------------------------------------------------- live
+
+    def _declare_uav(self, uav_id: int | str) -> None:
+        """Static styling of a UAV's entities, once."""
+        if uav_id in self._uavs:
+            return
+        self._uavs.add(uav_id)
+        rr, rec = self._rr, self._rec
+        color = uav_color(uav_id)
+        rec.log(f"world/uav/{uav_id}/flown", rr.Points3D.from_fields(
+            colors=[color], radii=rr.Radius.ui_points(8.0), labels=[f"UAV {uav_id}"], show_labels=True), static=True)
+        rec.log(f"world/uav/{uav_id}/setpoint", rr.Points3D.from_fields(
+            colors=[_light(color)], radii=rr.Radius.ui_points(4.0)), static=True)
+        rec.log(f"metrics/tracking_error_m/{uav_id}", rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]),
+                static=True)
+        rec.log(f"metrics/queue/{uav_id}", rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
+
+    def _new_buffer(self, table: dict, uav_id: int | str, path: str) -> _Buffer:
+        self._declare_uav(uav_id)
+        buf = table[uav_id] = _Buffer(path)
+        return buf
+
+    def _tick(self) -> None:
+        self._pending += 1
+        if self._pending >= self._batch_rows or self._clock() >= self._flush_at:
+            self.flush()
+
+    def log_setpoint(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
+        """One setpoint sent to UAV ``uav_id`` at mission time ``t_s``; position (x, y, z) in the area frame."""
+        buf = self._setpoint.get(uav_id) or self._new_buffer(self._setpoint, uav_id, f"world/uav/{uav_id}/setpoint")
+        buf.t.append(t_s)
+        buf.v.extend(pos_xyz_m)  # copies: the caller may reuse its array
+        self._tick()
+
+    def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
+        """A whole precomputed setpoint stream at once: t_s (K,), pos_xyz_m (K, 3)."""
+        t = np.asarray(t_s, dtype=float)
+        pos = np.asarray(pos_xyz_m, dtype=float)
+        if t.ndim != 1 or pos.shape != (t.size, 3):
+            raise ValueError(f"log_setpoint_track: t_s (K,) and pos_xyz_m (K, 3), got {t.shape} and {pos.shape}")
+        self._declare_uav(uav_id)
+        self._rec.send_columns(f"world/uav/{uav_id}/setpoint", [self._rr.TimeColumn(TIMELINE, duration=t)],
+                               self._rr.Points3D.columns(positions=pos))
+
+    def log_flown(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
+        """The telemetry position of UAV ``uav_id`` at mission time ``t_s``, (x, y, z) in the area frame."""
+        buf = self._flown.get(uav_id) or self._new_buffer(self._flown, uav_id, f"world/uav/{uav_id}/flown")
+        buf.t.append(t_s)
+        buf.v.extend(pos_xyz_m)
+        self._tick()
+
+    def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
+        """Distance between setpoint and flown position, ``metrics/tracking_error_m/<id>``."""
+        buf = self._tracking.get(uav_id) or self._new_buffer(self._tracking, uav_id,
+                                                             f"metrics/tracking_error_m/{uav_id}")
+        buf.t.append(t_s)
+        buf.v.append(err_m)
+        self._tick()
+
+    def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
+        """Tasks queued or running on UAV ``uav_id``'s edge server, ``metrics/queue/<id>``."""
+        buf = self._queue.get(uav_id) or self._new_buffer(self._queue, uav_id, f"metrics/queue/{uav_id}")
+        buf.t.append(t_s)
+        buf.v.append(length)
+        self._tick()
+
+    def log_metric(self, name: str, t_s: float, value: float) -> None:
+        """A scalar ``metrics/<name>``; ``name`` may contain ``/`` to group series."""
+        buf = self._metric.get(name)
+        if buf is None:
+            clean = name.strip("/")
+            head = clean.split("/")[0]
+            if not clean or head in RESERVED_METRICS or head in ("tracking_error_m", "queue"):
+                raise ValueError(f"metric name {name!r} is empty or reserved for the planned/per-UAV series")
+            buf = self._metric[name] = _Buffer(f"metrics/{clean}")
+        buf.t.append(t_s)
+        buf.v.append(value)
+        self._tick()
+
+    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        """A line in the ``events`` text log (mode changes, failsafes, reroutes)."""
+        self._events.append((t_s, str(text), str(level)))
+        self._tick()
+
+    def log_link(self, user: int, uav_id: int | str | None, t_s: float) -> None:
+        """User ``user`` starts uploading to ``uav_id`` at ``t_s``; ``None`` ends its upload."""
+        if self._user_xyz is None:
+            raise ValueError("log_link needs the user positions: call log_plan(plan) first")
+        if not 0 <= int(user) < self._user_xyz.shape[0]:
+            raise ValueError(f"log_link: user {user} is not in [0, {self._user_xyz.shape[0]})")
+        if uav_id is not None:
+            self._declare_uav(uav_id)
+        self._link_events.setdefault(int(user), []).append((t_s, uav_id))
+        self._tick()
+
+    # ---------------------------------------------------------------- flushing
+
+    def flush(self) -> None:
+        """Send every buffered row to rerun now (non-blocking; :meth:`close` waits for the sink)."""
+        self._pending = 0
+        self._flush_at = self._clock() + self._interval_s
+        rr, rec = self._rr, self._rec
+        setpoints = {k: self._take_points(b) for k, b in self._setpoint.items() if b.t}
+        flown = {k: self._take_points(b) for k, b in self._flown.items() if b.t}
+        tracks = {}  # per UAV, this batch's positions in time order: flown, else setpoints
+        for uav_id in set(setpoints) | set(flown):
+            t, pos = flown[uav_id] if uav_id in flown else setpoints[uav_id]
+            order = np.argsort(t, kind="stable")
+            tracks[uav_id] = (t[order], pos[order])
+        if self._link_events or any(m is not None for m in self._link_state.values()):
+            self._flush_links(tracks)
+        for table, batch in ((self._setpoint, setpoints), (self._flown, flown)):
+            for uav_id, (t, pos) in batch.items():
+                rec.send_columns(table[uav_id].path, [rr.TimeColumn(TIMELINE, duration=t)],
+                                 rr.Points3D.columns(positions=pos))
+        for uav_id, (t, pos) in tracks.items():
+            self._last_pos[uav_id] = pos[-1]
+        for uav_id, (t, pos) in flown.items():
+            self._extend_trail(uav_id, *tracks[uav_id])
+        for table in (self._tracking, self._queue, self._metric):
+            for buf in table.values():
+                if buf.t:
+                    t = np.asarray(buf.t, dtype=float)
+                    v = np.asarray(buf.v, dtype=float)
+                    buf.t.clear()
+                    buf.v.clear()
+                    rec.send_columns(buf.path, [rr.TimeColumn(TIMELINE, duration=t)], rr.Scalars.columns(scalars=v))
+        if self._events:
+            events, self._events = self._events, []
+            rec.send_columns("events", [rr.TimeColumn(TIMELINE, duration=np.array([e[0] for e in events]))],
+                             rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]))
+
+    @staticmethod
+    def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(buf.t, dtype=float)
+        flat = np.asarray(buf.v, dtype=float)
+        buf.t.clear()
+        buf.v.clear()
+        if flat.size != 3 * t.size:
+            raise ValueError(f"{buf.path}: positions must be (x, y, z) triples; got {flat.size} numbers "
+                             f"for {t.size} samples")
+        return t, flat.reshape(-1, 3)
+
+    def _uav_position(self, uav_id: int | str, t_s: float,
+                      track: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
+        """Where UAV ``uav_id`` was at ``t_s``: the batch sample at or before it, the last flushed one,
+        the batch's first, or the planned slot position; None if nothing is known."""
+        if track is not None:
+            t, pos = track
+            i = int(np.searchsorted(t, t_s, side="right")) - 1
+            if i >= 0:
+                return pos[i]
+        if uav_id in self._last_pos:
+            return self._last_pos[uav_id]
+        if track is not None:
+            return track[1][0]
+        if self._plan_pos is not None and isinstance(uav_id, (int, np.integer)) and 0 <= uav_id < self._plan_pos.shape[0]:
+            n = int(np.clip(math.floor(t_s / self._slot_s), 0, self._plan_pos.shape[1] - 1))
+            return self._plan_pos[uav_id, n]
+        return None
+
+    def _flush_links(self, tracks: dict[Any, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Rows of world/links/<u>: one at each link event, and one at each batch sample of the
+        linked UAV while the link is up, so the line follows the UAV; users recoloured at events."""
+        rr, rec = self._rr, self._rec
+        assert self._user_xyz is not None
+        events_by_user, self._link_events = self._link_events, {}
+        users = set(events_by_user) | {u for u, m in self._link_state.items() if m is not None}
+        for u in sorted(users):
+            events = sorted(events_by_user.get(u, []), key=lambda e: e[0])
+            spans = [(-math.inf, self._link_state.get(u))] + events
+            rows: list[tuple[float, Any]] = []  # (t, uav or None)
+            for i, (start, m) in enumerate(spans):
+                end = spans[i + 1][0] if i + 1 < len(spans) else math.inf
+                if i > 0:
+                    rows.append((start, m))
+                if m is not None and m in tracks:
+                    t = tracks[m][0]
+                    rows.extend((float(ts), m) for ts in t[(t > start) & (t < end)])
+            if events:
+                self._link_state[u] = events[-1][1]
+            if not rows:
+                continue
+            rows.sort(key=lambda r: r[0])
+            strips, colors, lengths = [], [], []
+            for ts, m in rows:
+                end_xyz = None if m is None else self._uav_position(m, ts, tracks.get(m))
+                if end_xyz is None:
+                    lengths.append(0)
+                else:
+                    strips.append(np.stack([self._user_xyz[u], end_xyz]))
+                    colors.append(uav_color(m))
+                    lengths.append(1)
+            time_col = [rr.TimeColumn(TIMELINE, duration=np.array([r[0] for r in rows], dtype=float))]
+            columns = rr.LineStrips3D.columns(strips=strips, colors=colors,
+                                              radii=np.full(len(strips), -1.5, dtype=np.float32))
+            rec.send_columns(f"world/links/{u}", time_col, columns.partition(lengths))
+            if events:
+                ev_colors = [uav_color(m) if m is not None else USER_LOCAL_COLOR for _, m in events]
+                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(TIMELINE, duration=[e[0] for e in events])],
+                                 rr.Points3D.columns(colors=ev_colors))
+
+    def _extend_trail(self, uav_id: int | str, t: np.ndarray, pos: np.ndarray) -> None:
+        """Grow the flown trail: one row per flush on the current segment entity
+        ``flown_trail/<k>``; a new segment (starting at the last point) every 400 points."""
+        rr, rec = self._rr, self._rec
+        k, parts = self._trail.get(uav_id, (-1, []))
+        start = 0
+        while start < len(t):
+            have = sum(len(p) for p in parts)
+            if k < 0 or have >= TRAIL_SEGMENT_POINTS:
+                parts = [parts[-1][-1:]] if parts else []
+                have = len(parts)
+                k += 1
+                rec.log(f"world/uav/{uav_id}/flown_trail/{k}", rr.LineStrips3D.from_fields(
+                    colors=[uav_color(uav_id)], radii=rr.Radius.ui_points(2.0)), static=True)
+            take = min(len(t) - start, TRAIL_SEGMENT_POINTS - have)
+            parts.append(pos[start:start + take])
+            start += take
+            rec.send_columns(f"world/uav/{uav_id}/flown_trail/{k}",
+                             [rr.TimeColumn(TIMELINE, duration=[float(t[start - 1])])],
+                             rr.LineStrips3D.columns(strips=[np.concatenate(parts)]))
+        self._trail[uav_id] = (k, parts)
+
+    # ---------------------------------------------------------------- lifetime
+
+    def wait(self) -> None:
+        """Block until Ctrl-C (serve: the web viewer stays reachable meanwhile); no-op for other sinks."""
+        self.flush()
+        self._rec.flush(timeout_sec=10.0)
+        if self._server is not None:
+            try:
+                self._server.wait()
+            except KeyboardInterrupt:
+                pass
+
+    def close(self) -> None:
+        """Flush everything, wait for the sink to take it, finish the file or stop the server."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.flush()
+            self._rec.flush(timeout_sec=30.0)
+        except RuntimeError as exc:
+            raise RecorderError(f"rerun {self.sink}: {str(exc).splitlines()[0]}") from None
+        finally:
+            self._rec.disconnect()
+            if self._server is not None:
+                _stop_process(self._server)
+
+
+def _stop_process(proc: subprocess.Popen) -> None:
+    """Stop a child we started (the serve server), politely first."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)
+
+
+def make_recorder(sink: str | SinkSpec | None, *, layout: Literal["plan", "flight"] = "flight",
+                  recording_name: str | None = None, announce: Callable[[str], None] | None = None,
+                  **options: Any) -> NullRecorder:
+    """A :class:`Recorder` for ``sink`` (``"spawn"``, ``"serve"``, ``"save:PATH.rrd"``), or a NullRecorder for None.
+
+    ``announce`` receives one line saying where the recording goes (the URL for serve).
+    Bad specs and unavailable viewers raise :class:`InputError` before anything is logged.
+    """
+    if sink is None:
+        return NullRecorder()
+    spec = sink if isinstance(sink, SinkSpec) else parse_sink(sink)
+    return Recorder(spec, layout=layout, recording_name=recording_name, announce=announce, **options)
+
+
+def view_plan(plan: Plan, sink: str | SinkSpec, *, announce: Callable[[str], None] | None = None) -> NullRecorder:
+    """Log ``plan`` with the plan layout and return the open recorder (the caller waits/closes)."""
+    name = f"{plan.method} plan, seed {plan.instance.seed}"
+    rec = make_recorder(sink, layout="plan", recording_name=name, announce=announce)
+    try:
+        rec.log_plan(plan, planned_links=True)
+        rec.flush()
+    except BaseException:
+        rec.close()
+        raise
+    return rec
+
+
+# --------------------------------------------------------------------------- reading back
+
+
+@dataclass(eq=False)
+class RrdEntity:
+    """One entity of a saved recording.
+
+    static: component -> instances of its last static row (e.g. ``"LineStrips3D:strips"``).
+    times: timeline -> (n_rows,) times sorted ascending (seconds for mission_time, ints for iteration).
+    rows: timeline -> component -> per-row instance lists, in the order of ``times``.
+    """
+
+    path: str
+    static: dict[str, list]
+    times: dict[str, np.ndarray]
+    rows: dict[str, dict[str, list]]
+
+    def n_rows(self, timeline: str = TIMELINE) -> int:
+        return int(self.times[timeline].size) if timeline in self.times else 0
+
+
+def read_rrd(path: str | Path) -> dict[str, RrdEntity]:
+    """Read a ``.rrd`` file with ``rerun.chunk.RrdReader``: entity path (no leading ``/``) -> data."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    from rerun.chunk import RrdReader
+
+    pending: dict[str, dict[str, list]] = {}  # path -> timeline -> [(times, {component: values})]
+    out: dict[str, RrdEntity] = {}
+    for chunk in RrdReader(str(path)).stream():
+        key = chunk.entity_path.lstrip("/")
+        entity = out.setdefault(key, RrdEntity(key, {}, {}, {}))
+        batch = chunk.to_record_batch()
+        names = [n for n in batch.schema.names if n != "rerun.controls.RowId"]
+        timelines = [n for n in names if n in chunk.timeline_names]
+        components = [n for n in names if n not in timelines]
+        if chunk.is_static:
+            for c in components:
+                values = batch.column(c).to_pylist()
+                if values:
+                    entity.static[c] = values[-1]
+            continue
+        for tl in timelines:
+            col = batch.column(tl)
+            if pa.types.is_duration(col.type):
+                times = pc.cast(col, pa.int64()).to_numpy(zero_copy_only=False) / 1e9
+            else:
+                times = pc.cast(col, pa.int64()).to_numpy(zero_copy_only=False)
+            pending.setdefault(key, {}).setdefault(tl, []).append(
+                (times, {c: batch.column(c).to_pylist() for c in components}))
+    for key, by_timeline in pending.items():
+        entity = out[key]
+        for tl, parts in by_timeline.items():
+            times = np.concatenate([p[0] for p in parts])
+            comps = sorted({c for _, cols in parts for c in cols})
+            merged = {c: [v for t, cols in parts for v in cols.get(c, [None] * len(t))] for c in comps}
+            order = np.argsort(times, kind="stable")
+            entity.times[tl] = times[order]
+            entity.rows[tl] = {c: [vals[i] for i in order] for c, vals in merged.items()}
+    return out
