@@ -7,6 +7,9 @@ next; the loop stops when |Δρ|/|ρ| ≤ ε or at the iteration cap.
 
 The blocks are parameterised so the baselines can swap one of them
 (random/nearest/matching offloading, equal CPU shares, fixed trajectories).
+A rule-based offloading may be taken as given instead of having to lower ρ
+(``Blocks.offload_must_improve``/``offload_given_always``); only those
+baselines give up the monotonicity, JTORATC keeps it.
 """
 
 from __future__ import annotations
@@ -50,8 +53,12 @@ class Blocks:
     optimise_trajectory: bool = True
     # A fixed trajectory replacing the reference loop as Q⁰ (JORACT/JORAPT); None: the loop.
     start: Callable[[Scenario], Decisions] | None = None
-    # Methods whose offloading ignores the objective (random, nearest, matching) take their A as given.
+    # Methods whose offloading ignores the objective (random, nearest, matching) take their A as given
+    # on the first outer iteration instead of only when it lowers ρ ...
     offload_must_improve: bool = True
+    # ... and, with this set too, on every outer iteration, so a rule that depends on Q (nearest,
+    # matching) follows the trajectory. Such a loop is not monotone; JTORATC never sets it.
+    offload_given_always: bool = False
 
 
 def deadline_floor_hz(instance: Instance, rate_bps: np.ndarray) -> np.ndarray:
@@ -153,7 +160,8 @@ def run_bcd(
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
         ev_c = evaluate(scenario, instance, candidate)
-        if ev_c.metrics.objective < rho or (not blocks.offload_must_improve and outer == 1):
+        given = not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
+        if ev_c.metrics.objective < rho or given:
             current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         else:
             # Re-allocate the kept A: KKT is optimal for it, so this cannot raise ρ.

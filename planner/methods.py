@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from planner.baselines import plan_erjotc, plan_joract, plan_jorapt, plan_mojratc, plan_nojratc, plan_rojratc
 from planner.errors import InputError
 from planner.instance import Instance
 from planner.jtoratc import plan_jtoratc
@@ -15,8 +16,15 @@ __all__ = ["METHODS", "run_method"]
 
 Method = Callable[..., PlanResult]
 
+# The paper's method first, then its six baselines (§V-A), then the all-local reference.
 METHODS: dict[str, Method] = {
     "jtoratc": plan_jtoratc,
+    "rojratc": plan_rojratc,
+    "nojratc": plan_nojratc,
+    "mojratc": plan_mojratc,
+    "erjotc": plan_erjotc,
+    "joract": plan_joract,
+    "jorapt": plan_jorapt,
     "local": plan_local,
 }
 

@@ -1,0 +1,165 @@
+"""`mecflight compare` and `mecflight sweep`: parse, call :mod:`mecflight.experiments`, print."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from planner.errors import InputError
+from planner.experiments import METRICS, SWEEPS, Summary
+
+from mecflight import experiments
+
+__all__ = ["add_parsers", "cmd_compare", "cmd_sweep"]
+
+out = Console(highlight=False)
+if not out.is_terminal:
+    out = Console(highlight=False, width=130)  # a piped table is not folded to 80 columns
+err = Console(stderr=True, highlight=False)
+
+# metric -> (column header, scale, decimals)
+_COLUMNS = {
+    "objective": ("objective", 1.0, 4),
+    "delay_s": ("delay s", 1.0, 1),
+    "uav_energy_j": ("energy kJ", 1e-3, 2),
+    "offloaded_bits": ("offload Gbit", 1e-9, 3),
+    "deadline_misses": ("misses", 1.0, 1),
+    "runtime_s": ("runtime s", 1.0, 2),
+}
+
+
+def _pm(summary: Summary, metric: str) -> str:
+    mean, half = summary.mean[metric], summary.half[metric]
+    if not math.isfinite(mean):
+        return "—"
+    _, scale, digits = _COLUMNS[metric]
+    return f"{mean * scale:.{digits}f}±{half * scale:.{digits}f}"
+
+
+def _int_arg(flag: str, text: str, minimum: int = 1) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise InputError(flag, text, "expected a whole number") from None
+    if value < minimum:
+        raise InputError(flag, text, f"must be at least {minimum}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError("--connect-timeout", text, "expected seconds") from None
+    if not value > 0:
+        raise InputError("--connect-timeout", text, "must be positive")
+    return value
+
+
+class _Bar:
+    """A rich progress bar over cells on stderr."""
+
+    def __init__(self, label: str) -> None:
+        self.progress = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                 TimeRemainingColumn(), console=err, transient=False)
+        self.task = None
+
+    def __enter__(self) -> "_Bar":
+        self.progress.start()
+        return self
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.task is None:
+            self.task = self.progress.add_task("cells", total=total)
+        self.progress.update(self.task, completed=done, total=total)
+
+    def __exit__(self, *exc) -> None:
+        self.progress.stop()
+
+
+def _report(result: experiments.ExperimentResult) -> int:
+    for row in result.failed:
+        where = f", value {row['value']:g}" if "value" in row else ""
+        sys.stderr.write(f"warning: {row['method']}, seed {row['seed']}{where}: no plan (NaN row)\n")
+    for row in result.errors:
+        where = f", value {row['value']:g}" if "value" in row else ""
+        sys.stderr.write(f"error: {row['method']}, seed {row['seed']}{where}: {row['error']} (not written; re-run retries)\n")
+    return 1 if result.errors else 0
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", default="10", help="instances 0..K-1 (default 10)")
+    parser.add_argument("--out", default="results", help="output directory (default results/)")
+    parser.add_argument("--methods", default=None, help="comma-separated subset (default: all eight)")
+    parser.add_argument("--workers", default=None,
+                        help="local worker processes (default: CPU count; 1 = serial in this process)")
+    parser.add_argument("--cluster", default=None, metavar="ADDRESS",
+                        help="Dask scheduler, e.g. tcp://10.0.0.5:8786, instead of local processes")
+    parser.add_argument("--connect-timeout", default="30", metavar="SECONDS",
+                        help="how long to wait for the Dask scheduler (default 30)")
+    parser.add_argument("--fresh", action="store_true", help="recompute instead of resuming from the CSV")
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    seeds = _int_arg("--seeds", args.seeds)
+    workers = None if args.workers is None else _int_arg("--workers", args.workers)
+    with _Bar("compare") as bar:
+        result = experiments.compare(args.scenario, seeds, args.out, methods=args.methods, workers=workers,
+                                     cluster=args.cluster, fresh=args.fresh, progress=bar,
+                                     connect_timeout_s=_seconds(args.connect_timeout))
+    table = Table(title=f"compare: mean ± 95 % interval over {seeds} seeds")
+    table.add_column("method")
+    for metric in METRICS:
+        table.add_column(_COLUMNS[metric][0], justify="right")
+    best = min((s for s in result.summary if math.isfinite(s.mean["objective"])),
+               key=lambda s: s.mean["objective"], default=None)
+    for s in result.summary:
+        name = f"[bold]{s.method}[/bold]" if s is best else s.method
+        table.add_row(name, *(_pm(s, m) for m in METRICS))
+    out.print(table)
+    out.print(f"{result.computed} cells run, {result.resumed} resumed; wrote {result.csv_path}")
+    return _report(result)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    seeds = _int_arg("--seeds", args.seeds)
+    workers = None if args.workers is None else _int_arg("--workers", args.workers)
+    spec = experiments.get_sweep(args.name)
+    with _Bar(f"sweep {spec.name}") as bar:
+        result = experiments.sweep(spec.name, args.scenario, args.values, seeds, args.out, methods=args.methods,
+                                   workers=workers, cluster=args.cluster, fresh=args.fresh, progress=bar,
+                                     connect_timeout_s=_seconds(args.connect_timeout))
+    values = sorted({s.value for s in result.summary})
+    table = Table(title=f"sweep {spec.name}: objective, mean ± 95 % interval over {seeds} seeds")
+    table.add_column(spec.label)
+    for v in values:
+        table.add_column(f"{v:g}", justify="right")
+    by = {(s.method, s.value): s for s in result.summary}
+    methods = list(dict.fromkeys(s.method for s in result.summary))
+    for method in methods:
+        table.add_row(method, *(_pm(by[(method, v)], "objective") if (method, v) in by else "—" for v in values))
+    out.print(table)
+    paths = ", ".join(str(p) for p in (result.csv_path, *result.figures))
+    out.print(f"{result.computed} cells run, {result.resumed} resumed; wrote {paths}")
+    return _report(result)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    compare = sub.add_parser("compare", help="all eight methods on K seeded instances: a table and compare.csv")
+    compare.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper default)")
+    _common(compare)
+    compare.set_defaults(func=cmd_compare)
+
+    sweep = sub.add_parser("sweep", help="one of the paper's five experiments: NAME.csv and a four-panel figure",
+                           description="Sweeps: " + "; ".join(f"{k} ({v.label}, default {','.join(f'{x:g}' for x in v.defaults)})"
+                                                              for k, v in SWEEPS.items()))
+    sweep.add_argument("name", metavar="NAME", help=f"one of: {', '.join(SWEEPS)}")
+    sweep.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper default)")
+    sweep.add_argument("--values", default=None, help="comma-separated grid, in the sweep's unit (see above)")
+    _common(sweep)
+    sweep.set_defaults(func=cmd_sweep)
