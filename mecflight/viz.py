@@ -470,17 +470,50 @@ class _Buffer:
         self.v: list[float] = []
 
 
+class _Group:
+    """Buffers flushed together on their own schedule; groups are staggered so flushes spread out."""
+
+    __slots__ = ("due", "buffers")
+
+    def __init__(self, due: float, buffers: dict[str, _Buffer]) -> None:
+        self.due = due
+        self.buffers = buffers
+
+
+class _UavGroup(_Group):
+    """A UAV's live streams, and what the link lines need to follow it."""
+
+    __slots__ = ("uav_id", "setpoint", "flown", "tracking", "queue", "recent", "before", "linked_to_s")
+
+    def __init__(self, uav_id: int | str, due: float) -> None:
+        self.uav_id = uav_id
+        self.setpoint = _Buffer(f"world/uav/{uav_id}/setpoint")
+        self.flown = _Buffer(f"world/uav/{uav_id}/flown")
+        self.tracking = _Buffer(f"metrics/tracking_error_m/{uav_id}")
+        self.queue = _Buffer(f"metrics/queue/{uav_id}")
+        super().__init__(due, {})
+        self.recent: list[tuple[np.ndarray, np.ndarray]] = []  # flushed positions not yet seen by the links
+        self.before: np.ndarray | None = None  # the last position before ``recent``
+        self.linked_to_s = -math.inf  # link rows follow this UAV's samples up to here
+
+
+_GOLDEN = 0.6180339887498949
+
+
 class Recorder(NullRecorder):
     """Logs to a rerun recording stream; see the module docstring for entities and sinks.
 
-    Build it with :func:`make_recorder`. ``batch_rows`` and ``flush_interval_s`` set how
-    often buffered live rows go out; ``clock`` (wall seconds) is injectable for tests.
+    Build it with :func:`make_recorder`. Live rows are buffered per group (each UAV's streams,
+    the links, each metric, the events) and a group goes out when its ``flush_interval_s`` of
+    wall time is up or one of its buffers holds ``batch_rows`` rows; groups are staggered over
+    the interval so no single call pays for all of them. ``clock`` (wall seconds) is
+    injectable for tests.
     """
 
     enabled = True
 
     def __init__(self, sink: SinkSpec, *, layout: Literal["plan", "flight"] = "flight",
-                 recording_name: str | None = None, batch_rows: int = 512, flush_interval_s: float = 0.25,
+                 recording_name: str | None = None, batch_rows: int = 2048, flush_interval_s: float = 1.0,
                  announce: Callable[[str], None] | None = None, clock: Callable[[], float] = time.monotonic,
                  application_id: str = "mecflight") -> None:
         import rerun as rr
@@ -492,18 +525,15 @@ class Recorder(NullRecorder):
         self._batch_rows = int(batch_rows)
         self._interval_s = float(flush_interval_s)
         self._clock = clock
-        self._pending = 0
         self._closed = False
-        self._uavs: set[int | str] = set()
-        self._setpoint: dict[int | str, _Buffer] = {}
-        self._flown: dict[int | str, _Buffer] = {}
-        self._tracking: dict[int | str, _Buffer] = {}
-        self._queue: dict[int | str, _Buffer] = {}
-        self._metric: dict[str, _Buffer] = {}
-        self._events: list[tuple[float, str, str]] = []
+        self._n_groups = 0
+        self._uav_groups: dict[int | str, _UavGroup] = {}
+        self._metrics: dict[str, _Group] = {}  # one buffer each
+        self._events = _Group(0.0, {})
+        self._event_rows: list[tuple[float, str, str]] = []
+        self._links = _Group(0.0, {})
         self._link_events: dict[int, list[tuple[float, int | str | None]]] = {}
         self._link_state: dict[int, int | str | None] = {}
-        self._last_pos: dict[int | str, np.ndarray] = {}  # last flushed position per UAV (flown, else setpoint)
         self._trail: dict[int | str, tuple[int, list[np.ndarray]]] = {}
         self._user_xyz: np.ndarray | None = None
         self._plan_pos: np.ndarray | None = None  # (n_uav, n_slot, 3)
@@ -543,7 +573,6 @@ class Recorder(NullRecorder):
         if recording_name:
             self._rec.send_recording_name(recording_name)
         self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self._flush_at = clock() + self._interval_s
         if announce is not None:
             announce(message)
 
@@ -579,7 +608,7 @@ class Recorder(NullRecorder):
             self._log_planned_links(series, slot_time)
         else:
             for u in range(n_user):
-                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(TIMELINE, duration=[0.0])],
+                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(TIMELINE, duration=np.zeros(1))],
                                  rr.Points3D.columns(colors=[USER_LOCAL_COLOR]))
 
         for m in range(n_uav):
@@ -634,37 +663,35 @@ class Recorder(NullRecorder):
 
     # ---------------------------------------------------------------- live
 
-    def _declare_uav(self, uav_id: int | str) -> None:
-        """Static styling of a UAV's entities, once."""
-        if uav_id in self._uavs:
-            return
-        self._uavs.add(uav_id)
+    def _next_due(self) -> float:
+        """First due time of a new group: golden-ratio offsets spread groups over the interval."""
+        self._n_groups += 1
+        return self._clock() + self._interval_s * ((self._n_groups * _GOLDEN) % 1.0)
+
+    def _uav(self, uav_id: int | str) -> _UavGroup:
+        """A UAV's group, created (with the static styling of its entities) on first use."""
+        group = self._uav_groups.get(uav_id)
+        if group is not None:
+            return group
+        group = self._uav_groups[uav_id] = _UavGroup(uav_id, self._next_due())
         rr, rec = self._rr, self._rec
         color = uav_color(uav_id)
-        rec.log(f"world/uav/{uav_id}/flown", rr.Points3D.from_fields(
+        rec.log(group.flown.path, rr.Points3D.from_fields(
             colors=[color], radii=rr.Radius.ui_points(8.0), labels=[f"UAV {uav_id}"], show_labels=True), static=True)
-        rec.log(f"world/uav/{uav_id}/setpoint", rr.Points3D.from_fields(
-            colors=[_light(color)], radii=rr.Radius.ui_points(4.0)), static=True)
-        rec.log(f"metrics/tracking_error_m/{uav_id}", rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]),
+        rec.log(group.setpoint.path, rr.Points3D.from_fields(colors=[_light(color)], radii=rr.Radius.ui_points(4.0)),
                 static=True)
-        rec.log(f"metrics/queue/{uav_id}", rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
-
-    def _new_buffer(self, table: dict, uav_id: int | str, path: str) -> _Buffer:
-        self._declare_uav(uav_id)
-        buf = table[uav_id] = _Buffer(path)
-        return buf
-
-    def _tick(self) -> None:
-        self._pending += 1
-        if self._pending >= self._batch_rows or self._clock() >= self._flush_at:
-            self.flush()
+        rec.log(group.tracking.path, rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
+        rec.log(group.queue.path, rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
+        return group
 
     def log_setpoint(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
         """One setpoint sent to UAV ``uav_id`` at mission time ``t_s``; position (x, y, z) in the area frame."""
-        buf = self._setpoint.get(uav_id) or self._new_buffer(self._setpoint, uav_id, f"world/uav/{uav_id}/setpoint")
+        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        buf = group.setpoint
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)  # copies: the caller may reuse its array
-        self._tick()
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._flush_uav(group)
 
     def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
         """A whole precomputed setpoint stream at once: t_s (K,), pos_xyz_m (K, 3)."""
@@ -672,49 +699,57 @@ class Recorder(NullRecorder):
         pos = np.asarray(pos_xyz_m, dtype=float)
         if t.ndim != 1 or pos.shape != (t.size, 3):
             raise ValueError(f"log_setpoint_track: t_s (K,) and pos_xyz_m (K, 3), got {t.shape} and {pos.shape}")
-        self._declare_uav(uav_id)
-        self._rec.send_columns(f"world/uav/{uav_id}/setpoint", [self._rr.TimeColumn(TIMELINE, duration=t)],
+        group = self._uav(uav_id)
+        self._rec.send_columns(group.setpoint.path, [self._rr.TimeColumn(TIMELINE, duration=t)],
                                self._rr.Points3D.columns(positions=pos))
 
     def log_flown(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
         """The telemetry position of UAV ``uav_id`` at mission time ``t_s``, (x, y, z) in the area frame."""
-        buf = self._flown.get(uav_id) or self._new_buffer(self._flown, uav_id, f"world/uav/{uav_id}/flown")
+        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        buf = group.flown
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)
-        self._tick()
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._flush_uav(group)
 
     def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
         """Distance between setpoint and flown position, ``metrics/tracking_error_m/<id>``."""
-        buf = self._tracking.get(uav_id) or self._new_buffer(self._tracking, uav_id,
-                                                             f"metrics/tracking_error_m/{uav_id}")
+        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        buf = group.tracking
         buf.t.append(t_s)
         buf.v.append(err_m)
-        self._tick()
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._flush_uav(group)
 
     def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
         """Tasks queued or running on UAV ``uav_id``'s edge server, ``metrics/queue/<id>``."""
-        buf = self._queue.get(uav_id) or self._new_buffer(self._queue, uav_id, f"metrics/queue/{uav_id}")
+        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        buf = group.queue
         buf.t.append(t_s)
         buf.v.append(length)
-        self._tick()
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._flush_uav(group)
 
     def log_metric(self, name: str, t_s: float, value: float) -> None:
         """A scalar ``metrics/<name>``; ``name`` may contain ``/`` to group series."""
-        buf = self._metric.get(name)
-        if buf is None:
+        group = self._metrics.get(name)
+        if group is None:
             clean = name.strip("/")
             head = clean.split("/")[0]
             if not clean or head in RESERVED_METRICS or head in ("tracking_error_m", "queue"):
                 raise ValueError(f"metric name {name!r} is empty or reserved for the planned/per-UAV series")
-            buf = self._metric[name] = _Buffer(f"metrics/{clean}")
+            group = self._metrics[name] = _Group(self._next_due(), {"v": _Buffer(f"metrics/{clean}")})
+        buf = group.buffers["v"]
         buf.t.append(t_s)
         buf.v.append(value)
-        self._tick()
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._flush_scalars(group)
 
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
         """A line in the ``events`` text log (mode changes, failsafes, reroutes)."""
-        self._events.append((t_s, str(text), str(level)))
-        self._tick()
+        self._event_rows.append((t_s, str(text), str(level)))
+        if self._clock() >= self._events.due or len(self._event_rows) >= self._batch_rows:
+            self._flush_events()
 
     def log_link(self, user: int, uav_id: int | str | None, t_s: float) -> None:
         """User ``user`` starts uploading to ``uav_id`` at ``t_s``; ``None`` ends its upload."""
@@ -723,69 +758,103 @@ class Recorder(NullRecorder):
         if not 0 <= int(user) < self._user_xyz.shape[0]:
             raise ValueError(f"log_link: user {user} is not in [0, {self._user_xyz.shape[0]})")
         if uav_id is not None:
-            self._declare_uav(uav_id)
+            self._uav(uav_id)
+        if not self._link_events and not any(m is not None for m in self._link_state.values()):
+            self._links.due = self._clock() + self._interval_s * 0.5  # out of phase with the UAV groups
         self._link_events.setdefault(int(user), []).append((t_s, uav_id))
-        self._tick()
+        if self._clock() >= self._links.due:
+            self._flush_links()
 
     # ---------------------------------------------------------------- flushing
 
     def flush(self) -> None:
         """Send every buffered row to rerun now (non-blocking; :meth:`close` waits for the sink)."""
-        self._pending = 0
-        self._flush_at = self._clock() + self._interval_s
-        rr, rec = self._rr, self._rec
-        setpoints = {k: self._take_points(b) for k, b in self._setpoint.items() if b.t}
-        flown = {k: self._take_points(b) for k, b in self._flown.items() if b.t}
-        tracks = {}  # per UAV, this batch's positions in time order: flown, else setpoints
-        for uav_id in set(setpoints) | set(flown):
-            t, pos = flown[uav_id] if uav_id in flown else setpoints[uav_id]
-            order = np.argsort(t, kind="stable")
-            tracks[uav_id] = (t[order], pos[order])
-        if self._link_events or any(m is not None for m in self._link_state.values()):
-            self._flush_links(tracks)
-        for table, batch in ((self._setpoint, setpoints), (self._flown, flown)):
-            for uav_id, (t, pos) in batch.items():
-                rec.send_columns(table[uav_id].path, [rr.TimeColumn(TIMELINE, duration=t)],
-                                 rr.Points3D.columns(positions=pos))
-        for uav_id, (t, pos) in tracks.items():
-            self._last_pos[uav_id] = pos[-1]
-        for uav_id, (t, pos) in flown.items():
-            self._extend_trail(uav_id, *tracks[uav_id])
-        for table in (self._tracking, self._queue, self._metric):
-            for buf in table.values():
-                if buf.t:
-                    t = np.asarray(buf.t, dtype=float)
-                    v = np.asarray(buf.v, dtype=float)
-                    buf.t.clear()
-                    buf.v.clear()
-                    rec.send_columns(buf.path, [rr.TimeColumn(TIMELINE, duration=t)], rr.Scalars.columns(scalars=v))
-        if self._events:
-            events, self._events = self._events, []
-            rec.send_columns("events", [rr.TimeColumn(TIMELINE, duration=np.array([e[0] for e in events]))],
-                             rr.TextLog.columns(text=[e[1] for e in events], level=[e[2] for e in events]))
+        for group in list(self._uav_groups.values()):
+            self._flush_uav(group, links=False)
+        self._flush_links()
+        for group in self._metrics.values():
+            self._flush_scalars(group)
+        self._flush_events()
 
-    @staticmethod
-    def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
-        t = np.asarray(buf.t, dtype=float)
-        flat = np.asarray(buf.v, dtype=float)
-        buf.t.clear()
-        buf.v.clear()
-        if flat.size != 3 * t.size:
-            raise ValueError(f"{buf.path}: positions must be (x, y, z) triples; got {flat.size} numbers "
-                             f"for {t.size} samples")
-        return t, flat.reshape(-1, 3)
+    def _links_busy(self) -> bool:
+        return bool(self._link_events) or any(m is not None for m in self._link_state.values())
+
+    def _flush_uav(self, group: _UavGroup, *, links: bool = True) -> None:
+        rr, rec = self._rr, self._rec
+        now = self._clock()
+        group.due = now + self._interval_s
+        time_col = rr.TimeColumn
+        track = None
+        for buf, is_flown in ((group.setpoint, False), (group.flown, True)):
+            if buf.t:
+                t, pos = _take_points(buf)
+                rec.send_columns(buf.path, [time_col(TIMELINE, duration=t)], rr.Points3D.columns(positions=pos))
+                order = np.argsort(t, kind="stable")
+                if is_flown or track is None:
+                    track = (t[order], pos[order])
+                if is_flown:
+                    self._extend_trail(group.uav_id, *track)
+        if track is not None and self._links_busy():
+            group.recent.append(track)
+        elif track is not None:
+            group.recent, group.before = [], track[1][-1]
+        for buf in (group.tracking, group.queue):
+            if buf.t:
+                t = np.asarray(buf.t, dtype=float)
+                v = np.asarray(buf.v, dtype=float)
+                buf.t.clear()
+                buf.v.clear()
+                rec.send_columns(buf.path, [time_col(TIMELINE, duration=t)], rr.Scalars.columns(scalars=v))
+        if links and self._links_busy() and now >= self._links.due:
+            self._flush_links()
+
+    def _flush_scalars(self, group: _Group) -> None:
+        group.due = self._clock() + self._interval_s
+        buf = group.buffers["v"]
+        if buf.t:
+            t = np.asarray(buf.t, dtype=float)
+            v = np.asarray(buf.v, dtype=float)
+            buf.t.clear()
+            buf.v.clear()
+            self._rec.send_columns(buf.path, [self._rr.TimeColumn(TIMELINE, duration=t)],
+                                   self._rr.Scalars.columns(scalars=v))
+
+    def _flush_events(self) -> None:
+        self._events.due = self._clock() + self._interval_s
+        if self._event_rows:
+            rows, self._event_rows = self._event_rows, []
+            self._rec.send_columns("events", [self._rr.TimeColumn(TIMELINE, duration=np.array([r[0] for r in rows]))],
+                                   self._rr.TextLog.columns(text=[r[1] for r in rows], level=[r[2] for r in rows]))
+
+    def _track(self, group: _UavGroup) -> tuple[np.ndarray, np.ndarray] | None:
+        """The UAV's positions since the last links flush: flushed ones and those still buffered."""
+        parts = list(group.recent)
+        for buf in (group.flown, group.setpoint):
+            if buf.t:
+                t = np.asarray(buf.t, dtype=float)
+                pos = np.asarray(buf.v, dtype=float)
+                if pos.size == 3 * t.size:
+                    parts.append((t, pos.reshape(-1, 3)))
+                break
+        if not parts:
+            return None
+        t = np.concatenate([p[0] for p in parts])
+        pos = np.concatenate([p[1] for p in parts])
+        order = np.argsort(t, kind="stable")
+        return t[order], pos[order]
 
     def _uav_position(self, uav_id: int | str, t_s: float,
                       track: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray | None:
-        """Where UAV ``uav_id`` was at ``t_s``: the batch sample at or before it, the last flushed one,
-        the batch's first, or the planned slot position; None if nothing is known."""
+        """Where UAV ``uav_id`` was at ``t_s``: the sample at or before it, the position before the
+        window, the window's first, or the planned slot position; None if nothing is known."""
         if track is not None:
             t, pos = track
             i = int(np.searchsorted(t, t_s, side="right")) - 1
             if i >= 0:
                 return pos[i]
-        if uav_id in self._last_pos:
-            return self._last_pos[uav_id]
+        group = self._uav_groups.get(uav_id)
+        if group is not None and group.before is not None:
+            return group.before
         if track is not None:
             return track[1][0]
         if self._plan_pos is not None and isinstance(uav_id, (int, np.integer)) and 0 <= uav_id < self._plan_pos.shape[0]:
@@ -793,11 +862,15 @@ class Recorder(NullRecorder):
             return self._plan_pos[uav_id, n]
         return None
 
-    def _flush_links(self, tracks: dict[Any, tuple[np.ndarray, np.ndarray]]) -> None:
-        """Rows of world/links/<u>: one at each link event, and one at each batch sample of the
-        linked UAV while the link is up, so the line follows the UAV; users recoloured at events."""
+    def _flush_links(self) -> None:
+        """Rows of world/links/<u>: one at each link event, and one at each sample of the linked
+        UAV while the link is up, so the line follows the UAV; users recoloured at events."""
+        self._links.due = self._clock() + self._interval_s
+        if not self._links_busy():
+            return
         rr, rec = self._rr, self._rec
         assert self._user_xyz is not None
+        tracks = {m: self._track(g) for m, g in self._uav_groups.items()}
         events_by_user, self._link_events = self._link_events, {}
         users = set(events_by_user) | {u for u, m in self._link_state.items() if m is not None}
         for u in sorted(users):
@@ -808,9 +881,11 @@ class Recorder(NullRecorder):
                 end = spans[i + 1][0] if i + 1 < len(spans) else math.inf
                 if i > 0:
                     rows.append((start, m))
-                if m is not None and m in tracks:
-                    t = tracks[m][0]
-                    rows.extend((float(ts), m) for ts in t[(t > start) & (t < end)])
+                track = tracks.get(m) if m is not None else None
+                if track is not None:
+                    t = track[0]
+                    lo = max(start, self._uav_groups[m].linked_to_s)
+                    rows.extend((float(ts), m) for ts in t[(t > lo) & (t < end)])
             if events:
                 self._link_state[u] = events[-1][1]
             if not rows:
@@ -831,8 +906,16 @@ class Recorder(NullRecorder):
             rec.send_columns(f"world/links/{u}", time_col, columns.partition(lengths))
             if events:
                 ev_colors = [uav_color(m) if m is not None else USER_LOCAL_COLOR for _, m in events]
-                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(TIMELINE, duration=[e[0] for e in events])],
-                                 rr.Points3D.columns(colors=ev_colors))
+                rec.send_columns(f"world/users/{u}", [rr.TimeColumn(
+                    TIMELINE, duration=np.array([e[0] for e in events], dtype=float))],
+                    rr.Points3D.columns(colors=ev_colors))
+        for m, group in self._uav_groups.items():
+            track = tracks[m]
+            if track is not None:
+                group.linked_to_s = max(group.linked_to_s, float(track[0][-1]))
+                if group.recent:
+                    group.before = group.recent[-1][1][-1]
+            group.recent = []
 
     def _extend_trail(self, uav_id: int | str, t: np.ndarray, pos: np.ndarray) -> None:
         """Grow the flown trail: one row per flush on the current segment entity
@@ -852,7 +935,7 @@ class Recorder(NullRecorder):
             parts.append(pos[start:start + take])
             start += take
             rec.send_columns(f"world/uav/{uav_id}/flown_trail/{k}",
-                             [rr.TimeColumn(TIMELINE, duration=[float(t[start - 1])])],
+                             [rr.TimeColumn(TIMELINE, duration=t[start - 1:start])],
                              rr.LineStrips3D.columns(strips=[np.concatenate(parts)]))
         self._trail[uav_id] = (k, parts)
 
@@ -882,6 +965,18 @@ class Recorder(NullRecorder):
             self._rec.disconnect()
             if self._server is not None:
                 _stop_process(self._server)
+
+
+def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
+    """Empty a position buffer into times (K,) and positions (K, 3)."""
+    t = np.asarray(buf.t, dtype=float)
+    flat = np.asarray(buf.v, dtype=float)
+    buf.t.clear()
+    buf.v.clear()
+    if flat.size != 3 * t.size:
+        raise ValueError(f"{buf.path}: positions must be (x, y, z) triples; got {flat.size} numbers "
+                         f"for {t.size} samples")
+    return t, flat.reshape(-1, 3)
 
 
 def _stop_process(proc: subprocess.Popen) -> None:

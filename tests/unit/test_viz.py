@@ -212,20 +212,24 @@ class StepClock:
         return self.now
 
 
-def test_synthetic_flight_reads_back(small_plan, tmp_path):
+@pytest.mark.parametrize("flush_interval_s, batch_rows", [(0.25, 2048), (0.05, 7), (1e9, 10**9)],
+                         ids=["every-0.25s", "tiny-batches", "only-at-close"])
+def test_synthetic_flight_reads_back(small_plan, tmp_path, flush_interval_s, batch_rows):
+    """What lands in the file does not depend on when the recorder flushes."""
     sc = small_plan.scenario
     rate_hz, duration_s, altitude = 20.0, 30.0, sc.uav.altitude_m
     times = np.arange(int(duration_s * rate_hz)) / rate_hz
     clock = StepClock()
     path = tmp_path / "flight.rrd"
-    rec = make_recorder(f"save:{path}", layout="flight", clock=clock, flush_interval_s=0.25)
+    rec = make_recorder(f"save:{path}", layout="flight", clock=clock, flush_interval_s=flush_interval_s,
+                        batch_rows=batch_rows)
     assert isinstance(rec, Recorder) and rec.enabled
     rec.log_plan(small_plan, planned_links=False)
     rng = np.random.default_rng(1)
     logged = {m: {"sp": [], "fl": []} for m in range(sc.uav.count)}
     queue_t = []
     for k, t in enumerate(times):
-        clock.now = t  # flushes every 0.25 s of this clock
+        clock.now = t  # the recorder's wall clock runs with the mission
         slot = min(int(t // sc.time.slot_s), sc.time.n_slots - 1)
         for m in range(sc.uav.count):
             sp = np.array([*small_plan.decisions.pos_m[m, slot], altitude])
@@ -329,7 +333,7 @@ def test_row_batching_flushes_by_count(tmp_path):
     rec = make_recorder(f"save:{path}", clock=clock, batch_rows=10)
     for k in range(25):
         rec.log_tracking_error(0, k * 0.05, float(k))
-    assert len(rec._tracking[0].t) == 5  # 2 flushes of 10 went out, 5 wait
+    assert len(rec._uav_groups[0].tracking.t) == 5  # 2 flushes of 10 went out, 5 wait
     rec.close()
     rec.close()  # idempotent
     values = np.ravel(read_rrd(path)["metrics/tracking_error_m/0"].rows["mission_time"]["Scalars:scalars"])
