@@ -69,12 +69,15 @@ Entities:
   events                          from log_event
   plan/summary                    the plan's metrics as a markdown table (static)
 
-Cost. The live methods append to Python lists (about a microsecond per call)
-and the buffers go to rerun with ``send_columns``, one chunk per entity, when
-``batch_rows`` calls have accumulated or ``flush_interval_s`` of wall time has
-passed since the last flush (checked on each call, no thread). The recorder is
-not thread-safe: call it from one thread (the fly loop's event loop).
-``tools/bench_viz.py`` measures the overhead.
+Cost. The live methods append to Python lists (about a microsecond per call).
+Rows go to rerun with ``send_columns``, one chunk per entity, in groups: each
+UAV's streams, the links, each metric, the events. A group is sent when its
+``flush_interval_s`` (1 s) of wall time is up, checked on each call (no thread),
+or when a buffer reaches ``batch_rows``. The groups are staggered so that one
+call never flushes the whole fleet. The file's content does not depend on the
+flush schedule. The recorder is not thread-safe: call it from one thread (the
+fly loop's event loop). ``tools/bench_viz.py`` measures the overhead, and
+docs/visualisation.md has the numbers.
 """
 
 from __future__ import annotations

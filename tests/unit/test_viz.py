@@ -370,3 +370,25 @@ def test_cli_view_bad_sink_is_exit_2(argv_tail, expected, tmp_path, capsys, loca
 def test_cli_view_missing_plan_is_exit_2(tmp_path, capsys):
     assert main(["view", str(tmp_path / "none.json"), "--rerun", f"save:{tmp_path}/v.rrd"]) == 2
     assert capsys.readouterr().err.strip() == f"{tmp_path / 'none.json'}: no such file"
+
+
+# ------------------------------------------------------------------ the benchmark helpers
+
+
+def test_bench_helpers_run(tmp_path):
+    from tools.bench_viz import compare_setpoint_rates, measure_call_overhead
+
+    stats = measure_call_overhead("buffered", 2, seconds=2.0)
+    assert stats.calls > 0 and stats.median_us < 1000
+    seen = []
+
+    def run_flight(rec):
+        seen.append(rec.enabled)
+        for k in range(40):
+            rec.log_setpoint(0, k / 20, (0.0, 0.0, 100.0))
+        return 20.0 if not rec.enabled else 19.5
+
+    result = compare_setpoint_rates(run_flight, sink="save:", repeats=2)
+    assert seen == [False, True, False, True]
+    assert result.rate_without_hz == 20.0 and result.rate_with_hz == 19.5
+    assert result.change == pytest.approx(-0.025) and result.ok and "ok" in result.line()
