@@ -68,6 +68,7 @@ Entities:
   metrics/<name>                  from log_metric (the planned names above are reserved)
   events                          from log_event
   plan/summary                    the plan's metrics as a markdown table (static)
+  plan/objective_per_iteration    the objective history as a bar chart (static, any timeline)
 
 Cost. The live methods append to Python lists (about a microsecond per call).
 Rows go to rerun with ``send_columns``, one chunk per entity, in groups: each
@@ -382,11 +383,13 @@ def make_blueprint(layout: Literal["plan", "flight"] = "flight") -> Any:
         rrb.TimeSeriesView(name="UAV energy per slot [J]", origin="/metrics/uav_energy_j"),
         rrb.TimeSeriesView(name="Offloaded bits per slot", origin="/metrics/offloaded_bits"),
     ]
-    objective = rrb.TimeSeriesView(name="Objective per outer iteration (timeline: iteration)",
-                                   origin="/metrics/objective")
+    objective = [
+        rrb.BarChartView(name="Objective per outer iteration", origin="/plan/objective_per_iteration"),
+        rrb.TimeSeriesView(name="Objective (timeline: iteration)", origin="/metrics/objective"),
+    ]
     summary = rrb.TextDocumentView(name="Plan", origin="/plan/summary")
     if layout == "plan":
-        right = rrb.Vertical(rrb.Tabs(*planned), objective, summary, row_shares=[2, 1, 1])
+        right = rrb.Vertical(rrb.Tabs(*planned), rrb.Tabs(*objective), summary, row_shares=[2, 1, 1])
     elif layout == "flight":
         known = ["/metrics/objective", "/metrics/delay_s", "/metrics/uav_energy_j", "/metrics/offloaded_bits",
                  "/metrics/tracking_error_m/**", "/metrics/queue/**"]
@@ -395,8 +398,8 @@ def make_blueprint(layout: Literal["plan", "flight"] = "flight") -> Any:
         right = rrb.Vertical(
             rrb.TimeSeriesView(name="Tracking error [m]", origin="/metrics/tracking_error_m"),
             rrb.TimeSeriesView(name="Queue length [tasks]", origin="/metrics/queue"),
-            rrb.Tabs(live, *planned, objective),
-            rrb.Tabs(rrb.TextLogView(name="Events", origin="/events"), summary),
+            rrb.Tabs(live, *planned),
+            rrb.Tabs(rrb.TextLogView(name="Events", origin="/events"), summary, *objective),
             row_shares=[1, 1, 1, 1],
         )
     else:
@@ -636,6 +639,8 @@ class Recorder(NullRecorder):
             rec.send_columns("metrics/objective",
                              [rr.TimeColumn(ITERATION_TIMELINE, sequence=np.arange(len(values)))],
                              rr.Scalars.columns(scalars=values))
+            # the same history, timeline-free, so the convergence shows whatever timeline is selected
+            rec.log("plan/objective_per_iteration", rr.BarChart(values, color=(230, 230, 230)), static=True)
 
         white = [(230, 230, 230)]
         rec.log("metrics/delay_s", rr.SeriesLines(names=["planned delay per slot [s]"], colors=white), static=True)

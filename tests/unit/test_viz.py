@@ -154,6 +154,8 @@ def test_plan_view_recording_reads_back(small_plan, tmp_path):
     objective = data["metrics/objective"]
     assert objective.n_rows("iteration") == len(small_plan.history["objective"])
     assert np.allclose(np.ravel(objective.rows["iteration"]["Scalars:scalars"]), small_plan.history["objective"])
+    bars = data["plan/objective_per_iteration"].static["BarChart:values"][0]["buffer"]  # a tensor
+    assert np.allclose(np.ravel(bars), small_plan.history["objective"])  # the same history, timeline-free
 
     for u in range(n_user):
         user = data[f"world/users/{u}"]
