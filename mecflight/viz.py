@@ -93,6 +93,7 @@ import sys
 import tempfile
 import time
 import uuid
+import warnings
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -532,6 +533,7 @@ class Recorder(NullRecorder):
         self._interval_s = float(flush_interval_s)
         self._clock = clock
         self._closed = False
+        self.dropped: list[str] = []  # batches a live flush could not send (the flight goes on)
         self._n_groups = 0
         self._uav_groups: dict[int | str, _UavGroup] = {}
         self._metrics: dict[str, _Group] = {}  # one buffer each
@@ -699,7 +701,7 @@ class Recorder(NullRecorder):
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)  # copies: the caller may reuse its array
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._flush_uav(group)
+            self._live(self._flush_uav, group)
 
     def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
         """A whole precomputed setpoint stream at once: t_s (K,), pos_xyz_m (K, 3)."""
@@ -718,7 +720,7 @@ class Recorder(NullRecorder):
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._flush_uav(group)
+            self._live(self._flush_uav, group)
 
     def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
         """Distance between setpoint and flown position, ``metrics/tracking_error_m/<id>``."""
@@ -727,7 +729,7 @@ class Recorder(NullRecorder):
         buf.t.append(t_s)
         buf.v.append(err_m)
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._flush_uav(group)
+            self._live(self._flush_uav, group)
 
     def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
         """Tasks queued or running on UAV ``uav_id``'s edge server, ``metrics/queue/<id>``."""
@@ -736,7 +738,7 @@ class Recorder(NullRecorder):
         buf.t.append(t_s)
         buf.v.append(length)
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._flush_uav(group)
+            self._live(self._flush_uav, group)
 
     def log_metric(self, name: str, t_s: float, value: float) -> None:
         """A scalar ``metrics/<name>``; ``name`` may contain ``/`` to group series."""
@@ -751,13 +753,13 @@ class Recorder(NullRecorder):
         buf.t.append(t_s)
         buf.v.append(value)
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._flush_scalars(group)
+            self._live(self._flush_scalars, group)
 
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
         """A line in the ``events`` text log (mode changes, failsafes, reroutes)."""
         self._event_rows.append((t_s, str(text), str(level)))
         if self._clock() >= self._events.due or len(self._event_rows) >= self._batch_rows:
-            self._flush_events()
+            self._live(self._flush_events)
 
     def log_link(self, user: int, uav_id: int | str | None, t_s: float) -> None:
         """User ``user`` starts uploading to ``uav_id`` at ``t_s``; ``None`` ends its upload."""
@@ -771,9 +773,21 @@ class Recorder(NullRecorder):
             self._links.due = self._clock() + self._interval_s * 0.5  # out of phase with the UAV groups
         self._link_events.setdefault(int(user), []).append((t_s, uav_id))
         if self._clock() >= self._links.due:
-            self._flush_links()
+            self._live(self._flush_links)
 
     # ---------------------------------------------------------------- flushing
+
+    def _live(self, flush: Callable[..., None], *args: Any) -> None:
+        """A flush triggered by a live call: never let a bad sample abort the caller (a flight).
+
+        The batch is dropped, the first failure warned about, and :meth:`close` reports them all.
+        """
+        try:
+            flush(*args)
+        except Exception as exc:  # noqa: BLE001 - visualisation must not take a flight down
+            if not self.dropped:
+                warnings.warn(f"rerun recorder dropped a batch: {exc}", RuntimeWarning, stacklevel=3)
+            self.dropped.append(str(exc))
 
     def flush(self) -> None:
         """Send every buffered row to rerun now (non-blocking; :meth:`close` waits for the sink)."""
@@ -808,7 +822,7 @@ class Recorder(NullRecorder):
             group.recent, group.before = [], track[1][-1]
         for buf in (group.tracking, group.queue):
             if buf.t:
-                t = np.asarray(buf.t, dtype=float)
+                t = _times(buf)
                 v = np.asarray(buf.v, dtype=float)
                 buf.t.clear()
                 buf.v.clear()
@@ -820,7 +834,7 @@ class Recorder(NullRecorder):
         group.due = self._clock() + self._interval_s
         buf = group.buffers["v"]
         if buf.t:
-            t = np.asarray(buf.t, dtype=float)
+            t = _times(buf)
             v = np.asarray(buf.v, dtype=float)
             buf.t.clear()
             buf.v.clear()
@@ -969,15 +983,28 @@ class Recorder(NullRecorder):
             self._rec.flush(timeout_sec=30.0)
         except RuntimeError as exc:
             raise RecorderError(f"rerun {self.sink}: {str(exc).splitlines()[0]}") from None
+        else:
+            if self.dropped:
+                raise RecorderError(f"rerun {self.sink}: {len(self.dropped)} batch(es) dropped; "
+                                    f"first: {self.dropped[0]}")
         finally:
             self._rec.disconnect()
             if self._server is not None:
                 _stop_process(self._server)
 
 
+def _times(buf: _Buffer) -> np.ndarray:
+    t = np.asarray(buf.t, dtype=float)
+    if not np.isfinite(t).all():
+        buf.t.clear()
+        buf.v.clear()
+        raise ValueError(f"{buf.path}: mission times must be finite, got {t[~np.isfinite(t)][0]}")
+    return t
+
+
 def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
     """Empty a position buffer into times (K,) and positions (K, 3)."""
-    t = np.asarray(buf.t, dtype=float)
+    t = _times(buf)
     flat = np.asarray(buf.v, dtype=float)
     buf.t.clear()
     buf.v.clear()

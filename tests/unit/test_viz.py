@@ -12,8 +12,8 @@ from planner.scenario import Scenario
 from mecflight.app import make_plan
 from mecflight.cli import main
 from mecflight.viz import (
-    TRAIL_SEGMENT_POINTS, USER_LOCAL_COLOR, NullRecorder, Recorder, make_recorder, parse_sink, plan_series,
-    read_rrd, uav_color, view_plan,
+    TRAIL_SEGMENT_POINTS, USER_LOCAL_COLOR, NullRecorder, Recorder, RecorderError, make_recorder, parse_sink,
+    plan_series, read_rrd, uav_color, view_plan,
 )
 
 ATOL_M = 1e-3  # rerun stores positions as float32: ~2e-4 m at 2.5 km
@@ -327,6 +327,21 @@ def test_live_misuse_is_reported(tmp_path, small_plan):
         rec.log_flown(0, 0.0, (1.0, 2.0))  # a pair, not a triple
         with pytest.raises(ValueError, match="triples"):
             rec.flush()
+
+
+def test_a_bad_sample_never_stops_the_flight(tmp_path):
+    """A flush from a live call drops a bad batch with a warning; close() reports it."""
+    path = tmp_path / "bad.rrd"
+    rec = make_recorder(f"save:{path}", clock=StepClock(), batch_rows=3)
+    with pytest.warns(RuntimeWarning, match="dropped a batch.*finite"):
+        rec.log_flown(0, 0.0, (1.0, 2.0, 3.0))
+        rec.log_flown(0, float("nan"), (1.0, 2.0, 3.0))
+        rec.log_flown(0, 0.1, (1.0, 2.0, 3.0))  # the third row triggers the flush, which fails
+    for k in range(3):
+        rec.log_flown(0, 1.0 + k, (1.0, 2.0, 3.0))  # logging goes on
+    with pytest.raises(RecorderError, match="1 batch"):
+        rec.close()
+    assert read_rrd(path)["world/uav/0/flown"].n_rows() == 3
 
 
 def test_row_batching_flushes_by_count(tmp_path):
