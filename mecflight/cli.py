@@ -67,6 +67,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.solver is not None:
         options["solver"] = args.solver
 
+    sink = None
+    if args.rerun is not None:
+        from mecflight.viz import parse_sink
+
+        sink = parse_sink(args.rerun)  # a bad sink fails before any planning work
+
     def progress(iteration: int, objective: float) -> None:
         err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}", markup=False)
 
@@ -81,6 +87,18 @@ def cmd_plan(args: argparse.Namespace) -> int:
                              {"value": plan.metrics.to_dict()}))
     out.print(f"outer iterations {plan.history['outer_iterations']}, wall {timings['wall_s']:.3f} s, "
               f"solver {timings['solver_s']:.3f} s; wrote {args.output}")
+    if sink is not None:
+        from mecflight.viz import view_plan
+
+        recorder = view_plan(plan, sink, announce=out.print)
+        try:
+            if sink.kind == "serve":
+                out.print("serving; press Ctrl-C to stop")
+                recorder.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            recorder.close()
     return 0
 
 
@@ -131,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--solver", default=None, choices=["clarabel", "osqp", "scs", "ecos"],
                       help="convex solver: the offloading LP takes any; the trajectory step takes clarabel or scs")
     plan.add_argument("-o", "--output", default="plan.json")
+    plan.add_argument("--rerun", default=None, metavar="SINK", help="also show the plan in rerun: spawn, serve or save:PATH.rrd")
     plan.set_defaults(func=cmd_plan)
 
     ev = sub.add_parser("evaluate", help="re-compute a plan's metrics and check its constraints")

@@ -47,3 +47,12 @@ def test_bad_input_is_one_line_exit_2_no_traceback(tmp_path):
 def test_help_runs():
     proc = subprocess.run([sys.executable, "-m", "mecflight", "--help"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "plan" in proc.stdout
+
+
+def test_plan_with_rerun_save_writes_a_recording(tmp_path):
+    from mecflight.viz import read_rrd
+
+    rrd = tmp_path / "plan.rrd"
+    assert main(["plan", "--method", "local", "-o", str(tmp_path / "p.json"), "--rerun", f"save:{rrd}"]) == 0
+    entities = read_rrd(rrd)
+    assert any(path.startswith("/world/uav/0/plan") or path.startswith("world/uav/0/plan") for path in entities)
