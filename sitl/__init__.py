@@ -1,0 +1,44 @@
+"""Built-in kinematic multirotor SITL speaking MAVLink 2 over UDP (DESIGN §5).
+
+In-process use::
+
+    from sitl import Fleet, configs_from_scenario
+    async with Fleet(configs_from_scenario(None, count=2), speedup=10) as fleet:
+        fleet.vehicles[0].state.pos_ned_m   # pure VehicleState, local NED about home
+        fleet.vehicles[0].drops             # DropCounters: what it refused, by reason
+
+Command line: ``python -m sitl --count 2`` (the same as ``mecflight sitl``).
+Ports are PX4 SITL's: instance i is sysid i+1, its API link sends to
+127.0.0.1:14540+i from 14580+i, its GCS link to 127.0.0.1:14550 from 18570+i.
+See docs/sitl.md. This package imports neither ``planner`` nor ``mecflight``.
+"""
+
+from .clock import ManualClock, ScaledClock
+from .codec import DropCounters
+from .config import Personality, Propulsion, ScenarioError, VehicleConfig, configs_from_scenario
+from .fleet import Fleet, FleetStats, ports_of
+from .model import FlightParams, Mode, Outcome, Result, Setpoint, StepInputs, VehicleState, step
+from .vehicle import Vehicle
+
+__all__ = [
+    "Fleet",
+    "FleetStats",
+    "Vehicle",
+    "VehicleConfig",
+    "Personality",
+    "Propulsion",
+    "configs_from_scenario",
+    "ScenarioError",
+    "ports_of",
+    "VehicleState",
+    "Setpoint",
+    "FlightParams",
+    "StepInputs",
+    "Mode",
+    "Result",
+    "Outcome",
+    "step",
+    "DropCounters",
+    "ScaledClock",
+    "ManualClock",
+]

@@ -1,0 +1,195 @@
+"""MAVLink framing for the SITL: split datagrams, check CRC and signature, encode.
+
+Each UDP datagram is parsed on its own (a frame never spans datagrams), so
+a corrupt datagram cannot swallow the next one. Frames are checked here —
+magic, length, CRC with CRC_EXTRA, MAVLink 2 signature — and only then
+handed to pymavlink to unpack. Every rejected frame is counted in
+:class:`DropCounters`; nothing here raises on bad input.
+
+Signing (MAVLink 2 message signing): the signature is
+``sha256(key + frame[:-6])[:6]``; a stream ``(sysid, compid, link_id)``
+must increase its 48-bit timestamp (10 µs since 2015-01-01), and a new
+stream may start at most one minute behind our clock. The signature is
+verified *before* the stream timestamp is updated, so a forged frame cannot
+poison a stream.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, fields
+from typing import Optional
+
+from pymavlink.dialects.v20 import common as mavlink
+
+__all__ = ["DropCounters", "FrameParser", "Encoder", "signing_timestamp", "CRC_EXTRA", "mavlink"]
+
+CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
+_X25 = mavlink.x25crc
+_STX_V1, _STX_V2 = 0xFE, 0xFD
+_IFLAG_SIGNED = 0x01
+_SIG_LEN = 13
+_EPOCH_2015_S = 1420070400
+_UNSIGNED_OK = frozenset({0, 109})  # HEARTBEAT, RADIO_STATUS
+_NEW_STREAM_WINDOW = 60 * 100_000  # one minute in 10 µs units
+
+
+def signing_timestamp() -> int:
+    """Now in MAVLink signing units (10 µs since 2015-01-01 00:00 UTC), wall clock."""
+    return int((time.time() - _EPOCH_2015_S) * 100_000)
+
+
+@dataclass(slots=True)
+class DropCounters:
+    """What a vehicle refused, by reason (counts of frames or messages)."""
+
+    garbage: int = 0  # bytes before a start marker (counted per run)
+    truncated: int = 0  # frame longer than what is left of the datagram
+    malformed: int = 0  # unknown incompat flags and similar header faults
+    bad_crc: int = 0
+    unknown_msgid: int = 0
+    decode_error: int = 0  # CRC fine but pymavlink could not unpack it
+    unsigned: int = 0  # signing on: unsigned frame (not HEARTBEAT/RADIO_STATUS) dropped
+    bad_signature: int = 0
+    replayed: int = 0  # signing on: old or stale timestamp
+    foreign_target: int = 0  # addressed to another system/component
+    bad_setpoint: int = 0  # NaN/inf/out-of-range or ignore-everything setpoint
+    unsupported_frame: int = 0  # setpoint in a coordinate frame we do not fly
+    command_denied: int = 0  # COMMAND_* answered DENIED/TEMPORARILY_REJECTED/FAILED
+    command_unsupported: int = 0
+    param_rejected: int = 0
+    internal_error: int = 0  # a handler raised; the frame was dropped, the vehicle lives on
+    send_error: int = 0
+
+    def total(self) -> int:
+        return sum(getattr(self, f.name) for f in fields(self))
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class FrameParser:
+    """Datagram → decoded pymavlink messages that passed every check."""
+
+    def __init__(self, drops: DropCounters, signing_key: Optional[bytes] = None) -> None:
+        self.drops = drops
+        self.key = signing_key
+        self._streams: dict[tuple[int, int, int], int] = {}
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+
+    def parse(self, data: bytes) -> list:
+        """All acceptable messages in ``data``, in order."""
+        out = []
+        drops = self.drops
+        n = len(data)
+        i = 0
+        while i < n:
+            b = data[i]
+            if b != _STX_V2 and b != _STX_V1:
+                j2 = data.find(b"\xfd", i)
+                j1 = data.find(b"\xfe", i)
+                drops.garbage += 1
+                if j2 < 0 and j1 < 0:
+                    break
+                i = j2 if j1 < 0 else j1 if j2 < 0 else min(j1, j2)
+                continue
+            if b == _STX_V2:
+                if n - i < 12:
+                    drops.truncated += 1
+                    break
+                plen = data[i + 1]
+                incompat = data[i + 2]
+                if incompat & ~_IFLAG_SIGNED:
+                    drops.malformed += 1
+                    i += 1
+                    continue
+                signed = bool(incompat & _IFLAG_SIGNED)
+                body = 10 + plen
+                total = body + 2 + (_SIG_LEN if signed else 0)
+                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            else:
+                if n - i < 8:
+                    drops.truncated += 1
+                    break
+                plen = data[i + 1]
+                signed = False
+                body = 6 + plen
+                total = body + 2
+                msgid = data[i + 5]
+            if i + total > n:
+                drops.truncated += 1
+                i += 1
+                continue
+            extra = CRC_EXTRA.get(msgid)
+            if extra is None:
+                drops.unknown_msgid += 1
+                i += total
+                continue
+            crc = _X25(data[i + 1 : i + body])
+            crc.accumulate(bytes((extra,)))
+            if crc.crc != data[i + body] | (data[i + body + 1] << 8):
+                drops.bad_crc += 1
+                i += 1
+                continue
+            frame = data[i : i + total]
+            i += total
+            if self.key is not None and not self._signature_ok(frame, signed, msgid):
+                continue
+            try:
+                msg = self._mav.decode(bytearray(frame))
+            except Exception:
+                drops.decode_error += 1
+                continue
+            out.append(msg)
+        return out
+
+    def _signature_ok(self, frame: bytes, signed: bool, msgid: int) -> bool:
+        if not signed:
+            if msgid in _UNSIGNED_OK:
+                return True
+            self.drops.unsigned += 1
+            return False
+        digest = hashlib.sha256(self.key + frame[:-6]).digest()[:6]
+        if digest != frame[-6:]:
+            self.drops.bad_signature += 1
+            return False
+        stream = (frame[5], frame[6], frame[-13])
+        stamp = int.from_bytes(frame[-12:-6], "little")
+        last = self._streams.get(stream)
+        if last is not None:
+            if stamp <= last:
+                self.drops.replayed += 1
+                return False
+        elif stamp + _NEW_STREAM_WINDOW < signing_timestamp():
+            self.drops.replayed += 1
+            return False
+        self._streams[stream] = stamp
+        return True
+
+
+class Encoder:
+    """Packs pymavlink messages as MAVLink 2 frames from one (sysid, compid, link).
+
+    Each link has its own sequence number and, with signing, its own link id.
+    """
+
+    def __init__(self, sysid: int, compid: int = 1, signing_key: Optional[bytes] = None,
+                 link_id: int = 0) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.link_id = link_id
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = signing_timestamp()
+
+    def pack(self, msg) -> bytes:
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            now = signing_timestamp()
+            if now > mav.signing.timestamp:
+                mav.signing.timestamp = now
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return buf

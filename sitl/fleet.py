@@ -1,0 +1,231 @@
+"""A fleet of simulated vehicles in one asyncio task, on an injected clock.
+
+One task runs the loop: advance every vehicle's physics in fixed steps of
+``1/physics_hz`` sim seconds up to the clock's now, then send every
+telemetry stream that is due, one datagram per link per tick. Inbound
+datagrams are handled as they arrive (asyncio protocol callbacks), so
+commands are acknowledged immediately. The geodetic position of every
+vehicle that needs one this tick is computed in one vectorised pymap3d call.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ipaddress
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Optional, Protocol
+
+import numpy as np
+import pymap3d
+
+from .clock import ScaledClock
+from .config import VehicleConfig
+from .vehicle import Vehicle
+
+__all__ = ["Fleet", "FleetStats", "Clock", "ports_of"]
+
+
+class Clock(Protocol):
+    min_tick_s: float
+
+    def start(self) -> None: ...
+
+    def now(self) -> float: ...
+
+    async def sleep(self, sim_s: float) -> None: ...
+
+
+@dataclass(slots=True)
+class FleetStats:
+    """How the loop kept up: a fleet keeps real time while ``max_lag_s`` stays
+    near one physics step and ``catchup_limited`` stays 0."""
+
+    ticks: int = 0
+    steps: int = 0
+    max_lag_s: float = 0.0
+    catchup_limited: int = 0
+
+
+def ports_of(instance: int, port_offset: int = 0) -> dict[str, int]:
+    """The PX4 SITL ports of one instance (``api_local`` sends to ``api_remote`` …)."""
+    return {
+        "api_local": 14580 + instance + port_offset,
+        "api_remote": 14540 + instance + port_offset,
+        "gcs_local": 18570 + instance + port_offset,
+        "gcs_remote": 14550 + port_offset,
+    }
+
+
+class Fleet:
+    """Vehicles plus the loop that flies them; ``async with Fleet(...) as fleet``.
+
+    ``configs``: one :class:`VehicleConfig` per vehicle (distinct instances).
+    ``speedup``: sim seconds per wall second for the default clock.
+    ``bind``: local address of every socket (targets stay 127.0.0.1).
+    ``port_offset``: added to every port, so tests can run side by side.
+    ``clock``: an object with ``start()``, ``now()``, ``async sleep(s)`` and
+    ``min_tick_s`` (default :class:`~sitl.clock.ScaledClock` (``speedup``)).
+    ``signing_key``: 32-byte MAVLink 2 signing key, or None for no signing.
+    ``physics_hz``: physics rate in sim Hz (≥ 50).
+    """
+
+    def __init__(
+        self,
+        configs: Iterable[VehicleConfig],
+        speedup: float = 1.0,
+        bind: str = "127.0.0.1",
+        port_offset: int = 0,
+        clock: Optional[Clock] = None,
+        signing_key: Optional[bytes] = None,
+        *,
+        physics_hz: float = 50.0,
+    ) -> None:
+        configs = list(configs)
+        if not configs:
+            raise ValueError("a fleet needs at least one vehicle")
+        instances = [c.instance for c in configs]
+        if len(set(instances)) != len(instances):
+            raise ValueError(f"vehicle instances must be distinct (got {instances})")
+        try:
+            addr = ipaddress.ip_address(bind)
+        except ValueError:
+            raise ValueError(f"bind address {bind!r} is not an IP address") from None
+        if addr.version != 4:
+            raise ValueError(f"bind address {bind!r} must be IPv4")
+        if not isinstance(port_offset, int) or isinstance(port_offset, bool):
+            raise ValueError("port_offset must be an integer")
+        for i in instances:
+            for name, port in ports_of(i, port_offset).items():
+                if not 1 <= port <= 65535:
+                    raise ValueError(f"port offset {port_offset} puts {name} of instance {i} at {port}")
+        if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32):
+            raise ValueError("signing_key must be 32 bytes")
+        if not (math.isfinite(physics_hz) and 50.0 <= physics_hz <= 2000.0):
+            raise ValueError(f"physics_hz must be in [50, 2000] (got {physics_hz})")
+        self.clock: Clock = clock if clock is not None else ScaledClock(speedup)
+        self.speedup = float(getattr(self.clock, "speedup", speedup))
+        self.bind = bind
+        self.port_offset = port_offset
+        self.signing_key = bytes(signing_key) if signing_key is not None else None
+        self.dt_s = 1.0 / physics_hz
+        self.vehicles: list[Vehicle] = [Vehicle(c, self.clock.now, self.signing_key) for c in configs]
+        self.stats = FleetStats()
+        self._t_phys = 0.0
+        self._task: Optional[asyncio.Task] = None
+        self._transports: list[asyncio.BaseTransport] = []
+        self._lat0 = np.array([c.home_lat_deg for c in configs])
+        self._lon0 = np.array([c.home_lon_deg for c in configs])
+        self._alt0 = np.array([c.home_alt_m for c in configs])
+        self._index = {id(v): k for k, v in enumerate(self.vehicles)}
+
+    @property
+    def sim_time_s(self) -> float:
+        """Sim time of the physics (what time_boot_ms reports)."""
+        return self._t_phys
+
+    @property
+    def running(self) -> bool:
+        return self._task is not None and not self._task.done()
+
+    async def start(self) -> None:
+        """Bind every socket and start the loop; OSError names a port that cannot be bound."""
+        if self._task is not None:
+            raise RuntimeError("fleet already started")
+        loop = asyncio.get_running_loop()
+        try:
+            for v in self.vehicles:
+                for link in v.make_links(self.bind, self.port_offset):
+                    try:
+                        transport, _ = await loop.create_datagram_endpoint(lambda link=link: link,
+                                                                           local_addr=link.local)
+                    except OSError as exc:
+                        raise OSError(exc.errno, f"cannot bind UDP {link.local[0]}:{link.local[1]} "
+                                                 f"({exc.strerror or exc})") from None
+                    self._transports.append(transport)
+        except BaseException:
+            self._close()
+            raise
+        self.clock.start()
+        self._task = asyncio.create_task(self._run(), name="sitl-fleet")
+
+    async def stop(self) -> None:
+        """Cancel the loop, wait for it, close every socket. Idempotent."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._close()
+
+    def _close(self) -> None:
+        for transport in self._transports:
+            transport.close()
+        self._transports.clear()
+
+    async def __aenter__(self) -> "Fleet":
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+    async def wait_closed(self) -> None:
+        """Wait until the loop ends (it only ends by :meth:`stop` or an error)."""
+        if self._task is not None:
+            await self._task
+
+    # ------------------------------------------------------------ loop
+    async def _run(self) -> None:
+        dt = self.dt_s
+        clock = self.clock
+        vehicles = self.vehicles
+        stats = self.stats
+        max_steps = max(1, int(math.ceil(0.25 / dt)))
+        while True:
+            now = clock.now()
+            steps = 0
+            while self._t_phys + dt <= now + 1e-9 and steps < max_steps:
+                for v in vehicles:
+                    v.advance(dt)
+                self._t_phys += dt
+                steps += 1
+            stats.ticks += 1
+            stats.steps += steps
+            if steps:
+                self._telemetry(self._t_phys)
+            lag = clock.now() - self._t_phys
+            if lag > stats.max_lag_s:
+                stats.max_lag_s = lag
+            if steps == max_steps:
+                stats.catchup_limited += 1
+                await asyncio.sleep(0)
+                continue
+            wait = self._t_phys + dt - clock.now()
+            await clock.sleep(max(wait, clock.min_tick_s))
+
+    def _telemetry(self, t_s: float) -> None:
+        work = []
+        need: list[Vehicle] = []
+        for v in self.vehicles:
+            due: list = []
+            for link in v.links:
+                link.collect_due(t_s, due)
+            if due:
+                work.append((v, due))
+                if v.needs_geo(due):
+                    need.append(v)
+        if need:
+            idx = [self._index[id(v)] for v in need]
+            ned = np.array([v.state.pos_ned_m for v in need])
+            lat, lon, alt = pymap3d.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], self._lat0[idx],
+                                                 self._lon0[idx], self._alt0[idx])
+            lat, lon, alt = np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)
+            for k, v in enumerate(need):
+                v.set_geo(float(lat[k]), float(lon[k]), float(alt[k]))
+        for v, due in work:
+            v.emit_due(due)
+        for v in self.vehicles:
+            v.flush()

@@ -1,0 +1,699 @@
+"""Pure point-mass multirotor: state, flight modes, controller, battery.
+
+Everything here is a pure function of explicit values — no IO, no clocks,
+no globals — in the ruckig style ``state = step(state, inputs, dt_s)``.
+Commands are pure too: ``arm(state, inputs) -> (state, Outcome)``.
+
+Frame: local NED in metres relative to the vehicle's home (north, east,
+down); ``pos_ned_m[2] = -altitude``. The ground is ``down = 0``.
+
+Controller (per step, PX4/ArduPilot-like cascade):
+
+* a *reference* (position, velocity, acceleration per axis) comes from the
+  mode: the extrapolated offboard setpoint
+  ``p + v·τ + ½ a·τ²`` (τ = time since the setpoint arrived, so a 20 Hz
+  stream of a 60 m/s trajectory is not 3 m stale at the next physics
+  step), or a hold/land/RTL target;
+* position error → velocity correction through a square-root shaper
+  (linear near the target, ``sqrt(2·a·e)`` far away, so big steps brake in
+  time and never overshoot), added to the velocity feed-forward;
+* velocity error → acceleration (gain ``KV``), added to the acceleration
+  feed-forward; with ``KP_POS·KV = ω²`` and ``KV = 2ω`` the error dynamics
+  are critically damped (ω = 2 rad/s);
+* limits, like ruckig's per-DOF limits so any trajectory ruckig produced
+  with the same limits is flyable exactly: acceleration and jerk are
+  clipped per axis (MPC_ACC_HOR_MAX, MPC_JERK_MAX), horizontal speed by
+  its norm (MPC_XY_VEL_MAX), vertical speed by MPC_Z_VEL_MAX_UP/_DN.
+
+Vectors are 3-tuples of floats: for one vehicle, scalar float arithmetic is
+several times faster than numpy on length-3 arrays (numpy pays ~1 µs per
+operation), and the fleet loop stays well inside the benchmark targets.
+
+Battery: while airborne and armed, energy grows by ``P(V)·dt`` with the
+DESIGN §3 propulsion power at horizontal speed V; current is ``P / U`` at
+the pack voltage ``U = cells · (4.2 − 0.7·used_fraction)`` V.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+from typing import Optional
+
+from .config import Propulsion
+
+__all__ = [
+    "Mode",
+    "RtlPhase",
+    "Result",
+    "Outcome",
+    "Setpoint",
+    "FlightParams",
+    "StepInputs",
+    "VehicleState",
+    "step",
+    "arm",
+    "disarm",
+    "takeoff",
+    "set_mode",
+    "accept_setpoint",
+    "make_setpoint",
+    "stop_point",
+    "attitude_rad",
+    "GRAVITY_M_S2",
+]
+
+Vec3 = tuple[float, float, float]
+OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
+
+GRAVITY_M_S2 = 9.80665
+KP_POS = 1.0  # 1/s, position error → velocity correction (linear region)
+KV = 4.0  # 1/s, velocity error → acceleration
+CORR_ACCEL_FRACTION = 0.5  # share of the acceleration limit the position shaper may use
+MAX_EXTRAPOLATION_S = 1.0
+YAW_RATE_MAX_RAD_S = math.radians(90.0)
+FORCE_DISARM_MAGIC = 21196.0
+_VOLT_FULL_CELL = 4.2
+_VOLT_SAG_CELL = 0.7
+
+
+class Mode(enum.Enum):
+    """Flight modes, personality-neutral (see ``sitl.personality`` for wire numbers)."""
+
+    MANUAL = "manual"  # PX4 MANUAL/STABILIZED, ArduPilot STABILIZE: no RC here → holds
+    ALTCTL = "altctl"  # PX4 ALTCTL, ArduPilot ALT_HOLD: holds
+    POSCTL = "posctl"  # PX4 POSCTL, ArduPilot POSHOLD: holds
+    HOLD = "hold"  # PX4 AUTO.LOITER, ArduPilot LOITER/BRAKE
+    TAKEOFF = "takeoff"  # PX4 AUTO.TAKEOFF (ArduPilot takes off inside GUIDED)
+    LAND = "land"
+    RTL = "rtl"
+    OFFBOARD = "offboard"  # PX4 OFFBOARD, ArduPilot GUIDED
+
+
+HOLD_LIKE = frozenset({Mode.MANUAL, Mode.ALTCTL, Mode.POSCTL, Mode.HOLD})
+
+
+class RtlPhase(enum.Enum):
+    CLIMB = "climb"
+    RETURN = "return"
+    DESCEND = "descend"
+
+
+class Result(enum.IntEnum):
+    """MAV_RESULT values used for command outcomes."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    result: Result
+    text: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.result is Result.ACCEPTED
+
+
+ACCEPTED = Outcome(Result.ACCEPTED)
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """An offboard setpoint as received; ``None`` marks an ignored field.
+
+    ``t_s`` is the sim time it arrived; it is extrapolated from there.
+    """
+
+    t_s: float
+    pos_ned_m: OptVec3 = (None, None, None)
+    vel_ned_m_s: OptVec3 = (None, None, None)
+    acc_ned_m_s2: OptVec3 = (None, None, None)
+    yaw_rad: Optional[float] = None
+    yaw_rate_rad_s: Optional[float] = None
+
+
+@dataclass(frozen=True, slots=True)
+class FlightParams:
+    """The parameter values ``step`` uses, SI units (built from the param table)."""
+
+    takeoff_alt_m: float = 2.5
+    rtl_alt_m: float = 60.0
+    offboard_loss_s: float = 1.0
+    offboard_loss_action: int = 5
+    disarm_land_s: float = 2.0
+    xy_vel_max_m_s: float = 60.0
+    xy_cruise_m_s: float = 15.0
+    acc_max_m_s2: float = 5.0
+    jerk_max_m_s3: float = 20.0
+    z_vel_up_m_s: float = 5.0
+    z_vel_dn_m_s: float = 3.0
+    takeoff_speed_m_s: float = 3.0
+    land_speed_m_s: float = 1.0
+    land_alt2_m: float = 5.0
+    battery_capacity_mah: float = 10000.0
+    battery_cells: int = 6
+
+    @classmethod
+    def from_values(cls, values: dict[str, float]) -> "FlightParams":
+        """From a key → value dict as held by ``sitl.params``."""
+        return cls(
+            takeoff_alt_m=values["MIS_TAKEOFF_ALT"],
+            rtl_alt_m=values["RTL_RETURN_ALT"],
+            offboard_loss_s=values["COM_OF_LOSS_T"],
+            offboard_loss_action=int(values["COM_OBL_RC_ACT"]),
+            disarm_land_s=values["COM_DISARM_LAND"],
+            xy_vel_max_m_s=values["MPC_XY_VEL_MAX"],
+            xy_cruise_m_s=values["MPC_XY_CRUISE"],
+            acc_max_m_s2=values["MPC_ACC_HOR_MAX"],
+            jerk_max_m_s3=values["MPC_JERK_MAX"],
+            z_vel_up_m_s=values["MPC_Z_VEL_MAX_UP"],
+            z_vel_dn_m_s=values["MPC_Z_VEL_MAX_DN"],
+            takeoff_speed_m_s=values["MPC_TKO_SPEED"],
+            land_speed_m_s=values["MPC_LAND_SPEED"],
+            land_alt2_m=values["MPC_LAND_ALT2"],
+            battery_capacity_mah=values["BAT1_CAPACITY"],
+            battery_cells=int(values["BAT1_N_CELLS"]),
+        )
+
+    @property
+    def battery_energy_j(self) -> float:
+        """Usable pack energy at the nominal 3.7 V per cell."""
+        return self.battery_capacity_mah * 3.6 * 3.7 * self.battery_cells
+
+
+@dataclass(frozen=True, slots=True)
+class StepInputs:
+    """What ``step`` needs besides the state: parameters and airframe."""
+
+    params: FlightParams = FlightParams()
+    propulsion: Propulsion = Propulsion()
+    ardupilot: bool = False
+    """ArduPilot semantics: GUIDED needs no setpoint to enter and only fails
+    safe after a setpoint arrived in it; no arming in RTL/LAND; no switch to
+    Hold after an auto-disarm. PX4 otherwise."""
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """Complete state of one simulated vehicle (local NED about home)."""
+
+    t_s: float = 0.0
+    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    acc_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    armed: bool = False
+    landed: bool = True
+    mode: Mode = Mode.HOLD
+    mode_since_s: float = 0.0
+    hold_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    takeoff_target_alt_m: float = 0.0
+    guided_takeoff: bool = False  # ArduPilot: climbing inside GUIDED after NAV_TAKEOFF
+    rtl_phase: Optional[RtlPhase] = None
+    rtl_alt_m: float = 0.0
+    setpoint: Optional[Setpoint] = None
+    setpoint_in_mode: bool = False  # a setpoint arrived since OFFBOARD/GUIDED was entered
+    landed_since_s: Optional[float] = None
+    energy_used_j: float = 0.0
+    charge_used_c: float = 0.0
+    power_w: float = 0.0
+    failsafe_count: int = 0
+    failsafe_at_s: Optional[float] = None
+
+    @property
+    def altitude_m(self) -> float:
+        return -self.pos_ned_m[2]
+
+    @property
+    def horizontal_speed_m_s(self) -> float:
+        return math.hypot(self.vel_ned_m_s[0], self.vel_ned_m_s[1])
+
+    @property
+    def in_air(self) -> bool:
+        return not self.landed
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _sqrt_shaper(err_m: float, kp: float, accel: float) -> float:
+    """Velocity magnitude (m/s) for a position error magnitude ``err_m`` ≥ 0."""
+    lin = accel / (kp * kp)
+    if err_m <= lin:
+        return kp * err_m
+    return math.sqrt(2.0 * accel * (err_m - 0.5 * lin))
+
+
+def stop_point(state: VehicleState, params: FlightParams) -> Vec3:
+    """Where the vehicle comes to rest braking at half the acceleration limit."""
+    a = max(CORR_ACCEL_FRACTION * params.acc_max_m_s2, 1e-3)
+    (n, e, d), (vn, ve, vd) = state.pos_ned_m, state.vel_ned_m_s
+    stop = (n + vn * abs(vn) / (2 * a), e + ve * abs(ve) / (2 * a), d + vd * abs(vd) / (2 * a))
+    return (stop[0], stop[1], min(stop[2], 0.0))
+
+
+def _enter(state: VehicleState, mode: Mode, inputs: StepInputs, **changes) -> VehicleState:
+    params = inputs.params
+    fields = dict(
+        mode=mode,
+        mode_since_s=state.t_s,
+        guided_takeoff=False,
+        rtl_phase=None,
+        setpoint_in_mode=False,
+    )
+    if mode in HOLD_LIKE or mode in (Mode.LAND, Mode.OFFBOARD):
+        fields["hold_ned_m"] = stop_point(state, params) if not state.landed else state.pos_ned_m
+    if mode is Mode.RTL:
+        alt = state.altitude_m
+        far = math.hypot(state.pos_ned_m[0], state.pos_ned_m[1]) > 2.0
+        fields["rtl_alt_m"] = max(alt, params.rtl_alt_m) if far else alt
+        if state.landed or not far:
+            fields["rtl_phase"] = RtlPhase.DESCEND
+        elif alt < params.rtl_alt_m - 0.5:
+            fields["rtl_phase"] = RtlPhase.CLIMB
+        else:
+            fields["rtl_phase"] = RtlPhase.RETURN
+        sp = stop_point(state, params)
+        fields["hold_ned_m"] = (sp[0], sp[1], state.pos_ned_m[2])
+    fields.update(changes)
+    return replace(state, **fields)
+
+
+# ---------------------------------------------------------------- commands
+
+
+def arm(state: VehicleState, inputs: StepInputs) -> tuple[VehicleState, Outcome]:
+    """Arm on the ground; arming an armed vehicle is a no-op success."""
+    if state.armed:
+        return state, ACCEPTED
+    if not state.landed:
+        return state, Outcome(Result.TEMPORARILY_REJECTED, "Arming denied: not landed")
+    if state.mode in (Mode.RTL, Mode.LAND) and inputs.ardupilot:
+        return state, Outcome(Result.TEMPORARILY_REJECTED, "Arming denied: mode not armable")
+    hold = state.pos_ned_m
+    return replace(state, armed=True, landed_since_s=None, hold_ned_m=hold), ACCEPTED
+
+
+def disarm(state: VehicleState, force: bool = False) -> tuple[VehicleState, Outcome]:
+    """Disarm on the ground; in the air only when forced (it then falls)."""
+    if not state.armed:
+        return state, ACCEPTED
+    if not state.landed and not force:
+        return state, Outcome(Result.TEMPORARILY_REJECTED, "Disarming denied: not landed")
+    return replace(state, armed=False, guided_takeoff=False, landed_since_s=None), ACCEPTED
+
+
+def takeoff(
+    state: VehicleState, inputs: StepInputs, alt_m: Optional[float], guided: bool = False
+) -> tuple[VehicleState, Outcome]:
+    """Take off to ``alt_m`` above home (``None``: MIS_TAKEOFF_ALT).
+
+    ``guided=False`` is PX4's AUTO.TAKEOFF (then Hold); ``guided=True`` is
+    ArduPilot's NAV_TAKEOFF inside GUIDED (stays in GUIDED).
+    """
+    if not state.armed:
+        return state, Outcome(Result.TEMPORARILY_REJECTED, "Takeoff denied: disarmed")
+    alt = inputs.params.takeoff_alt_m if alt_m is None else alt_m
+    if guided:
+        if state.mode is not Mode.OFFBOARD:
+            return state, Outcome(Result.TEMPORARILY_REJECTED, "Takeoff denied: not in GUIDED")
+        if not state.landed:
+            return state, Outcome(Result.TEMPORARILY_REJECTED, "Takeoff denied: already flying")
+        new = replace(
+            state,
+            guided_takeoff=True,
+            takeoff_target_alt_m=alt,
+            hold_ned_m=(state.pos_ned_m[0], state.pos_ned_m[1], -alt),
+            setpoint_in_mode=False,
+        )
+        return new, ACCEPTED
+    new = _enter(state, Mode.TAKEOFF, inputs, takeoff_target_alt_m=alt)
+    new = replace(new, hold_ned_m=(state.pos_ned_m[0], state.pos_ned_m[1], -alt))
+    return new, ACCEPTED
+
+
+def set_mode(state: VehicleState, inputs: StepInputs, mode: Mode) -> tuple[VehicleState, Outcome]:
+    """Switch flight mode; OFFBOARD needs a live setpoint stream on PX4."""
+    if mode is state.mode:
+        return state, ACCEPTED
+    if mode is Mode.OFFBOARD and not inputs.ardupilot:
+        sp = state.setpoint
+        if sp is None or state.t_s - sp.t_s > inputs.params.offboard_loss_s:
+            return state, Outcome(Result.TEMPORARILY_REJECTED, "Offboard denied: no setpoint stream")
+    if mode is Mode.TAKEOFF:
+        if not state.armed:
+            return state, Outcome(Result.TEMPORARILY_REJECTED, "Takeoff denied: disarmed")
+        return takeoff(state, inputs, None)
+    return _enter(state, mode, inputs), ACCEPTED
+
+
+def accept_setpoint(state: VehicleState, sp: Setpoint) -> VehicleState:
+    """Store an (already validated) offboard setpoint."""
+    return replace(state, setpoint=sp, setpoint_in_mode=state.setpoint_in_mode or state.mode is Mode.OFFBOARD)
+
+
+def make_setpoint(
+    t_s: float,
+    type_mask: int,
+    pos: Vec3,
+    vel: Vec3,
+    acc: Vec3,
+    yaw_rad: float,
+    yaw_rate_rad_s: float,
+) -> tuple[Optional[Setpoint], str]:
+    """Validate SET_POSITION_TARGET_LOCAL_NED fields → (setpoint, "") or (None, why).
+
+    type_mask bits (POSITION_TARGET_TYPEMASK): 1/2/4 ignore x/y/z position,
+    8/16/32 velocity, 64/128/256 acceleration, 512 force (unsupported),
+    1024 yaw, 2048 yaw rate. Used fields must be finite and plausible.
+    """
+    if type_mask & 512:
+        return None, "force setpoints unsupported"
+
+    def pick(values: Vec3, first_bit: int, bound: float, what: str):
+        out = []
+        for k in range(3):
+            if type_mask & (first_bit << k):
+                out.append(None)
+                continue
+            v = values[k]
+            if not math.isfinite(v) or abs(v) > bound:
+                return None, f"{what} not finite or out of range"
+            out.append(float(v))
+        return tuple(out), ""
+
+    p, why = pick(pos, 1, 1.0e6, "position")
+    if p is None:
+        return None, why
+    v, why = pick(vel, 8, 500.0, "velocity")
+    if v is None:
+        return None, why
+    a, why = pick(acc, 64, 200.0, "acceleration")
+    if a is None:
+        return None, why
+    if all(x is None for x in p + v + a):
+        return None, "setpoint ignores every axis"
+    yaw = None
+    if not type_mask & 1024:
+        if not math.isfinite(yaw_rad) or abs(yaw_rad) > 100.0:
+            return None, "yaw not finite"
+        yaw = float(yaw_rad)
+    yaw_rate = None
+    if not type_mask & 2048:
+        if not math.isfinite(yaw_rate_rad_s) or abs(yaw_rate_rad_s) > 100.0:
+            return None, "yaw rate not finite"
+        yaw_rate = float(yaw_rate_rad_s)
+    return Setpoint(t_s, p, v, a, yaw, yaw_rate), ""
+
+
+# ---------------------------------------------------------------- reference
+
+
+@dataclass(slots=True)
+class _Ref:
+    pos: list  # per axis float | None
+    vel: list
+    acc: list
+    vel_fb: list  # per axis: use velocity feedback?
+    xy_limit: float
+    z_up: float
+    z_dn: float
+
+
+def _reference(state: VehicleState, inputs: StepInputs) -> _Ref:
+    p = inputs.params
+    mode = state.mode
+    hold = state.hold_ned_m
+    xy_lim, z_up, z_dn = p.xy_vel_max_m_s, p.z_vel_up_m_s, p.z_vel_dn_m_s
+    fb = [True, True, True]
+    if mode is Mode.OFFBOARD and not state.guided_takeoff:
+        sp = state.setpoint
+        live = sp is not None and (state.setpoint_in_mode or not inputs.ardupilot)
+        if live:
+            tau = min(max(state.t_s - sp.t_s, 0.0), MAX_EXTRAPOLATION_S)
+            pos, vel, acc = [None] * 3, [0.0] * 3, [0.0] * 3
+            for k in range(3):
+                pk, vk, ak = sp.pos_ned_m[k], sp.vel_ned_m_s[k], sp.acc_ned_m_s2[k]
+                a0 = ak or 0.0
+                v0 = vk or 0.0
+                acc[k] = a0
+                if pk is not None:
+                    pos[k] = pk + v0 * tau + 0.5 * a0 * tau * tau
+                    vel[k] = v0 + a0 * tau
+                elif vk is not None:
+                    vel[k] = v0 + a0 * tau
+                elif ak is not None:
+                    fb[k] = False  # acceleration only: open loop
+            return _Ref(pos, vel, acc, fb, xy_lim, z_up, z_dn)
+        return _Ref(list(hold), [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s), z_up, z_dn)
+    if mode is Mode.OFFBOARD and state.guided_takeoff:
+        return _Ref(list(hold), [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s),
+                    min(z_up, p.takeoff_speed_m_s), z_dn)
+    if mode is Mode.TAKEOFF:
+        return _Ref(list(hold), [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s),
+                    min(z_up, p.takeoff_speed_m_s), z_dn)
+    if mode is Mode.LAND or (mode is Mode.RTL and state.rtl_phase is RtlPhase.DESCEND):
+        target = (0.0, 0.0) if mode is Mode.RTL else (hold[0], hold[1])
+        rate = p.land_speed_m_s if state.altitude_m <= p.land_alt2_m else max(p.z_vel_dn_m_s, p.land_speed_m_s)
+        return _Ref([target[0], target[1], None], [0.0, 0.0, rate], [0.0] * 3, fb,
+                    min(xy_lim, p.xy_cruise_m_s), z_up, rate)
+    if mode is Mode.RTL:
+        z = -state.rtl_alt_m
+        if state.rtl_phase is RtlPhase.CLIMB:
+            return _Ref([hold[0], hold[1], z], [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s), z_up, z_dn)
+        return _Ref([0.0, 0.0, z], [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s), z_up, z_dn)
+    # hold-like modes
+    return _Ref(list(hold), [0.0] * 3, [0.0] * 3, fb, min(xy_lim, p.xy_cruise_m_s), z_up, z_dn)
+
+
+# ---------------------------------------------------------------- step
+
+
+def _failsafe_mode(action: int) -> Optional[Mode]:
+    return {
+        0: Mode.POSCTL,
+        1: Mode.ALTCTL,
+        2: Mode.HOLD,  # Manual needs RC; there is none here
+        3: Mode.RTL,
+        4: Mode.LAND,
+        5: Mode.HOLD,
+    }.get(action)
+
+
+def _mode_logic(state: VehicleState, inputs: StepInputs) -> VehicleState:
+    """Mode transitions that happen by themselves (failsafe, takeoff done, RTL phases)."""
+    p = inputs.params
+    mode = state.mode
+    if mode is Mode.OFFBOARD and state.armed and not state.guided_takeoff:
+        sp = state.setpoint
+        watching = not inputs.ardupilot or state.setpoint_in_mode
+        if watching and (sp is None or state.t_s - sp.t_s > p.offboard_loss_s):
+            action = p.offboard_loss_action
+            count = state.failsafe_count + 1
+            if action in (6, 7):
+                new, _ = disarm(state, force=True)
+                return replace(new, failsafe_count=count, failsafe_at_s=state.t_s)
+            target = _failsafe_mode(action) or Mode.HOLD
+            return _enter(state, target, inputs, failsafe_count=count, failsafe_at_s=state.t_s)
+    if state.guided_takeoff and abs(state.altitude_m - state.takeoff_target_alt_m) < 0.1:
+        return replace(state, guided_takeoff=False, setpoint_in_mode=False)
+    if mode is Mode.TAKEOFF and abs(state.altitude_m - state.takeoff_target_alt_m) < 0.1:
+        held = _enter(state, Mode.HOLD, inputs)
+        return replace(held, hold_ned_m=(state.hold_ned_m[0], state.hold_ned_m[1], -state.takeoff_target_alt_m))
+    if mode is Mode.RTL:
+        if state.rtl_phase is RtlPhase.CLIMB and abs(state.altitude_m - state.rtl_alt_m) < 0.5:
+            return replace(state, rtl_phase=RtlPhase.RETURN)
+        if (
+            state.rtl_phase is RtlPhase.RETURN
+            and math.hypot(state.pos_ned_m[0], state.pos_ned_m[1]) < 1.0
+            and state.horizontal_speed_m_s < 1.0
+        ):
+            return replace(state, rtl_phase=RtlPhase.DESCEND)
+    return state
+
+
+def _integrate_free_fall(state: VehicleState, dt: float) -> VehicleState:
+    (n, e, d), (vn, ve, vd) = state.pos_ned_m, state.vel_ned_m_s
+    vd2 = vd + GRAVITY_M_S2 * dt
+    d2 = d + 0.5 * (vd + vd2) * dt
+    n2, e2 = n + vn * dt, e + ve * dt
+    if d2 >= 0.0:
+        return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0),
+                       acc_ned_m_s2=(0.0, 0.0, 0.0), landed=True, power_w=0.0)
+    return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, d2), vel_ned_m_s=(vn, ve, vd2),
+                   acc_ned_m_s2=(0.0, 0.0, GRAVITY_M_S2), power_w=0.0)
+
+
+def step(state: VehicleState, inputs: StepInputs, dt_s: float) -> VehicleState:
+    """Advance one vehicle by ``dt_s`` seconds of sim time. Pure."""
+    p = inputs.params
+    t = state.t_s + dt_s
+    if not state.armed:
+        if state.landed:
+            if state.t_s == t:
+                return state
+            return replace(state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0), power_w=0.0)
+        return _integrate_free_fall(state, dt_s)
+
+    state = _mode_logic(state, inputs)
+    if not state.armed:  # failsafe disarmed
+        return _integrate_free_fall(state, dt_s) if not state.landed else replace(state, t_s=t)
+    ref = _reference(state, inputs)
+    (n, e, d), (vn, ve, vd), (an, ae, ad) = state.pos_ned_m, state.vel_ned_m_s, state.acc_ned_m_s2
+    a_lim = p.acc_max_m_s2
+    a_corr = CORR_ACCEL_FRACTION * a_lim
+
+    # ---- horizontal velocity target
+    pn, pe = ref.pos[0], ref.pos[1]
+    vtn, vte = ref.vel[0], ref.vel[1]
+    if pn is not None and pe is not None:
+        en, ee = pn - n, pe - e
+        err = math.hypot(en, ee)
+        if err > 1e-9:
+            s = _sqrt_shaper(err, KP_POS, a_corr) / err
+            vtn += en * s
+            vte += ee * s
+    else:
+        if pn is not None:
+            en = pn - n
+            vtn += math.copysign(_sqrt_shaper(abs(en), KP_POS, a_corr), en)
+        if pe is not None:
+            ee = pe - e
+            vte += math.copysign(_sqrt_shaper(abs(ee), KP_POS, a_corr), ee)
+    sp_h = math.hypot(vtn, vte)
+    if sp_h > ref.xy_limit:
+        k = ref.xy_limit / sp_h
+        vtn, vte = vtn * k, vte * k
+    # ---- vertical velocity target (down positive)
+    vtd = ref.vel[2]
+    if ref.pos[2] is not None:
+        ed = ref.pos[2] - d
+        vtd += math.copysign(_sqrt_shaper(abs(ed), KP_POS, a_corr), ed)
+    vtd = _clip(vtd, -ref.z_up, ref.z_dn)
+
+    # ---- acceleration command, per-axis limits, then jerk limit
+    fb = ref.vel_fb
+    acn = ref.acc[0] + (KV * (vtn - vn) if fb[0] else 0.0)
+    ace = ref.acc[1] + (KV * (vte - ve) if fb[1] else 0.0)
+    acd = ref.acc[2] + (KV * (vtd - vd) if fb[2] else 0.0)
+    acn, ace, acd = _clip(acn, -a_lim, a_lim), _clip(ace, -a_lim, a_lim), _clip(acd, -a_lim, a_lim)
+    dj = p.jerk_max_m_s3 * dt_s
+    an2 = an + _clip(acn - an, -dj, dj)
+    ae2 = ae + _clip(ace - ae, -dj, dj)
+    ad2 = ad + _clip(acd - ad, -dj, dj)
+
+    landed = state.landed
+    landed_since = state.landed_since_s
+    if landed:
+        climbing = ad2 < -0.05 or vtd < -0.05
+        if not climbing:
+            # sitting on the ground: no sliding, no sinking
+            new = replace(
+                state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0),
+                pos_ned_m=(n, e, 0.0), power_w=0.0,
+            )
+            return _auto_disarm(new, inputs)
+        landed = False
+        landed_since = None
+        an2, ae2 = 0.0, 0.0  # lift off vertically
+
+    vn2, ve2, vd2 = vn + 0.5 * (an + an2) * dt_s, ve + 0.5 * (ae + ae2) * dt_s, vd + 0.5 * (ad + ad2) * dt_s
+    sp2 = math.hypot(vn2, ve2)
+    if sp2 > p.xy_vel_max_m_s:
+        k = p.xy_vel_max_m_s / sp2
+        vn2, ve2 = vn2 * k, ve2 * k
+    vd2 = _clip(vd2, -max(p.z_vel_up_m_s, p.takeoff_speed_m_s), max(p.z_vel_dn_m_s, p.land_speed_m_s))
+    n2 = n + 0.5 * (vn + vn2) * dt_s
+    e2 = e + 0.5 * (ve + ve2) * dt_s
+    d2 = d + 0.5 * (vd + vd2) * dt_s
+    if d2 >= 0.0 and vd2 >= 0.0:
+        # touchdown
+        d2, vn2, ve2, vd2, an2, ae2, ad2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        landed = True
+        landed_since = t
+    elif d2 > 0.0:
+        d2 = 0.0
+
+    # ---- yaw
+    yaw = state.yaw_rad
+    yaw_rate = 0.0
+    sp = state.setpoint
+    if state.mode is Mode.OFFBOARD and sp is not None and not state.guided_takeoff:
+        if sp.yaw_rad is not None:
+            err = math.remainder(sp.yaw_rad - yaw, 2.0 * math.pi)
+            yaw_rate = _clip(err / dt_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S) if not landed else 0.0
+        elif sp.yaw_rate_rad_s is not None and not landed:
+            yaw_rate = _clip(sp.yaw_rate_rad_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S)
+    yaw = math.remainder(yaw + yaw_rate * dt_s, 2.0 * math.pi)
+
+    # ---- battery
+    if landed:
+        power = 0.0
+    else:
+        power = inputs.propulsion.power_w(math.hypot(vn2, ve2))
+    energy = state.energy_used_j + power * dt_s
+    volt = _pack_voltage(energy, p)
+    charge = state.charge_used_c + (power / volt) * dt_s
+
+    new = replace(
+        state,
+        t_s=t,
+        pos_ned_m=(n2, e2, d2),
+        vel_ned_m_s=(vn2, ve2, vd2),
+        acc_ned_m_s2=(an2, ae2, ad2),
+        yaw_rad=yaw,
+        yaw_rate_rad_s=yaw_rate,
+        landed=landed,
+        landed_since_s=landed_since,
+        energy_used_j=energy,
+        charge_used_c=charge,
+        power_w=power,
+    )
+    return _auto_disarm(new, inputs) if landed else new
+
+
+def _auto_disarm(state: VehicleState, inputs: StepInputs) -> VehicleState:
+    """Disarm COM_DISARM_LAND seconds after touchdown (PX4 land detector)."""
+    delay = inputs.params.disarm_land_s
+    if state.landed_since_s is None or delay <= 0.0 or state.t_s - state.landed_since_s < delay:
+        return state
+    new = replace(state, armed=False, landed_since_s=None, guided_takeoff=False)
+    if not inputs.ardupilot and new.mode in (Mode.LAND, Mode.RTL, Mode.TAKEOFF):
+        new = _enter(new, Mode.HOLD, inputs)  # PX4 is back in Hold after an auto-disarm
+    return new
+
+
+def _pack_voltage(energy_j: float, params: FlightParams) -> float:
+    used = min(max(energy_j / max(params.battery_energy_j, 1.0), 0.0), 1.0)
+    return params.battery_cells * (_VOLT_FULL_CELL - _VOLT_SAG_CELL * used)
+
+
+def pack_voltage_v(state: VehicleState, params: FlightParams) -> float:
+    """Battery pack voltage for ``state`` (V)."""
+    return _pack_voltage(state.energy_used_j, params)
+
+
+def attitude_rad(state: VehicleState) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of a multirotor producing the state's acceleration."""
+    an, ae, ad = state.acc_ned_m_s2
+    yaw = state.yaw_rad
+    c, s = math.cos(yaw), math.sin(yaw)
+    fwd = c * an + s * ae
+    right = -s * an + c * ae
+    up = GRAVITY_M_S2 - ad
+    if up < 0.1:
+        up = 0.1
+    pitch = math.atan2(-fwd, up)
+    roll = math.atan2(right * math.cos(pitch), up)
+    return roll, pitch, yaw

@@ -1,0 +1,756 @@
+"""One simulated autopilot: its two MAVLink links and the thin IO around ``model``.
+
+A :class:`Vehicle` owns the pure :class:`~sitl.model.VehicleState`, the
+parameter values and two :class:`Link` s (asyncio datagram endpoints):
+
+* the API/offboard link, local port 14580+i, sending to 14540+i;
+* the GCS link, local port 18570+i, sending to 14550.
+
+Each link sends to its default target until a datagram with at least one
+acceptable frame arrives, then to whoever sent the last such datagram.
+Handlers never raise into the event loop: a frame that makes one raise is
+counted (``drops.internal_error``) and dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import Optional
+
+import pymap3d
+
+from . import model
+from .codec import DropCounters, Encoder, FrameParser, mavlink
+from .config import Personality, VehicleConfig
+from .model import Mode, Outcome, Result, StepInputs, VehicleState
+from .params import INT32, decode_wire, default_values, encode_wire, param_table
+from .personality import (
+    autopilot_id,
+    base_mode_flags,
+    boot_mode,
+    capabilities,
+    decode_mode,
+    encode_mode,
+    flight_sw_version,
+)
+
+__all__ = ["Vehicle", "Link", "API_RATES_HZ", "GCS_RATES_HZ"]
+
+log = logging.getLogger("sitl")
+
+M = mavlink
+# Default stream rates (Hz of sim time), after PX4's "onboard" (API link) and
+# "normal" (GCS link) mavlink modes, trimmed. SET_MESSAGE_INTERVAL changes
+# them per link. The effective maximum is the physics rate.
+API_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 5.0,
+}
+GCS_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+}
+_GLOBAL_IDS = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                         M.MAVLINK_MSG_ID_VFR_HUD})
+_SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
+            | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
+_MAX_DATAGRAM = 1400
+_MIN_INTERVAL_S = 0.001
+_LOCAL_NED = 1
+_GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
+_GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
+_SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
+_MISSION_ACCEPTED, _MISSION_NO_SPACE, _MISSION_INVALID_SEQUENCE = 0, 4, 13
+
+
+class Link(asyncio.DatagramProtocol):
+    """One UDP endpoint of a vehicle, with its own streams, sequence and reply target."""
+
+    def __init__(self, vehicle: "Vehicle", name: str, local: tuple[str, int],
+                 default_remote: tuple[str, int], rates_hz: dict[int, float],
+                 signing_key: Optional[bytes], link_id: int) -> None:
+        self.vehicle = vehicle
+        self.name = name
+        self.local = local
+        self.default_remote = default_remote
+        self.remote = default_remote
+        self.transport: Optional[asyncio.DatagramTransport] = None
+        self.encoder = Encoder(vehicle.sysid, 1, signing_key, link_id)
+        self.parser = FrameParser(vehicle.drops, signing_key)
+        self.default_rates_hz = dict(rates_hz)
+        self.streams: dict[int, list[float]] = {}  # msgid -> [interval_s, next_due_s]
+        for msgid, hz in rates_hz.items():
+            self.streams[msgid] = [1.0 / hz, 0.0]
+        self.next_due_s = 0.0
+        self.out: list[bytes] = []
+        self.frames_sent = 0
+        self.frames_received = 0
+
+    # asyncio protocol -------------------------------------------------
+    def connection_made(self, transport) -> None:  # type: ignore[override]
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
+        vehicle = self.vehicle
+        try:
+            msgs = self.parser.parse(data)
+        except Exception:  # pragma: no cover - the parser is written not to raise
+            vehicle.drops.internal_error += 1
+            log.exception("sitl: parser failure")
+            return
+        if not msgs:
+            return
+        self.remote = (addr[0], addr[1])
+        self.frames_received += len(msgs)
+        for msg in msgs:
+            try:
+                vehicle.handle(self, msg)
+            except Exception:
+                vehicle.drops.internal_error += 1
+                log.debug("sitl: handler failure on %s", msg.get_type(), exc_info=True)
+        self.flush()
+
+    def error_received(self, exc) -> None:  # type: ignore[override]
+        self.vehicle.drops.send_error += 1
+
+    # sending -----------------------------------------------------------
+    def emit(self, msg) -> None:
+        self.out.append(self.encoder.pack(msg))
+
+    def flush(self) -> None:
+        if not self.out:
+            return
+        out, self.out = self.out, []
+        transport = self.transport
+        if transport is None or transport.is_closing():
+            return
+        self.frames_sent += len(out)
+        chunk: list[bytes] = []
+        size = 0
+        try:
+            for frame in out:
+                if size + len(frame) > _MAX_DATAGRAM and chunk:
+                    transport.sendto(b"".join(chunk), self.remote)
+                    chunk, size = [], 0
+                chunk.append(frame)
+                size += len(frame)
+            if chunk:
+                transport.sendto(b"".join(chunk), self.remote)
+        except OSError:
+            self.vehicle.drops.send_error += 1
+
+    # streams -----------------------------------------------------------
+    def set_interval(self, msgid: int, interval_us: float) -> None:
+        if interval_us < 0:
+            self.streams.pop(msgid, None)
+        elif interval_us == 0:
+            hz = self.default_rates_hz.get(msgid)
+            if hz is None:
+                self.streams.pop(msgid, None)
+            else:
+                self.streams[msgid] = [1.0 / hz, self.vehicle.now_s()]
+        else:
+            self.streams[msgid] = [max(interval_us * 1e-6, _MIN_INTERVAL_S), self.vehicle.now_s()]
+        self.next_due_s = min((s[1] for s in self.streams.values()), default=math.inf)
+
+    def interval_us(self, msgid: int) -> int:
+        s = self.streams.get(msgid)
+        return -1 if s is None else int(round(s[0] * 1e6))
+
+    def collect_due(self, t_s: float, due: list) -> None:
+        """Append ``(link, msgid)`` for every stream due at ``t_s``; schedule the next."""
+        if t_s < self.next_due_s:
+            return
+        nxt = math.inf
+        for msgid, s in self.streams.items():
+            if s[1] <= t_s:
+                due.append((self, msgid))
+                s[1] += s[0]
+                if s[1] <= t_s:
+                    s[1] = t_s + s[0]
+            if s[1] < nxt:
+                nxt = s[1]
+        self.next_due_s = nxt
+
+
+class Vehicle:
+    """A simulated autopilot. ``state`` is the pure model state, ``drops`` its counters."""
+
+    def __init__(self, config: VehicleConfig, now_s: Callable[[], float],
+                 signing_key: Optional[bytes] = None) -> None:
+        self.config = config
+        self.personality: Personality = config.personality
+        self.sysid = config.sysid
+        self.now_s = now_s
+        self.drops = DropCounters()
+        self.signing_key = signing_key
+        self.table = param_table(self.personality)
+        self._param_index = {spec.name: k for k, spec in enumerate(self.table)}
+        self.values = default_values(config)
+        self.inputs = self._make_inputs()
+        mode = boot_mode(self.personality)
+        self.state = VehicleState(mode=mode)
+        self.links: list[Link] = []
+        self.geo: Optional[tuple[float, float, float]] = None
+        self._geo_t: float = -1.0
+        self._ap = autopilot_id(self.personality)
+        self._commands: dict[int, Callable] = {
+            M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: self._cmd_land,
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
+            M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
+            M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+        }
+        self._handlers: dict[int, Callable] = {
+            M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            M.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint_local,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._on_setpoint_unsupported,
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_setpoint_unsupported,
+            M.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
+            M.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request_item,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request_item,
+            M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+        }
+        self._builders: dict[int, Callable] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
+            M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._msg_extended_sys_state,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._msg_battery_status,
+            M.MAVLINK_MSG_ID_HOME_POSITION: self._msg_home_position,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._msg_local_position_ned,
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._msg_global_position_int,
+            M.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._msg_attitude_quaternion,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._msg_gps_raw_int,
+            M.MAVLINK_MSG_ID_VFR_HUD: self._msg_vfr_hud,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._msg_system_time,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._msg_autopilot_version,
+        }
+
+    # ------------------------------------------------------------ links
+    def make_links(self, bind: str, port_offset: int) -> list[Link]:
+        i = self.config.instance
+        api = Link(self, "api", (bind, 14580 + i + port_offset), ("127.0.0.1", 14540 + i + port_offset),
+                   API_RATES_HZ, self.signing_key, 0)
+        gcs = Link(self, "gcs", (bind, 18570 + i + port_offset), ("127.0.0.1", 14550 + port_offset),
+                   GCS_RATES_HZ, self.signing_key, 1)
+        self.links = [api, gcs]
+        return self.links
+
+    @property
+    def api_link(self) -> Link:
+        return self.links[0]
+
+    @property
+    def gcs_link(self) -> Link:
+        return self.links[1]
+
+    # ------------------------------------------------------------ time & physics
+    def stamp_s(self) -> float:
+        """Sim time to stamp an arriving setpoint with: the clock, at most one step
+        ahead of the physics (so an overloaded fleet does not over-extrapolate)."""
+        return min(self.now_s(), self.state.t_s + 0.05)
+
+    def advance(self, dt_s: float) -> None:
+        """One physics step; report mode changes the model made by itself."""
+        before = self.state
+        after = model.step(before, self.inputs, dt_s)
+        self.state = after
+        if after.failsafe_count != before.failsafe_count:
+            self.statustext(_SEV_WARNING, f"Failsafe: offboard signal lost, {self._mode_name(after)}")
+        elif before.armed and not after.armed:
+            self.statustext(_SEV_INFO, "Disarmed by landing")
+        elif after.mode is not before.mode and before.mode is Mode.TAKEOFF:
+            self.statustext(_SEV_INFO, "Takeoff complete")
+
+    def _mode_name(self, state: VehicleState) -> str:
+        return "disarmed" if not state.armed else state.mode.value
+
+    def _make_inputs(self) -> StepInputs:
+        return StepInputs(
+            params=model.FlightParams.from_values(self.values),
+            propulsion=self.config.propulsion,
+            ardupilot=self.personality is Personality.ARDUPILOT,
+        )
+
+    # ------------------------------------------------------------ geodesy
+    def needs_geo(self, due: list) -> bool:
+        return self._geo_t != self.state.t_s and any(m in _GLOBAL_IDS for _link, m in due)
+
+    def set_geo(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        self.geo = (lat_deg, lon_deg, alt_m)
+        self._geo_t = self.state.t_s
+
+    def _global(self) -> tuple[float, float, float]:
+        if self._geo_t != self.state.t_s or self.geo is None:
+            n, e, d = self.state.pos_ned_m
+            c = self.config
+            lat, lon, alt = pymap3d.ned2geodetic(n, e, d, c.home_lat_deg, c.home_lon_deg, c.home_alt_m)
+            self.set_geo(float(lat), float(lon), float(alt))
+        return self.geo  # type: ignore[return-value]
+
+    # ------------------------------------------------------------ telemetry
+    def emit_due(self, due: list) -> None:
+        builders = self._builders
+        for link, msgid in due:
+            builder = builders.get(msgid)
+            if builder is not None:
+                link.emit(builder(link))
+
+    def statustext(self, severity: int, text: str) -> None:
+        raw = text.encode("ascii", "replace")[:50]
+        for link in self.links:
+            link.emit(M.MAVLink_statustext_message(severity, raw))
+
+    def flush(self) -> None:
+        for link in self.links:
+            link.flush()
+
+    def _t_ms(self) -> int:
+        return int(self.state.t_s * 1000.0) & 0xFFFFFFFF
+
+    def _t_us(self) -> int:
+        return int(self.state.t_s * 1e6)
+
+    def _msg_heartbeat(self, link):
+        s = self.state
+        status = 4 if s.armed else 3  # MAV_STATE_ACTIVE / STANDBY
+        return M.MAVLink_heartbeat_message(
+            2, self._ap, base_mode_flags(s.mode, s.armed), encode_mode(self.personality, s.mode), status, 3)
+
+    def _battery(self) -> tuple[int, int, int]:
+        """(voltage mV, current cA, remaining %)."""
+        s, p = self.state, self.inputs.params
+        volt = model.pack_voltage_v(s, p)
+        current = s.power_w / volt if volt > 0 else 0.0
+        remaining = 100.0 * (1.0 - s.energy_used_j / max(p.battery_energy_j, 1.0))
+        return (min(int(volt * 1000), 65534), min(int(current * 100), 32767),
+                max(0, min(100, int(round(remaining)))))
+
+    def _msg_sys_status(self, link):
+        mv, ca, rem = self._battery()
+        errors = min(self.drops.total(), 65535)
+        return M.MAVLink_sys_status_message(
+            onboard_control_sensors_present=_SENSORS, onboard_control_sensors_enabled=_SENSORS,
+            onboard_control_sensors_health=_SENSORS, load=200, voltage_battery=mv, current_battery=ca,
+            battery_remaining=rem, drop_rate_comm=0, errors_comm=errors, errors_count1=0, errors_count2=0,
+            errors_count3=0, errors_count4=0)
+
+    def _landed_state(self) -> int:
+        s = self.state
+        if s.landed:
+            return 1  # ON_GROUND
+        if s.mode is Mode.TAKEOFF or s.guided_takeoff:
+            return 3  # TAKEOFF
+        if s.mode is Mode.LAND or (s.mode is Mode.RTL and s.rtl_phase is model.RtlPhase.DESCEND):
+            return 4  # LANDING
+        return 2  # IN_AIR
+
+    def _msg_extended_sys_state(self, link):
+        return M.MAVLink_extended_sys_state_message(0, self._landed_state())
+
+    def _msg_battery_status(self, link):
+        s, p = self.state, self.inputs.params
+        mv, ca, rem = self._battery()
+        consumed_mah = int(s.charge_used_c / 3.6)
+        energy_hj = int(s.energy_used_j / 100.0)
+        left_j = max(p.battery_energy_j - s.energy_used_j, 0.0)
+        time_left = int(left_j / s.power_w) if s.power_w > 1.0 else 0
+        state = 1 if rem > 20 else 2 if rem > 10 else 3 if rem > 5 else 4
+        voltages = [mv] + [65535] * 9
+        return M.MAVLink_battery_status_message(
+            id=0, battery_function=1, type=1, temperature=32767, voltages=voltages, current_battery=ca,
+            current_consumed=consumed_mah, energy_consumed=energy_hj, battery_remaining=rem,
+            time_remaining=min(time_left, 2**31 - 1), charge_state=state, voltages_ext=[0, 0, 0, 0],
+            mode=0, fault_bitmask=0)
+
+    def _msg_home_position(self, link):
+        c = self.config
+        return M.MAVLink_home_position_message(
+            latitude=int(round(c.home_lat_deg * 1e7)), longitude=int(round(c.home_lon_deg * 1e7)),
+            altitude=int(round(c.home_alt_m * 1000)), x=0.0, y=0.0, z=0.0, q=[1.0, 0.0, 0.0, 0.0],
+            approach_x=0.0, approach_y=0.0, approach_z=0.0, time_usec=self._t_us())
+
+    def _msg_local_position_ned(self, link):
+        s = self.state
+        (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_m_s
+        return M.MAVLink_local_position_ned_message(self._t_ms(), n, e, d, vn, ve, vd)
+
+    def _heading_cdeg(self) -> int:
+        return int(math.degrees(self.state.yaw_rad) * 100.0) % 36000
+
+    def _msg_global_position_int(self, link):
+        s = self.state
+        lat, lon, alt = self._global()
+        vn, ve, vd = s.vel_ned_m_s
+        return M.MAVLink_global_position_int_message(
+            self._t_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            int(round(-s.pos_ned_m[2] * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+            self._heading_cdeg())
+
+    def _msg_attitude(self, link):
+        roll, pitch, yaw = model.attitude_rad(self.state)
+        return M.MAVLink_attitude_message(self._t_ms(), roll, pitch, yaw, 0.0, 0.0, self.state.yaw_rate_rad_s)
+
+    def _msg_attitude_quaternion(self, link):
+        roll, pitch, yaw = model.attitude_rad(self.state)
+        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+        q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+        return M.MAVLink_attitude_quaternion_message(self._t_ms(), *q, 0.0, 0.0, self.state.yaw_rate_rad_s,
+                                                     [0.0, 0.0, 0.0, 0.0])
+
+    def _msg_gps_raw_int(self, link):
+        s = self.state
+        lat, lon, alt = self._global()
+        speed = s.horizontal_speed_m_s
+        cog = (int(math.degrees(math.atan2(s.vel_ned_m_s[1], s.vel_ned_m_s[0])) * 100) % 36000
+               if speed > 0.5 else 65535)
+        return M.MAVLink_gps_raw_int_message(
+            time_usec=self._t_us(), fix_type=3, lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)),
+            alt=int(round(alt * 1000)), eph=80, epv=120, vel=min(int(speed * 100), 65534), cog=cog,
+            satellites_visible=12)
+
+    def _msg_vfr_hud(self, link):
+        s = self.state
+        _lat, _lon, alt = self._global()
+        speed = s.horizontal_speed_m_s
+        hover = self.config.propulsion.power_w(0.0)
+        throttle = 0 if s.landed else max(0, min(100, int(50.0 * s.power_w / hover)))
+        return M.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(s.yaw_rad)) % 360, throttle, alt,
+                                         -s.vel_ned_m_s[2])
+
+    def _msg_system_time(self, link):
+        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._t_ms())
+
+    def _msg_autopilot_version(self, link):
+        uid = (0x5349544C << 16) | self.sysid  # "SITL" + sysid
+        return M.MAVLink_autopilot_version_message(
+            capabilities=capabilities(self.personality), flight_sw_version=flight_sw_version(self.personality),
+            middleware_sw_version=0, os_sw_version=0, board_version=0, flight_custom_version=[0] * 8,
+            middleware_custom_version=[0] * 8, os_custom_version=[0] * 8, vendor_id=0, product_id=0,
+            uid=uid, uid2=[0] * 18)
+
+    # ------------------------------------------------------------ inbound
+    def _for_me(self, target_system: int, target_component: int) -> bool:
+        if target_system not in (0, self.sysid) or target_component not in (0, 1):
+            self.drops.foreign_target += 1
+            return False
+        return True
+
+    def handle(self, link: Link, msg) -> None:
+        """Act on one decoded message that arrived on ``link``."""
+        handler = self._handlers.get(msg.get_msgId())
+        if handler is not None:
+            self._link_in_use = link
+            try:
+                handler(link, msg)
+            finally:
+                self._link_in_use = None
+
+    def _ack(self, link: Link, msg, command: int, outcome: Outcome) -> None:
+        link.emit(M.MAVLink_command_ack_message(command, int(outcome.result), 0, 0, msg.get_srcSystem(),
+                                                msg.get_srcComponent()))
+        if outcome.result is Result.UNSUPPORTED:
+            self.drops.command_unsupported += 1
+        elif not outcome.ok:
+            self.drops.command_denied += 1
+            if outcome.text and outcome.result is not Result.DENIED:
+                link.emit(M.MAVLink_statustext_message(_SEV_WARNING, outcome.text.encode("ascii", "replace")[:50]))
+
+    def _on_command_long(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        outcome, follow = self.run_command(msg.command, params, None)
+        self._ack(link, msg, msg.command, outcome)
+        for builder in follow:
+            link.emit(builder(link))
+
+    def _on_command_int(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        outcome, follow = self.run_command(msg.command, params, msg.frame)
+        self._ack(link, msg, msg.command, outcome)
+        for builder in follow:
+            link.emit(builder(link))
+
+    def command(self, command: int, *params: float, frame: Optional[int] = None) -> Outcome:
+        """Run a MAV_CMD in-process, as if it arrived in a COMMAND_LONG (or, with
+        ``frame``, a COMMAND_INT whose x/y are ``params[4:6]``); returns its outcome."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        outcome, _follow = self.run_command(command, p[:7], frame)
+        return outcome
+
+    def run_command(self, command: int, p: list[float], frame: Optional[int]) -> tuple[Outcome, list]:
+        handler = self._commands.get(command)
+        if handler is None:
+            return Outcome(Result.UNSUPPORTED, f"command {command} unsupported"), []
+        if any(math.isinf(x) for x in p):
+            return Outcome(Result.DENIED, "infinite parameter"), []
+        try:
+            return handler(p, frame)
+        except Exception:
+            self.drops.internal_error += 1
+            log.debug("sitl: command %s failed", command, exc_info=True)
+            return Outcome(Result.FAILED, "internal error"), []
+
+    # commands ---------------------------------------------------------
+    def _cmd_arm(self, p, frame):
+        if p[0] not in (0.0, 1.0):
+            return Outcome(Result.DENIED, "param1 must be 0 or 1"), []
+        force = p[1] == model.FORCE_DISARM_MAGIC
+        if p[0] == 1.0:
+            self.state, outcome = model.arm(self.state, self.inputs)
+        else:
+            self.state, outcome = model.disarm(self.state, force)
+        return outcome, []
+
+    def _cmd_takeoff(self, p, frame):
+        for lat, lon in ((p[4], p[5]),):
+            if not math.isnan(lat) and frame is None and not -90.0 <= lat <= 90.0:
+                return Outcome(Result.DENIED, "latitude out of range"), []
+            if not math.isnan(lon) and frame is None and not -180.0 <= lon <= 180.0:
+                return Outcome(Result.DENIED, "longitude out of range"), []
+        alt = p[6]
+        ardupilot = self.personality is Personality.ARDUPILOT
+        rel: Optional[float]
+        if math.isnan(alt):
+            if ardupilot:
+                return Outcome(Result.DENIED, "param7 (altitude) required"), []
+            rel = None
+        elif frame is not None:
+            if frame in _GLOBAL_FRAMES_REL:
+                rel = alt
+            elif frame in _GLOBAL_FRAMES_ABS:
+                rel = alt - self.config.home_alt_m
+            else:
+                return Outcome(Result.DENIED, f"frame {frame} unsupported for takeoff"), []
+        else:
+            rel = alt if ardupilot else alt - self.config.home_alt_m
+        if rel is not None and not 0.5 <= rel <= 1000.0:
+            return Outcome(Result.DENIED, "takeoff altitude out of range"), []
+        self.state, outcome = model.takeoff(self.state, self.inputs, rel, guided=ardupilot)
+        return outcome, []
+
+    def _cmd_land(self, p, frame):
+        if frame is None and not math.isnan(p[4]) and not -90.0 <= p[4] <= 90.0:
+            return Outcome(Result.DENIED, "latitude out of range"), []
+        self.state, outcome = model.set_mode(self.state, self.inputs, Mode.LAND)
+        return outcome, []
+
+    def _cmd_rtl(self, p, frame):
+        self.state, outcome = model.set_mode(self.state, self.inputs, Mode.RTL)
+        return outcome, []
+
+    def _cmd_set_mode(self, p, frame):
+        base = _as_int(p[0], 0, 255)
+        if base is None:
+            return Outcome(Result.DENIED, "param1 (base mode) not an integer in 0..255"), []
+        if not base & 1:
+            return Outcome(Result.DENIED, "only custom modes are supported"), []
+        return self._switch_mode(p[1], p[2]), []
+
+    def _switch_mode(self, custom: float, sub: float) -> Outcome:
+        mode = decode_mode(self.personality, custom, sub)
+        if isinstance(mode, str):
+            return Outcome(Result.DENIED, mode)
+        self.state, outcome = model.set_mode(self.state, self.inputs, mode)
+        return outcome
+
+    def _cmd_set_interval(self, p, frame):
+        msgid = _as_int(p[0], 0, 0xFFFFFF)
+        if msgid is None or math.isnan(p[1]) or p[1] < -1.0:
+            return Outcome(Result.DENIED, "bad message id or interval"), []
+        if msgid not in self._builders:
+            return Outcome(Result.UNSUPPORTED, f"message {msgid} not streamed"), []
+        self._current_link.set_interval(msgid, p[1])
+        return model.ACCEPTED, []
+
+    def _cmd_get_interval(self, p, frame):
+        msgid = _as_int(p[0], 0, 0xFFFFFF)
+        if msgid is None:
+            return Outcome(Result.DENIED, "bad message id"), []
+        interval = self._current_link.interval_us(msgid) if msgid in self._builders else 0
+        reply = M.MAVLink_message_interval_message(msgid, interval)
+        return model.ACCEPTED, [lambda link: reply]
+
+    def _cmd_request_message(self, p, frame):
+        msgid = _as_int(p[0], 0, 0xFFFFFF)
+        if msgid is None:
+            return Outcome(Result.DENIED, "bad message id"), []
+        builder = self._builders.get(msgid)
+        if builder is None:
+            return Outcome(Result.UNSUPPORTED, f"message {msgid} unavailable"), []
+        return model.ACCEPTED, [builder]
+
+    def _cmd_capabilities(self, p, frame):
+        return model.ACCEPTED, [self._msg_autopilot_version]
+
+    # setpoints & modes --------------------------------------------------
+    def _on_setpoint_local(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        if msg.coordinate_frame != _LOCAL_NED:
+            self.drops.unsupported_frame += 1
+            return
+        sp, _why = model.make_setpoint(
+            self.stamp_s(), msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+            (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
+        if sp is None:
+            self.drops.bad_setpoint += 1
+            return
+        self.state = model.accept_setpoint(self.state, sp)
+
+    def _on_setpoint_unsupported(self, link: Link, msg) -> None:
+        if self._for_me(msg.target_system, getattr(msg, "target_component", 0)):
+            self.drops.unsupported_frame += 1
+
+    def _on_set_mode(self, link: Link, msg) -> None:
+        if msg.target_system != self.sysid:
+            self.drops.foreign_target += 1
+            return
+        if not msg.base_mode & 1:
+            self.drops.command_denied += 1
+            return
+        if self.personality is Personality.PX4:
+            outcome = self._switch_mode(float((msg.custom_mode >> 16) & 0xFF), float((msg.custom_mode >> 24) & 0xFF))
+        else:
+            outcome = self._switch_mode(float(msg.custom_mode), 0.0)
+        if not outcome.ok:
+            self.drops.command_denied += 1
+
+    # parameters ----------------------------------------------------------
+    def _param_value(self, index: int):
+        spec = self.table[index]
+        wire = self.values[spec.key] * spec.scale
+        return M.MAVLink_param_value_message(spec.name.encode(), encode_wire(self.personality, spec, wire),
+                                             spec.type, len(self.table), index)
+
+    def _on_param_list(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        for k in range(len(self.table)):
+            link.emit(self._param_value(k))
+
+    def _lookup(self, param_id, index: int) -> Optional[int]:
+        if 0 <= index < len(self.table):
+            return index
+        name = param_id.decode("ascii", "replace") if isinstance(param_id, (bytes, bytearray)) else str(param_id)
+        return self._param_index.get(name.rstrip("\x00"))
+
+    def _on_param_read(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        k = self._lookup(msg.param_id, msg.param_index)
+        if k is None:
+            self.drops.param_rejected += 1
+            return
+        link.emit(self._param_value(k))
+
+    def _on_param_set(self, link: Link, msg) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        k = self._lookup(msg.param_id, -1)
+        if k is None:
+            self.drops.param_rejected += 1
+            return
+        if not self.set_param(self.table[k].name, decode_wire(self.personality, self.table[k], msg.param_value)):
+            self.drops.param_rejected += 1
+        link.emit(self._param_value(k))
+
+    def set_param(self, name: str, wire_value: float) -> bool:
+        """Set a parameter by wire name and wire value; False (unchanged) when refused."""
+        k = self._param_index.get(name)
+        if k is None:
+            return False
+        spec = self.table[k]
+        if spec.read_only or not math.isfinite(wire_value) or not spec.min <= wire_value <= spec.max:
+            return False
+        if spec.type == INT32 and wire_value != int(wire_value):
+            return False
+        self.values[spec.key] = wire_value / spec.scale
+        self.inputs = self._make_inputs()
+        return True
+
+    def get_param(self, name: str) -> float:
+        """Wire value of a parameter by wire name (KeyError if unknown)."""
+        spec = self.table[self._param_index[name]]
+        return self.values[spec.key] * spec.scale
+
+    # missions (none stored) ------------------------------------------------
+    def _on_mission_request_list(self, link: Link, msg) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            link.emit(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                      getattr(msg, "mission_type", 0)))
+
+    def _on_mission_count(self, link: Link, msg) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            result = _MISSION_ACCEPTED if msg.count == 0 else _MISSION_NO_SPACE
+            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result,
+                                                    getattr(msg, "mission_type", 0)))
+
+    def _on_mission_clear_all(self, link: Link, msg) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    _MISSION_ACCEPTED, getattr(msg, "mission_type", 0)))
+
+    def _on_mission_request_item(self, link: Link, msg) -> None:
+        if self._for_me(msg.target_system, msg.target_component):
+            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    _MISSION_INVALID_SEQUENCE, getattr(msg, "mission_type", 0)))
+
+    def _on_timesync(self, link: Link, msg) -> None:
+        if msg.tc1 == 0:
+            link.emit(M.MAVLink_timesync_message(int(self.now_s() * 1e9), msg.ts1))
+
+    # the link a command arrived on (SET_MESSAGE_INTERVAL applies per link)
+    @property
+    def _current_link(self) -> Link:
+        return self._link_in_use or self.links[0]
+
+    _link_in_use: Optional[Link] = None
+
+
+def _as_int(value: float, lo: int, hi: int) -> Optional[int]:
+    if not math.isfinite(value) or value != int(value) or not lo <= value <= hi:
+        return None
+    return int(value)
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, int(round(x))))
