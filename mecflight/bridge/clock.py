@@ -1,0 +1,50 @@
+"""The mission clock: mission seconds that run ``speedup`` times faster than the wall.
+
+Every timeout and schedule in the bridge is in mission seconds, so a flight
+(and a test) at speed-up K takes 1/K of the wall time. Injected (STYLE §8):
+tests may pass their own clock with the same three methods.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+__all__ = ["MissionClock"]
+
+
+class MissionClock:
+    """now() = speedup × (perf_counter − epoch); also maps mission time to Unix time for logs."""
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = float(speedup)
+        self._epoch = time.perf_counter()
+        self._unix_epoch = time.time()
+
+    def now(self) -> float:
+        """Mission seconds since the clock was made."""
+        return (time.perf_counter() - self._epoch) * self.speedup
+
+    def wall_s(self, mission_s: float) -> float:
+        """A mission duration in wall seconds."""
+        return mission_s / self.speedup
+
+    def wall_now(self) -> float:
+        """perf_counter seconds (for jitter measurements)."""
+        return time.perf_counter()
+
+    def unix_us(self, mission_s: float | None = None) -> int:
+        """Unix microseconds for a mission time: logs replay in mission time."""
+        t = self.now() if mission_s is None else mission_s
+        return int((self._unix_epoch + t) * 1e6)
+
+    async def sleep_until(self, mission_s: float) -> None:
+        delay = (mission_s - self.now()) / self.speedup
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+    async def sleep(self, mission_s: float) -> None:
+        if mission_s > 0:
+            await asyncio.sleep(mission_s / self.speedup)

@@ -1,0 +1,271 @@
+"""What every bridge backend shares: errors, autopilot dialects, the telemetry record, the interface.
+
+A backend drives one vehicle through the steps of DESIGN §5 (heartbeat →
+stream rates → home → arm → takeoff → setpoints → OFFBOARD/GUIDED → follow →
+RTL or land). :mod:`mecflight.bridge.flight` runs one backend per vehicle and
+owns the sequence, the barriers between vehicles and the mission clock; the
+backends own the protocol. Two exist: :mod:`~mecflight.bridge.pymavlink_backend`
+(our own MAVLink state machine on pymavlink's codec) and
+:mod:`~mecflight.bridge.mavsdk_backend` (MAVSDK's action/offboard plugins).
+Both record the vehicle's traffic through the same pymavlink decoder into a
+:class:`Telemetry` and a ``.tlog``.
+
+Every wait is bounded: a step that does not complete raises
+:class:`FlightError` naming the vehicle, the step and what was missing.
+"""
+
+from __future__ import annotations
+
+import abc
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Awaitable, Callable, Protocol
+
+import numpy as np
+
+from mecflight.frames import Geodetic
+
+__all__ = [
+    "Autopilot",
+    "ConnectionFactory",
+    "Datagrams",
+    "FlightError",
+    "Timeouts",
+    "Telemetry",
+    "VehicleBackend",
+    "VehicleInfo",
+    "px4_mode_name",
+]
+
+
+class FlightError(Exception):
+    """A step did not complete: ``str()`` is ``"<vehicle>: <step>: <what>"``."""
+
+    def __init__(self, vehicle: str, step: str, problem: str) -> None:
+        self.vehicle = vehicle
+        self.step = step
+        self.problem = problem
+        super().__init__(f"{vehicle}: {step}: {problem}")
+
+
+class Autopilot(enum.Enum):
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+    @classmethod
+    def from_heartbeat(cls, autopilot: int) -> "Autopilot | None":
+        # MAV_AUTOPILOT_PX4 = 12, MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+        return {12: cls.PX4, 3: cls.ARDUPILOT}.get(int(autopilot))
+
+
+# PX4 custom modes: custom_mode = main << 16 | sub << 24.
+PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = 4, 6
+PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_LAND = 2, 3, 5, 6
+_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
+_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW", 9: "PRECLAND"}
+# ArduCopter modes.
+APM_GUIDED, APM_RTL, APM_LAND = 4, 6, 9
+_APM = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = _PX4_MAIN.get(main, f"main{main}")
+    return f"{name}.{_PX4_AUTO.get(sub, sub)}" if main == PX4_MAIN_AUTO else name
+
+
+def mode_name(autopilot: Autopilot | None, custom_mode: int) -> str:
+    if autopilot is Autopilot.ARDUPILOT:
+        return _APM.get(custom_mode, f"mode{custom_mode}")
+    return px4_mode_name(custom_mode)
+
+
+@dataclass(frozen=True)
+class VehicleInfo:
+    sysid: int
+    compid: int
+    autopilot: Autopilot
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Per-step limits in mission seconds (the vehicle's clock)."""
+
+    heartbeat_s: float = 10.0
+    command_s: float = 3.0  # one COMMAND_ACK (retried up to ``command_retries`` times)
+    command_retries: int = 3
+    streams_s: float = 5.0  # telemetry flowing after SET_MESSAGE_INTERVAL
+    clock_s: float = 5.0  # samples for the time_boot_ms rate check (wall span below)
+    home_s: float = 10.0
+    arm_s: float = 10.0
+    takeoff_s: float = 60.0  # scenario flight.takeoff_timeout_s overrides
+    offboard_s: float = 10.0
+    link_loss_s: float = 3.0  # no HEARTBEAT for this long: the vehicle is lost
+    land_s: float | None = None  # None: 60 s + 2 s per metre of altitude (+ RTL distance at 5 m/s)
+
+
+class Datagrams(Protocol):
+    """A datagram pipe to one vehicle: the connection factory's product."""
+
+    def send(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+# factory(url, on_datagram) -> an open pipe; on_datagram(data) is called for every datagram received.
+ConnectionFactory = Callable[[str, Callable[[bytes], None]], Awaitable[Datagrams]]
+
+
+def _finite(x: float) -> float:
+    return float(x) if x is not None and math.isfinite(x) else math.nan
+
+
+@dataclass
+class Telemetry:
+    """What one vehicle said, stamped with the mission clock on arrival.
+
+    Rows (all times in mission seconds, ``boot_s`` the vehicle's time_boot_ms / 1000):
+      local:   (t, boot_s, x, y, z, vx, vy, vz)  LOCAL_POSITION_NED
+      glob:    (t, boot_s, lat_deg, lon_deg, alt_m, relative_alt_m)  GLOBAL_POSITION_INT
+      battery: (t, energy_consumed_j (nan if unknown), current_a, voltage_v)  BATTERY_STATUS
+      clock:   (wall_s, boot_s)  perf_counter on arrival vs time_boot_ms, any stamped message
+      setpoints: (wall_s, t, index)  each setpoint sent; index −1 for the pre-OFFBOARD prime
+    """
+
+    local: list[tuple[float, ...]] = field(default_factory=list)
+    glob: list[tuple[float, ...]] = field(default_factory=list)
+    battery: list[tuple[float, ...]] = field(default_factory=list)
+    clock: list[tuple[float, float]] = field(default_factory=list)
+    setpoints: list[tuple[float, float, int]] = field(default_factory=list)
+    statustext: list[tuple[float, int, str]] = field(default_factory=list)
+    events: list[tuple[float, str]] = field(default_factory=list)
+    last_heartbeat_t: float = -math.inf
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    autopilot: int | None = None
+    landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 taking off, 4 landing
+    home: tuple[float, ...] | None = None  # (lat_deg, lon_deg, alt_m, x, y, z) HOME_POSITION
+    heartbeats: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+
+    def update(self, msg, t: float, wall_s: float, vehicle_sysid: int | None = None) -> None:
+        """Record one decoded MAVLink message (duck-typed pymavlink message)."""
+        if vehicle_sysid is not None and msg.get_srcSystem() != vehicle_sysid:
+            return
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS or companion, not the vehicle
+                return
+            self.last_heartbeat_t = t
+            self.heartbeats += 1
+            self.autopilot = msg.autopilot
+            self.base_mode, self.custom_mode, self.system_status = msg.base_mode, msg.custom_mode, msg.system_status
+        elif kind == "LOCAL_POSITION_NED":
+            boot = msg.time_boot_ms / 1000.0
+            self.local.append((t, boot, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+            self.clock.append((wall_s, boot))
+        elif kind == "GLOBAL_POSITION_INT":
+            boot = msg.time_boot_ms / 1000.0
+            self.glob.append((t, boot, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, msg.relative_alt * 1e-3))
+            self.clock.append((wall_s, boot))
+        elif kind == "ATTITUDE":
+            self.clock.append((wall_s, msg.time_boot_ms / 1000.0))
+        elif kind == "BATTERY_STATUS":
+            energy = msg.energy_consumed * 100.0 if msg.energy_consumed >= 0 else math.nan  # hJ → J
+            current = msg.current_battery / 100.0 if msg.current_battery >= 0 else math.nan
+            volt = msg.voltages[0] / 1000.0 if msg.voltages and msg.voltages[0] != 65535 else math.nan
+            self.battery.append((t, energy, current, volt))
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = msg.landed_state
+        elif kind == "HOME_POSITION":
+            self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3,
+                         _finite(msg.x), _finite(msg.y), _finite(msg.z))
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+            self.statustext.append((t, msg.severity, text.rstrip("\x00")))
+
+    def last_statustext(self, since_t: float = -math.inf) -> str | None:
+        for t, _, text in reversed(self.statustext):
+            if t >= since_t:
+                return text
+            break
+        return None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        def arr(rows: list, width: int) -> np.ndarray:
+            return np.asarray(rows, dtype=float).reshape(-1, width)
+        return {"local": arr(self.local, 8), "glob": arr(self.glob, 6), "battery": arr(self.battery, 4),
+                "clock": arr(self.clock, 2), "setpoints": arr(self.setpoints, 3)}
+
+
+class VehicleBackend(abc.ABC):
+    """One vehicle. Methods raise :class:`FlightError` when their step fails or times out.
+
+    Timeouts are mission seconds. ``telemetry`` fills as traffic arrives, from
+    :meth:`open` until :meth:`close`.
+    """
+
+    name: str
+    telemetry: Telemetry
+    info: VehicleInfo | None
+
+    @abc.abstractmethod
+    async def open(self) -> None: ...
+
+    @abc.abstractmethod
+    async def close(self) -> None: ...
+
+    @abc.abstractmethod
+    async def connect(self, timeout_s: float) -> VehicleInfo:
+        """Wait for the vehicle's HEARTBEAT and learn its autopilot."""
+
+    @abc.abstractmethod
+    async def set_streams(self, rates_hz: dict[str, float], timeout_s: float) -> None:
+        """Ask for telemetry rates (message name → Hz) and wait for position telemetry to flow."""
+
+    @abc.abstractmethod
+    async def request_home(self, timeout_s: float) -> tuple[Geodetic, np.ndarray]:
+        """The vehicle's home and where its LOCAL_NED puts it: (Geodetic, (3,) ned_m)."""
+
+    @abc.abstractmethod
+    async def arm(self, timeout_s: float) -> None: ...
+
+    @abc.abstractmethod
+    async def takeoff(self, altitude_m: float, home: Geodetic, timeout_s: float) -> None:
+        """Take off to ``altitude_m`` above home and wait until it is reached."""
+
+    @abc.abstractmethod
+    async def send_setpoint(self, t: float, index: int, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray,
+                            acc_ned_m_s2: np.ndarray) -> None:
+        """Send one position+velocity+acceleration target; must not block for long."""
+
+    @abc.abstractmethod
+    async def start_offboard(self, timeout_s: float) -> None:
+        """OFFBOARD (PX4) or GUIDED (ArduPilot), confirmed by HEARTBEAT."""
+
+    @abc.abstractmethod
+    def in_offboard(self) -> bool: ...
+
+    @abc.abstractmethod
+    async def end(self, action: str, timeout_s: float) -> None:
+        """Command ``"land"`` or ``"rtl"`` and wait for the autopilot to accept it."""
+
+    async def wait_landed(self, timeout_s: float, clock) -> None:
+        """Wait until EXTENDED_SYS_STATE says on ground or the vehicle disarms."""
+        deadline = clock.now() + timeout_s
+        tel = self.telemetry
+        while clock.now() < deadline:
+            if (tel.landed_state == 1 and tel.heartbeats) or (not tel.armed and tel.heartbeats):
+                return
+            await clock.sleep(min(0.2, timeout_s))
+        raise FlightError(self.name, "land", f"still airborne after {timeout_s:g} s (landed_state {tel.landed_state}, "
+                          f"{'armed' if tel.armed else 'disarmed'})")

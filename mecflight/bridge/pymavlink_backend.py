@@ -1,0 +1,268 @@
+"""The default backend: our own MAVLink state machine over pymavlink's codec.
+
+Dialect from HEARTBEAT.autopilot:
+
+======================  =====================================  ==================================
+step                    PX4                                    ArduPilot (Copter)
+======================  =====================================  ==================================
+stream rates            MAV_CMD_SET_MESSAGE_INTERVAL           same
+home                    MAV_CMD_REQUEST_MESSAGE(HOME_POSITION) same
+arm                     MAV_CMD_COMPONENT_ARM_DISARM           GUIDED first, then arm
+takeoff                 MAV_CMD_NAV_TAKEOFF, param7 AMSL       MAV_CMD_NAV_TAKEOFF, param7 above home
+follow                  MAV_CMD_DO_SET_MODE OFFBOARD (6<<16)   stays in GUIDED
+end                     MAV_CMD_NAV_LAND / _RETURN_TO_LAUNCH   same (DO_SET_MODE LAND/RTL fallback)
+======================  =====================================  ==================================
+
+Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with
+position, velocity and acceleration (yaw and yaw rate ignored). The bridge
+sends its own GCS HEARTBEAT once per mission second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from typing import Any
+
+import numpy as np
+
+from mecflight.bridge.common import (
+    APM_GUIDED,
+    APM_LAND,
+    APM_RTL,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_OFFBOARD,
+    PX4_SUB_LAND,
+    PX4_SUB_RTL,
+    Autopilot,
+    ConnectionFactory,
+    FlightError,
+    Telemetry,
+    VehicleBackend,
+    VehicleInfo,
+    mode_name,
+    px4_custom_mode,
+)
+from mecflight.bridge.link import MavlinkLink, mavlink, udp_factory
+from mecflight.bridge.tlog import TlogWriter
+from mecflight.frames import Geodetic
+
+__all__ = ["PymavlinkBackend", "STREAM_IDS", "TYPE_MASK_PVA"]
+
+# Position, velocity and acceleration used; yaw and yaw rate ignored.
+TYPE_MASK_PVA = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+STREAM_IDS = {
+    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "BATTERY_STATUS": mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    "EXTENDED_SYS_STATE": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+}
+
+_RESULT = {e: v.name.removeprefix("MAV_RESULT_") for e, v in mavlink.enums["MAV_RESULT"].items()}
+_CMD = {e: v.name.removeprefix("MAV_CMD_") for e, v in mavlink.enums["MAV_CMD"].items()}
+_OK = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
+
+
+class PymavlinkBackend(VehicleBackend):
+    def __init__(self, name: str, url: str, clock, factory: ConnectionFactory = udp_factory,
+                 tlog_path: str | None = None, command_retries: int = 3) -> None:
+        self.name = name
+        self.url = url
+        self.clock = clock
+        self.telemetry = Telemetry()
+        self.info: VehicleInfo | None = None
+        self.tlog = TlogWriter(tlog_path) if tlog_path else None
+        self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message)
+        self.command_retries = max(1, command_retries)
+        self._heartbeat_task: asyncio.Task | None = None
+        self._setpoint = mavlink.MAVLink_set_position_target_local_ned_message
+
+    # -- plumbing -------------------------------------------------------------
+
+    def _on_message(self, msg: Any, t: float, wall: float) -> None:
+        self.telemetry.update(msg, t, wall, self.info.sysid if self.info else None)
+
+    async def open(self) -> None:
+        await self.link.open()
+        self._heartbeat_task = asyncio.create_task(self._heartbeats(), name=f"{self.name}-gcs-heartbeat")
+
+    async def close(self) -> None:
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.cancel()
+            try:
+                await self._heartbeat_task
+            except (asyncio.CancelledError, Exception):
+                pass
+            self._heartbeat_task = None
+        self.link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    async def _heartbeats(self) -> None:
+        msg = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                mavlink.MAV_STATE_ACTIVE, 3)
+        while True:
+            self.link.send(msg)
+            await self.clock.sleep(1.0)
+
+    def _target(self) -> tuple[int, int]:
+        if self.info is None:
+            raise FlightError(self.name, "connect", "no vehicle yet")
+        return self.info.sysid, self.info.compid
+
+    def _from_vehicle(self, msg: Any) -> bool:
+        return self.info is not None and msg.get_srcSystem() == self.info.sysid
+
+    async def command(self, command: int, params: tuple[float, ...], step: str, timeout_s: float,
+                      accept_unsupported: bool = False) -> int:
+        """COMMAND_LONG with retries (``confirmation`` counts them); returns the MAV_RESULT, raises if refused."""
+        sysid, compid = self._target()
+        p = (list(params) + [0.0] * 7)[:7]
+        per_try = timeout_s / self.command_retries
+        name = _CMD.get(command, str(command))
+        for attempt in range(self.command_retries):
+            fut = self.link.waiter(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and self._from_vehicle(m))
+            self.link.send(mavlink.MAVLink_command_long_message(sysid, compid, command, attempt, *p))
+            try:
+                ack = await asyncio.wait_for(fut, self.clock.wall_s(per_try))
+            except asyncio.TimeoutError:
+                continue
+            if ack.result in _OK or (accept_unsupported and ack.result == mavlink.MAV_RESULT_UNSUPPORTED):
+                return ack.result
+            if ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and attempt + 1 < self.command_retries:
+                await self.clock.sleep(per_try)
+                continue
+            text = self.telemetry.last_statustext()
+            raise FlightError(self.name, step, f"{name} refused: {_RESULT.get(ack.result, ack.result)}"
+                              + (f" ({text})" if text else ""))
+        raise FlightError(self.name, step, f"no COMMAND_ACK for {name} within {timeout_s:g} s")
+
+    async def _wait_state(self, pred, timeout_s: float, step: str, what: str) -> None:
+        """Poll telemetry until ``pred()`` holds (telemetry arrives by callback; this only looks)."""
+        deadline = self.clock.now() + timeout_s
+        while not pred():
+            if self.clock.now() >= deadline:
+                text = self.telemetry.last_statustext()
+                raise FlightError(self.name, step, f"{what} not reached within {timeout_s:g} s" + (f" ({text})" if text else ""))
+            await self.clock.sleep(0.05)
+
+    # -- steps ----------------------------------------------------------------
+
+    async def connect(self, timeout_s: float) -> VehicleInfo:
+        hb = await self.link.wait_for(
+            lambda m: m.get_type() == "HEARTBEAT" and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and m.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER),
+            timeout_s, "heartbeat", f"HEARTBEAT from an autopilot on {self.url}")
+        autopilot = Autopilot.from_heartbeat(hb.autopilot)
+        if autopilot is None:
+            raise FlightError(self.name, "heartbeat", f"autopilot type {hb.autopilot} is neither PX4 (12) nor ArduPilot (3)")
+        self.info = VehicleInfo(hb.get_srcSystem(), hb.get_srcComponent(), autopilot)
+        self.telemetry.update(hb, self.clock.now(), self.clock.wall_now(), self.info.sysid)
+        return self.info
+
+    async def set_streams(self, rates_hz: dict[str, float], timeout_s: float) -> None:
+        for name, hz in rates_hz.items():
+            result = await self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (STREAM_IDS[name], 1e6 / hz),
+                                        "stream rates", timeout_s, accept_unsupported=True)
+            if result == mavlink.MAV_RESULT_UNSUPPORTED:
+                self.telemetry.events.append((self.clock.now(), f"stream {name} unsupported"))
+        tel = self.telemetry
+        n_local, n_glob = len(tel.local), len(tel.glob)
+        await self._wait_state(lambda: len(tel.local) >= n_local + 3 and len(tel.glob) >= n_glob + 1, timeout_s,
+                               "stream rates", "LOCAL_POSITION_NED and GLOBAL_POSITION_INT telemetry")
+
+    async def request_home(self, timeout_s: float) -> tuple[Geodetic, np.ndarray]:
+        fut = self.link.waiter(lambda m: m.get_type() == "HOME_POSITION" and self._from_vehicle(m))
+        try:
+            await self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_HOME_POSITION,), "home",
+                               timeout_s / 2, accept_unsupported=True)
+            msg = await self.link.wait(fut, timeout_s / 2, "home", "HOME_POSITION")
+            home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            local = np.array([msg.x, msg.y, msg.z], dtype=float)
+            return home, np.where(np.isfinite(local), local, 0.0)
+        except FlightError:
+            if not fut.done():
+                fut.cancel()
+            return home_from_position(self.name, self.telemetry)
+
+    async def _set_mode(self, custom_mode_main: int, custom_sub: int, step: str, timeout_s: float) -> None:
+        await self.command(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode_main,
+                                                         custom_sub), step, timeout_s)
+
+    async def arm(self, timeout_s: float) -> None:
+        assert self.info is not None
+        if self.info.autopilot is Autopilot.ARDUPILOT:
+            await self._set_mode(APM_GUIDED, 0, "arm", timeout_s)
+            await self._wait_state(lambda: self.telemetry.custom_mode == APM_GUIDED, timeout_s, "arm", "GUIDED mode")
+        await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm", timeout_s)
+        await self._wait_state(lambda: self.telemetry.armed, timeout_s, "arm", "armed state in HEARTBEAT")
+
+    async def takeoff(self, altitude_m: float, home: Geodetic, timeout_s: float) -> None:
+        assert self.info is not None
+        nan = math.nan
+        if self.info.autopilot is Autopilot.PX4:
+            params = (-1.0, 0.0, 0.0, nan, nan, nan, home.alt_m + altitude_m)  # PX4: param7 is AMSL
+        else:
+            params = (0.0, 0.0, 0.0, nan, 0.0, 0.0, altitude_m)  # ArduPilot: param7 above home
+        await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, params, "takeoff", min(timeout_s, 10.0))
+        tol = max(0.5, 0.05 * altitude_m)
+        await self._wait_state(lambda: bool(self.telemetry.glob) and self.telemetry.glob[-1][5] >= altitude_m - tol,
+                               timeout_s, "takeoff", f"take-off altitude {altitude_m:g} m")
+
+    async def send_setpoint(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:
+        sysid, compid = self._target()
+        self.telemetry.setpoints.append((self.clock.wall_now(), t, index))
+        self.link.send(self._setpoint(int(t * 1000) & 0xFFFFFFFF, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_PVA,
+                                      float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]),
+                                      float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2]),
+                                      float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2]), 0.0, 0.0))
+
+    def in_offboard(self) -> bool:
+        if self.info is None:
+            return False
+        if self.info.autopilot is Autopilot.ARDUPILOT:
+            return self.telemetry.custom_mode == APM_GUIDED
+        return (self.telemetry.custom_mode >> 16) & 0xFF == PX4_MAIN_OFFBOARD
+
+    async def start_offboard(self, timeout_s: float) -> None:
+        assert self.info is not None
+        if not self.in_offboard():
+            if self.info.autopilot is Autopilot.ARDUPILOT:
+                await self._set_mode(APM_GUIDED, 0, "offboard", timeout_s)
+            else:
+                await self._set_mode(PX4_MAIN_OFFBOARD, 0, "offboard", timeout_s)
+        what = "GUIDED" if self.info.autopilot is Autopilot.ARDUPILOT else "OFFBOARD"
+        await self._wait_state(self.in_offboard, timeout_s, "offboard", f"{what} mode in HEARTBEAT")
+
+    def mode(self) -> str:
+        return mode_name(self.info.autopilot if self.info else None, self.telemetry.custom_mode)
+
+    async def end(self, action: str, timeout_s: float) -> None:
+        assert self.info is not None
+        px4 = self.info.autopilot is Autopilot.PX4
+        if action == "rtl":
+            cmd, mode = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, (PX4_MAIN_AUTO, PX4_SUB_RTL) if px4 else (APM_RTL, 0)
+        else:
+            cmd, mode = mavlink.MAV_CMD_NAV_LAND, (PX4_MAIN_AUTO, PX4_SUB_LAND) if px4 else (APM_LAND, 0)
+        want = px4_custom_mode(*mode) if px4 else mode[0]
+        try:
+            await self.command(cmd, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan), action, timeout_s)
+        except FlightError:
+            await self._set_mode(mode[0], mode[1], action, timeout_s)  # the mode is the same request, said differently
+        tel = self.telemetry
+        await self._wait_state(lambda: tel.custom_mode == want or not tel.armed, timeout_s, action,
+                               f"{mode_name(self.info.autopilot, want)} mode in HEARTBEAT")
+
+
+def home_from_position(name: str, tel: Telemetry) -> tuple[Geodetic, np.ndarray]:
+    """No HOME_POSITION: a vehicle on the ground before arming is at its home."""
+    if not tel.glob or not tel.local:
+        raise FlightError(name, "home", "no HOME_POSITION and no GLOBAL_POSITION_INT/LOCAL_POSITION_NED to take it from")
+    if tel.armed:
+        raise FlightError(name, "home", "no HOME_POSITION, and the vehicle is already armed (cannot take home from its position)")
+    g, loc = tel.glob[-1], tel.local[-1]
+    return Geodetic(g[2], g[3], g[4]), np.array(loc[2:5], dtype=float)

@@ -1,0 +1,111 @@
+"""``mecflight fly``: parse, call :func:`mecflight.fly.fly`, print progress and the report table.
+
+Exit codes as the rest of the CLI: 0 every UAV flew and landed; 1 the flight
+ran and something failed (a step timed out, a vehicle was lost or did not
+land); 2 bad input; 130 interrupted (after landing/returning the vehicles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from rich.console import Console
+from rich.table import Table
+
+from planner.methods import METHODS
+
+from mecflight.bridge.flight import ProgressEvent
+from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, fly
+
+__all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]
+
+out = Console(highlight=False)
+err = Console(stderr=True, highlight=False)
+
+
+def add_fly_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "fly", help="fly a plan on the built-in SITL or on MAVLink vehicles, write a report",
+        description="Plan (if given a scenario) and fly it: ruckig setpoints streamed over MAVLink to one autopilot "
+                    "per UAV. Without --connect the built-in SITL runs in-process on loopback.")
+    p.add_argument("source", nargs="?", default=None, metavar="SCENARIO | PLAN.json",
+                   help="scenario TOML (planned here) or a plan JSON (default: the embedded paper scenario)")
+    p.add_argument("--connect", nargs="+", default=None, metavar="URL",
+                   help="one MAVLink URL per UAV, in plan order: udpin://HOST:PORT or udpout://HOST:PORT "
+                        "(default: start the built-in SITL)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="mission seconds per wall second; must match the vehicles' clocks (default 1)")
+    p.add_argument("--out", default="flight", metavar="DIR", help="where report.json and uav<ID>.tlog go (default ./flight)")
+    p.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink client (default pymavlink)")
+    p.add_argument("--method", default=None, choices=sorted(METHODS),
+                   help="planning method when SOURCE is a scenario (default jtoratc if available)")
+    p.add_argument("--seed", type=int, default=0, help="instance seed when planning (default 0)")
+    p.add_argument("--personality", choices=PERSONALITIES, default="px4", help="built-in SITL dialect (default px4)")
+    p.add_argument("--sitl-port-offset", type=int, default=0, metavar="N",
+                   help="added to the built-in SITL's ports 14540+i (default 0)")
+    p.set_defaults(func=cmd_fly)
+    return p
+
+
+add_parsers = add_fly_parser  # the CLI's module registry calls add_parsers(subparsers)
+
+
+def _progress(event: ProgressEvent) -> None:
+    t = f"{event.t_s:7.1f} s" if math.isfinite(event.t_s) else "   --   "
+    who = event.vehicle or "fleet"
+    err.print(f"[{t}] {who}: {event.step}" + (f" — {event.detail}" if event.detail else ""))
+
+
+def _fmt(x, digits: int = 2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "[red]no[/red]"
+    if isinstance(x, float):
+        return f"{x:.{digits}f}"
+    return str(x)
+
+
+def report_table(report: FlyReport) -> Table:
+    d = report.data
+    table = Table(title=f"flight: {d['method']} plan, seed {d['seed']}, {d['backend']}, x{d['speedup']:g}",
+                  caption="tracking at slot boundaries; energy over the horizon; jitter of setpoint sends")
+    # Short headers so the table fits 80 columns: tracking RMS/max (m), energy planned/flown (kJ),
+    # achieved setpoint rate (mission Hz), inter-send jitter p99 (wall ms).
+    for col in ("uav", "autopilot", "rms m", "max m", "plan kJ", "flown kJ", "sp Hz", "p99 ms", "landed", "lost"):
+        table.add_column(col, justify="right")
+    for u in d["uavs"]:
+        kj = [None if u[k] is None else u[k] / 1e3 for k in ("planned_energy_j", "flown_energy_j")]
+        lost = "[red]yes[/red]" if u["lost"] else "no"
+        table.add_row(str(u["id"]), _fmt(u["autopilot"]), _fmt(u["tracking_rms_m"]), _fmt(u["tracking_max_m"]),
+                      _fmt(kj[0]), _fmt(kj[1]), _fmt(u["setpoint_rate_hz"]), _fmt(u["setpoint_jitter_p99_ms"]),
+                      _fmt(u["landed"]), lost)
+    return table
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    def on_plan(plan, speed) -> None:
+        err.print(f"plan: {plan.method}, seed {plan.instance.seed}, {plan.scenario.uav.count} UAVs, "
+                  f"{plan.scenario.time.n_slots} slots of {plan.scenario.time.slot_s:g} s; setpoints: {speed.describe()}")
+        if not speed.ok:
+            err.print(f"[yellow]warning:[/yellow] {speed.describe()}")
+
+    def plan_progress(iteration: int, objective: float) -> None:
+        err.print(f"planning: outer iteration {iteration}: objective {objective:.6f}")
+
+    where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
+    err.print(f"flying on {where} at x{args.speedup:g}; Ctrl-C lands the vehicles")
+    report = fly(args.source, connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
+                 method=args.method, seed=args.seed, personality=args.personality,
+                 sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
+                 on_plan=on_plan)
+    out.print(report_table(report))
+    out.print(f"wrote {report.path} and {len(report.data['uavs'])} tlog(s) in {report.path.parent}")
+    if report.data["error"]:
+        sys.stderr.write(f"flight failed: {report.data['error']}\n")
+    for u in report.data["uavs"]:
+        if u["lost"] or not u["landed"]:
+            sys.stderr.write(f"uav{u['id']}: {'lost' if u['lost'] else 'did not land'}\n")
+    return 0 if report.ok else 1

@@ -1,0 +1,349 @@
+"""The fly job: plan (or load) → start the built-in SITL unless vehicles are given → fly → report.
+
+``fly(source, ...)`` is what ``mecflight fly`` calls. ``source`` is a scenario
+TOML (planned here with ``method``/``seed``), a plan JSON, or None for the
+embedded default scenario. Without ``connect`` the built-in SITL runs
+in-process, one vehicle per UAV at the plan's start points, on loopback.
+
+Outputs in ``out_dir``: ``report.json`` (schema ``mecflight.flight/1``) and
+``uav<ID>.tlog`` per vehicle. Report fields per UAV:
+
+``tracking_rms_m`` / ``tracking_max_m``  horizontal distance between the flown
+    position (LOCAL_POSITION_NED, mapped to the area frame through the
+    vehicle's measured home) and the plan's position at every slot boundary
+    n = 0 … N−1. Flown positions are interpolated (cubic Hermite with the
+    reported velocity) at the slot times; the vehicle's time_boot_ms is mapped
+    onto the mission clock by a linear fit against arrival times, shifted to
+    the fastest arrivals (the latency floor).
+``planned_energy_j``  the plan's propulsion energy of this UAV, Σ_n P(‖v_n‖)·dt
+    (as the planner's ``flight_energy_j`` counts it);
+``flown_energy_j``  battery energy (BATTERY_STATUS.energy_consumed) used over the
+    same horizon T from slot 0; ``flown_energy_total_j`` the whole flight;
+``setpoint_rate_hz``  achieved timeline setpoint rate in mission Hz;
+``setpoint_jitter_p99_ms``  99th percentile of |interval − nominal| between
+    consecutive timeline setpoint sends, in wall-clock ms;
+``landed``  the end action finished with the vehicle on the ground;
+``lost``  its HEARTBEAT stopped for ``link_loss_s`` during the mission.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from planner.errors import InputError
+from planner.methods import METHODS
+from planner.model import propulsion_power_w
+from planner.plan import Plan, read_plan
+from planner.scenario import Scenario, load_scenario
+
+from mecflight.app import make_plan
+from mecflight.bridge.clock import MissionClock
+from mecflight.bridge.common import ConnectionFactory, Timeouts
+from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun
+from mecflight.bridge.link import parse_url, udp_factory
+from mecflight.frames import Geodetic, geodetic_from_area
+from mecflight.setpoints import SpeedCheck, generate_setpoints
+
+__all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "fly", "load_plan_source", "sitl_configs"]
+
+REPORT_SCHEMA = "mecflight.flight/1"
+BACKENDS = ("pymavlink", "mavsdk")
+PERSONALITIES = ("px4", "ardupilot")
+
+
+@dataclass(frozen=True, eq=False)
+class FlyReport:
+    """What a flight produced: the report document, where it was written, and the raw result."""
+
+    data: dict[str, Any]
+    path: Path
+    result: FlightResult
+
+    @property
+    def ok(self) -> bool:
+        return self.data["error"] is None and not self.data["interrupted"] and all(
+            u["landed"] and not u["lost"] for u in self.data["uavs"])
+
+
+def default_method() -> str:
+    return "jtoratc" if "jtoratc" in METHODS else "local"
+
+
+def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | None = None, seed: int = 0,
+                     progress: Callable[[int, float], None] | None = None) -> Plan:
+    """A plan from a plan JSON, a scenario TOML (planned here), a Scenario, or None (the default scenario)."""
+    if isinstance(source, Plan):
+        return source
+    if isinstance(source, (str, Path)) and str(source).endswith(".json"):
+        if method is not None:
+            raise InputError("--method", method, "only applies when flying a scenario; a plan file has its method")
+        return read_plan(source)
+    scenario = source if isinstance(source, Scenario) else load_scenario(source)
+    return make_plan(scenario, method or default_method(), seed, progress=progress)
+
+
+def sitl_configs(plan: Plan, personality: str = "px4"):
+    """Built-in SITL vehicles for the plan: homes at the start points, the plan's limits and propulsion."""
+    from sitl import Personality, Propulsion, VehicleConfig
+
+    s = plan.scenario
+    origin = Geodetic.from_origin(s.origin)
+    prop = Propulsion(**{name: getattr(s.propulsion, name) for name in Propulsion.__dataclass_fields__})
+    configs = []
+    for i, (x, y) in enumerate(s.uav.start_pos_m):
+        lat, lon, alt = geodetic_from_area(origin, np.array([x, y, 0.0]))
+        configs.append(VehicleConfig(instance=i, personality=Personality.parse(personality), home_lat_deg=float(lat),
+                                     home_lon_deg=float(lon), home_alt_m=float(alt), speed_max_m_s=s.uav.speed_max_m_s,
+                                     accel_max_m_s2=s.uav.accel_max_m_s2, jerk_max_m_s3=s.uav.jerk_max_m_s3,
+                                     propulsion=prop))
+    return configs
+
+
+def fly(
+    source: str | Path | Plan | Scenario | None = None,
+    *,
+    connect: Sequence[str] | None = None,
+    speedup: float = 1.0,
+    out_dir: str | Path = "flight",
+    backend: str = "pymavlink",
+    method: str | None = None,
+    seed: int = 0,
+    personality: str = "px4",
+    sitl_port_offset: int = 0,
+    factory: ConnectionFactory | None = None,
+    timeouts: Timeouts | None = None,
+    clock_check_wall_s: float = 1.0,
+    progress: Callable[[ProgressEvent], None] | None = None,
+    plan_progress: Callable[[int, float], None] | None = None,
+    on_plan: Callable[[Plan, SpeedCheck], None] | None = None,
+) -> FlyReport:
+    """Fly a plan and write ``out_dir/report.json`` and ``out_dir/uav<ID>.tlog``.
+
+    Raises :class:`InputError` for bad input (files, URLs, a plan the vehicles
+    cannot fly, a speed-up that does not match the vehicles' clocks) and
+    KeyboardInterrupt after landing or returning the vehicles on Ctrl-C;
+    a failed step is reported in the result (``report.data["error"]``).
+    """
+    if backend not in BACKENDS:
+        raise InputError("--backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
+    if personality not in PERSONALITIES:
+        raise InputError("--personality", personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
+    if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0 < speedup <= 1000):
+        raise InputError("--speedup", str(speedup), "must be a number in (0, 1000]")
+    plan = load_plan_source(source, method, seed, plan_progress)
+    n_uav = plan.scenario.uav.count
+    if connect:
+        if len(connect) != n_uav:
+            raise InputError("--connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
+        for url in connect:
+            parse_url(url)
+    # Refuse an unflyable plan before any vehicle is touched (the flight re-plans setpoints from measured homes).
+    nominal = generate_setpoints(plan)
+    if on_plan is not None:
+        on_plan(plan, nominal.speed)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
+    config = FlightConfig(speedup=float(speedup), end_action=plan.scenario.flight.end_action,
+                          timeouts=timeouts or Timeouts(), clock_check_wall_s=clock_check_wall_s)
+    return asyncio.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
+                            sitl_port_offset, factory or udp_factory, progress))
+
+
+async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,
+               port_offset: int, factory: ConnectionFactory, progress) -> FlyReport:
+    clock = MissionClock(config.speedup)
+    fleet = None
+    if connect is None:
+        from sitl import Fleet
+
+        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset)
+        try:
+            await fleet.start()
+        except OSError as exc:
+            raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
+        connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(plan.scenario.uav.count)]
+    backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog") for i, url in enumerate(connect)]
+    flight = Flight(plan, backends, clock, config, progress)
+    try:
+        result = await flight.run()
+    except BaseException:
+        _write(out, build_report(flight.result, backend, connect, interrupted=True))
+        raise
+    finally:
+        if fleet is not None:
+            await fleet.stop()
+    data = build_report(result, backend, connect)
+    return FlyReport(data, _write(out, data), result)
+
+
+def _backend(kind: str, name: str, url: str, clock, factory: ConnectionFactory, tlog: Path):
+    if kind == "mavsdk":
+        from mecflight.bridge.mavsdk_backend import MavsdkBackend
+
+        return MavsdkBackend(name, url, clock, factory=factory, tlog_path=str(tlog))
+    from mecflight.bridge.pymavlink_backend import PymavlinkBackend
+
+    return PymavlinkBackend(name, url, clock, factory=factory, tlog_path=str(tlog))
+
+
+def _write(out: Path, data: dict[str, Any]) -> Path:
+    path = out / "report.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+# ---------------------------------------------------------------------------
+# the report
+
+
+def _num(x: float | None, digits: int = 6) -> float | None:
+    """JSON-safe float (NaN/inf become null)."""
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), digits)
+
+
+def _boot_to_clock(local: np.ndarray) -> tuple[float, float] | None:
+    """(slope, intercept) mapping vehicle boot seconds to mission-clock seconds: arrival-time fit, latency floor."""
+    if len(local) < 2:
+        return None
+    recv, boot = local[:, 0], local[:, 1]
+    slope, intercept = np.polyfit(boot, recv, 1)
+    resid = recv - (slope * boot + intercept)
+    return float(slope), float(intercept + np.percentile(resid, 5))
+
+
+def _hermite(t: np.ndarray, p: np.ndarray, v: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation of positions p (n, d) with velocities v at sorted times t, queried at tq."""
+    i = np.clip(np.searchsorted(t, tq) - 1, 0, len(t) - 2)
+    h = t[i + 1] - t[i]
+    s = np.where(h > 0, (tq - t[i]) / np.where(h > 0, h, 1.0), 0.0)[:, None]
+    h = h[:, None]
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    return h00 * p[i] + h10 * h * v[i] + h01 * p[i + 1] + h11 * h * v[i + 1]
+
+
+def _tracking(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    sp, plan = result.setpoints, result.plan
+    out: dict[str, Any] = {"tracking_rms_m": None, "tracking_max_m": None, "slots_tracked": 0}
+    local = np.asarray(run.telemetry.local, dtype=float).reshape(-1, 8)
+    if sp is None or result.t0_s is None or run.frame is None or len(local) < 2:
+        return out
+    fit = _boot_to_clock(local)
+    t_flown = fit[0] * local[:, 1] + fit[1] - result.t0_s  # timeline seconds
+    order = np.argsort(t_flown, kind="stable")
+    t_flown, local = t_flown[order], local[order]
+    keep = np.concatenate([[True], np.diff(t_flown) > 0])
+    t_flown, local = t_flown[keep], local[keep]
+    t_slots = sp.slot_times_s()
+    covered = (t_slots >= t_flown[0]) & (t_slots <= t_flown[-1])
+    if not covered.any() or len(t_flown) < 2:
+        return out
+    ned = _hermite(t_flown, local[:, 2:5], local[:, 5:8], t_slots[covered])
+    flown = run.frame.to_area(ned)[:, :2]
+    planned = plan.decisions.pos_m[run.index][covered]
+    err = np.linalg.norm(flown - planned, axis=1)
+    out.update(tracking_rms_m=_num(float(np.sqrt(np.mean(err**2))), 4), tracking_max_m=_num(float(err.max()), 4),
+               slots_tracked=int(covered.sum()))
+    return out
+
+
+def _energy(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    plan, sp = result.plan, result.setpoints
+    s = plan.scenario
+    speed = np.linalg.norm(plan.decisions.vel_m_s[run.index], axis=1)
+    planned = float(propulsion_power_w(speed, s.propulsion).sum() * s.time.slot_s)
+    out: dict[str, Any] = {"planned_energy_j": _num(planned, 3), "flown_energy_j": None, "flown_energy_total_j": None}
+    bat = np.asarray(run.telemetry.battery, dtype=float).reshape(-1, 4)
+    bat = bat[np.isfinite(bat[:, 1])] if len(bat) else bat
+    if len(bat) == 0:
+        return out
+    out["flown_energy_total_j"] = _num(float(bat[-1, 1]), 3)
+    if sp is None or result.t0_s is None:
+        return out
+    t = bat[:, 0] - result.t0_s
+    start, end = sp.mission_start_s, sp.mission_start_s + s.time.horizon_s
+    if t[0] <= start and t[-1] >= end:
+        e0, e1 = np.interp([start, end], t, bat[:, 1])
+        out["flown_energy_j"] = _num(float(e1 - e0), 3)
+    return out
+
+
+def _setpoint_timing(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    rows = np.asarray(run.telemetry.setpoints, dtype=float).reshape(-1, 3)
+    timeline = rows[rows[:, 2] >= 0]
+    out: dict[str, Any] = {"setpoint_rate_hz": None, "setpoint_jitter_p99_ms": None, "setpoint_jitter_p50_ms": None,
+                           "setpoints_sent": int(len(rows)), "timeline_setpoints": int(len(timeline)),
+                           "prime_setpoints": int(len(rows) - len(timeline))}
+    if len(timeline) < 3 or result.setpoints is None:
+        return out
+    wall = timeline[:, 0]
+    k = result.config.speedup
+    span = wall[-1] - wall[0]
+    if span > 0:
+        out["setpoint_rate_hz"] = _num((len(wall) - 1) / (span * k), 4)
+    jitter = np.abs(np.diff(wall) - 1.0 / (result.setpoints.rate_hz * k)) * 1e3
+    out["setpoint_jitter_p50_ms"] = _num(float(np.percentile(jitter, 50)), 4)
+    out["setpoint_jitter_p99_ms"] = _num(float(np.percentile(jitter, 99)), 4)
+    return out
+
+
+def build_report(result: FlightResult, backend: str, urls: Sequence[str], interrupted: bool = False) -> dict[str, Any]:
+    plan, sp = result.plan, result.setpoints
+    uavs = []
+    for run in result.vehicles:
+        home = run.frame.home_area_m.tolist() if run.frame is not None else None
+        entry: dict[str, Any] = {
+            "id": run.index,
+            "name": run.name,
+            "url": urls[run.index] if run.index < len(urls) else None,
+            "autopilot": run.info.autopilot.value if run.info else None,
+            "sysid": run.info.sysid if run.info else None,
+            "home_area_m": [round(x, 3) for x in home] if home else None,
+            "clock_rate": _num(run.clock_rate, 4),
+        }
+        entry.update(_tracking(run, result))
+        entry.update(_energy(run, result))
+        entry.update(_setpoint_timing(run, result))
+        entry.update({
+            "landed": bool(run.landed),
+            "lost": bool(run.lost),
+            "left_offboard": run.left_offboard,
+            "error": run.error,
+            "tlog": f"uav{run.index}.tlog",
+            "events": [{"t_s": _num(t, 3), "event": e} for t, e in run.telemetry.events],
+        })
+        uavs.append(entry)
+    setpoints = None
+    if sp is not None:
+        setpoints = {"rate_hz": sp.rate_hz, "samples": int(len(sp.t_s)), "duration_s": _num(sp.duration_s, 3),
+                     "mission_start_s": _num(sp.mission_start_s, 3), "mission_end_s": _num(sp.mission_end_s, 3),
+                     "takeoff_alt_m": sp.takeoff_alt_m,
+                     "speed_check": {"ok": sp.speed.ok, "min_m_s": _num(sp.speed.min_m_s, 4),
+                                     "max_m_s": _num(sp.speed.max_m_s, 4), "low_m_s": sp.speed.low_m_s,
+                                     "high_m_s": sp.speed.high_m_s, "detail": sp.speed.describe()}}
+    return {
+        "schema": REPORT_SCHEMA,
+        "method": plan.method,
+        "seed": plan.instance.seed,
+        "backend": backend,
+        "speedup": result.config.speedup,
+        "end_action": result.config.end_action,
+        "uavs": uavs,
+        "planned": plan.metrics.to_dict(),
+        "setpoints": setpoints,
+        "error": str(result.error) if result.error is not None else None,
+        "interrupted": bool(interrupted or result.interrupted),
+    }
