@@ -241,6 +241,7 @@ class Vehicle:
             M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request_item,
             M.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request_item,
             M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
         }
         self._builders: dict[int, Callable] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
@@ -737,6 +738,25 @@ class Vehicle:
     def _on_timesync(self, link: Link, msg) -> None:
         if msg.tc1 == 0:
             link.emit(M.MAVLink_timesync_message(int(self.now_s() * 1e9), msg.ts1))
+
+    def _on_ftp(self, link: Link, msg) -> None:
+        """No file system here: NAK every MAVLink FTP request (ACK session resets),
+        so ground stations fall back to the parameter protocol at once."""
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, 1):
+            self.drops.foreign_target += 1
+            return
+        req = bytes(msg.payload[:12])
+        if len(req) < 12:
+            return
+        seq = int.from_bytes(req[0:2], "little")
+        session, opcode = req[2], req[3]
+        if opcode in (1, 2):  # TerminateSession, ResetSessions
+            reply_op, data = 128, b""
+        else:
+            reply_op, data = 129, bytes((10 if opcode in (3, 4, 5, 6, 7, 9) else 7,))  # FileNotFound / UnknownCommand
+        body = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes((session, reply_op, len(data), opcode, 0, 0))
+        payload = list(body + bytes(4) + data) + [0] * (251 - 12 - len(data))
+        link.emit(M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
 
     # the link a command arrived on (SET_MESSAGE_INTERVAL applies per link)
     @property
