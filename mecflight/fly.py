@@ -86,7 +86,9 @@ def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | 
             raise InputError("--method", method, "only applies when flying a scenario; a plan file has its method")
         return read_plan(source)
     scenario = source if isinstance(source, Scenario) else load_scenario(source)
-    return make_plan(scenario, method or default_method(), seed, progress=progress)
+    method = method or default_method()
+    # Only the iterative methods report progress (as `mecflight plan` does it).
+    return make_plan(scenario, method, seed, progress=progress if method != "local" else None)
 
 
 def sitl_configs(plan: Plan, personality: str = "px4"):

@@ -1,0 +1,160 @@
+"""End to end on loopback: the default scenario flown on the built-in SITL, both personalities, both backends.
+
+Port offsets 200-299 belong to these tests (the SITL's own tests use 4000+).
+Every wait is bounded: fly() bounds each step, subprocesses run under a timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from planner.plan import write_plan
+from planner.scenario import Scenario
+
+from mecflight.app import make_plan
+from mecflight.fly import fly
+
+pytestmark = pytest.mark.integration
+
+SPEEDUP = 20.0
+
+
+def _tlog_counts(path: Path) -> dict[str, int]:
+    log = mavutil.mavlink_connection(str(path))
+    counts: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    return counts
+
+
+def _check_flight(data: dict, out: Path, backend: str) -> None:
+    assert data["error"] is None and not data["interrupted"]
+    assert data["schema"] == "mecflight.flight/1" and data["planned"]["objective"] is not None
+    for u in data["uavs"]:
+        assert u["landed"] and not u["lost"], u
+        assert u["slots_tracked"] == 50
+        assert u["tracking_rms_m"] <= 3.0 and u["tracking_max_m"] is not None
+        assert u["setpoint_rate_hz"] == pytest.approx(20.0, rel=0.01)
+        assert u["flown_energy_j"] == pytest.approx(u["planned_energy_j"], rel=0.05)
+        counts = _tlog_counts(out / u["tlog"])
+        assert u["timeline_setpoints"] == data["setpoints"]["samples"]
+        if backend == "pymavlink":
+            assert counts["SET_POSITION_TARGET_LOCAL_NED"] == u["setpoints_sent"]
+        else:  # MAVSDK re-sends the last setpoint on its own timer
+            assert counts["SET_POSITION_TARGET_LOCAL_NED"] >= u["setpoints_sent"]
+        assert counts["LOCAL_POSITION_NED"] > 1000 and counts["HEARTBEAT"] > 50 and counts["COMMAND_ACK"] >= 4
+
+
+@pytest.mark.parametrize("personality, backend, port_offset", [
+    ("px4", "pymavlink", 200),
+    ("ardupilot", "pymavlink", 210),
+    ("px4", "mavsdk", 220),
+    ("ardupilot", "mavsdk", 230),
+])
+def test_default_scenario_on_builtin_sitl(tmp_path, personality, backend, port_offset):
+    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, backend=backend, personality=personality,
+                 sitl_port_offset=port_offset)
+    assert report.ok
+    assert json.loads((tmp_path / "report.json").read_text()) == report.data
+    assert all(u["autopilot"] == personality for u in report.data["uavs"])
+    _check_flight(report.data, tmp_path, backend)
+
+
+def _run(args: list[str], timeout: float, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mecflight", *args], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def test_cli_fly_default_scenario(tmp_path):
+    out = tmp_path / "flight"
+    proc = _run(["fly", "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out), "--sitl-port-offset", "240"], 180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "landed" in proc.stderr and "rms m" in proc.stdout
+    data = json.loads((out / "report.json").read_text())
+    _check_flight(data, out, "pymavlink")
+
+
+def _start_sitl(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sitl", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+
+
+def test_external_sitl_with_displaced_homes(tmp_path):
+    """The vehicles' homes are 20-40 m from where the plan expects them: measured, not assumed."""
+    plan = make_plan(None, "local", 0)
+    write_plan(plan, tmp_path / "plan.json")
+    displaced = Scenario().replace(uav={"start_pos_m": [[825.0, 1185.0], [1980.0, 1030.0]]})
+    (tmp_path / "field.toml").write_text(displaced.to_toml())
+    sitl = _start_sitl(["--scenario", str(tmp_path / "field.toml"), "--speedup", "20", "--port-offset", "260"])
+    try:
+        time.sleep(0.5)  # let it bind (the bridge waits for heartbeats anyway, bounded)
+        urls = [f"udpin://127.0.0.1:{14540 + i + 260}" for i in range(2)]
+        out = tmp_path / "flight"
+        proc = _run(["fly", str(tmp_path / "plan.json"), "--connect", *urls, "--speedup", "20", "--out", str(out)], 180)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    finally:
+        _stop(sitl)
+    data = json.loads((out / "report.json").read_text())
+    homes = [u["home_area_m"][:2] for u in data["uavs"]]
+    assert homes[0] == pytest.approx([825.0, 1185.0], abs=0.05) and homes[1] == pytest.approx([1980.0, 1030.0], abs=0.05)
+    _check_flight(data, out, "pymavlink")
+
+
+def test_speedup_mismatch_is_refused(tmp_path):
+    sitl = _start_sitl(["--speedup", "5", "--port-offset", "250"])
+    try:
+        time.sleep(0.5)
+        urls = [f"udpin://127.0.0.1:{14540 + i + 250}" for i in range(2)]
+        proc = _run(["fly", "--method", "local", "--connect", *urls, "--speedup", "1", "--out", str(tmp_path)], 120)
+    finally:
+        _stop(sitl)
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("--speedup: 1: uav") and "time_boot_ms" in last
+    assert "Traceback" not in proc.stderr
+
+
+def test_ctrl_c_lands_the_vehicles(tmp_path):
+    out = tmp_path / "flight"
+    proc = subprocess.Popen([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "10",
+                             "--out", str(out), "--sitl-port-offset", "270"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "COLUMNS": "200"})
+    try:
+        deadline = time.monotonic() + 120
+        seen = ""
+        while "mission — slot 0" not in seen:  # progress lines go to stderr
+            assert time.monotonic() < deadline, seen[-2000:]
+            line = proc.stderr.readline()
+            assert line, "fly exited early: " + seen[-2000:]
+            seen += line
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 130, rest[-2000:]
+    data = json.loads((out / "report.json").read_text())
+    assert data["interrupted"] is True
+    for u in data["uavs"]:
+        assert any(e["event"].startswith("land: commanded on abort") for e in u["events"]), u["events"]
+        assert _tlog_counts(out / u["tlog"])["COMMAND_LONG"] >= 5
