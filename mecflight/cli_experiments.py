@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from planner.errors import InputError
-from planner.experiments import METRICS, SWEEPS, Summary
+from planner.experiments import METRICS, SWEEPS, Summary, paired_difference
 
 from mecflight import experiments
 
@@ -19,7 +19,7 @@ __all__ = ["add_parsers", "cmd_compare", "cmd_sweep"]
 
 out = Console(highlight=False)
 if not out.is_terminal:
-    out = Console(highlight=False, width=130)  # a piped table is not folded to 80 columns
+    out = Console(highlight=False, width=160)  # a piped table is not folded to 80 columns
 err = Console(stderr=True, highlight=False)
 
 # metric -> (column header, scale, decimals)
@@ -116,11 +116,15 @@ def cmd_compare(args: argparse.Namespace) -> int:
     table.add_column("method")
     for metric in METRICS:
         table.add_column(_COLUMNS[metric][0], justify="right")
+    table.add_column("Δobjective vs jtoratc (paired); seeds lower", justify="right")
+    paired = paired_difference(result.rows)
     best = min((s for s in result.summary if math.isfinite(s.mean["objective"])),
                key=lambda s: s.mean["objective"], default=None)
     for s in result.summary:
         name = f"[bold]{s.method}[/bold]" if s is best else s.method
-        table.add_row(name, *(_pm(s, m) for m in METRICS))
+        mean, half, n, wins = paired.get((s.value, s.method), (math.nan, math.nan, 0, 0))
+        delta = "—" if s.method == "jtoratc" or n == 0 else f"{mean:+.4f}±{half:.4f}, {wins}/{n} seeds"
+        table.add_row(name, *(_pm(s, m) for m in METRICS), delta)
     out.print(table)
     out.print(f"{result.computed} cells run, {result.resumed} resumed; wrote {result.csv_path}")
     return _report(result)

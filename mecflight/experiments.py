@@ -109,6 +109,18 @@ def _one_blas_thread() -> Iterator[None]:
                 os.environ[k] = v
 
 
+def _heaviest_first(cells: Sequence[Cell]) -> list[Cell]:
+    """Submission order for parallel runs: largest problems first, so no worker idles on a long tail.
+
+    The rows are sorted afterwards, so the order never shows in the output.
+    """
+    def size(cell: Cell) -> float:
+        s = cell.scenario
+        return (0.01 if cell.method == "local" else 1.0) * s.users.count * s.uav.count * s.time.n_slots
+
+    return sorted(cells, key=size, reverse=True)
+
+
 def _serial(cells: Sequence[Cell]) -> Iterator[Row]:
     for cell in cells:
         yield run_cell_safely(cell)
@@ -119,7 +131,7 @@ def _processes(cells: Sequence[Cell], workers: int) -> Iterator[Row]:
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
     try:
         with _one_blas_thread():
-            futures = [pool.submit(run_cell_safely, cell) for cell in cells]
+            futures = [pool.submit(run_cell_safely, cell) for cell in _heaviest_first(cells)]
         for future in as_completed(futures):
             yield future.result()
     finally:
@@ -135,7 +147,7 @@ def _dask(cells: Sequence[Cell], address: Any, timeout_s: float) -> Iterator[Row
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError("--cluster", str(address), f"cannot reach a Dask scheduler: {exc}") from None
     try:
-        futures = [client.submit(run_cell_safely, cell, pure=False) for cell in cells]
+        futures = [client.submit(run_cell_safely, cell, pure=False) for cell in _heaviest_first(cells)]
         for future in dask_completed(futures, loop=client.loop):
             yield future.result()
     finally:

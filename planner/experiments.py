@@ -48,6 +48,7 @@ __all__ = [
     "compare_cells",
     "get_sweep",
     "mean_interval",
+    "paired_difference",
     "parse_methods",
     "parse_seeds",
     "parse_values",
@@ -257,4 +258,26 @@ def summarise(rows: Iterable[Row], metrics: Sequence[str] = METRICS) -> list[Sum
         n = stats["objective"][2] if "objective" in stats else len(group)
         out.append(Summary(value, method, {k: s[0] for k, s in stats.items()}, {k: s[1] for k, s in stats.items()},
                            n, len(group) - n))
+    return out
+
+
+def paired_difference(rows: Iterable[Row], reference: str = "jtoratc", metric: str = "objective"
+                      ) -> dict[tuple[float | None, str], tuple[float, float, int, int]]:
+    """Per (value, method): the mean of ``metric − reference's metric`` over the seeds both solved.
+
+    Returns (mean, 95 % half-width, n, wins) where ``wins`` counts the seeds on which the
+    method is strictly lower than the reference — the paired view the seed-to-seed
+    spread of the instances hides in the unpaired intervals.
+    """
+    table: dict[tuple, dict[int, float]] = {}
+    for row in rows:
+        value = float(row[metric])
+        if math.isfinite(value):
+            table.setdefault((row.get("value"), row["method"]), {})[int(row["seed"])] = value
+    out = {}
+    for (value, method), by_seed in table.items():
+        ref = table.get((value, reference), {})
+        diffs = [by_seed[s] - ref[s] for s in by_seed if s in ref]
+        mean, half, n = mean_interval(diffs)
+        out[(value, method)] = (mean, half, n, sum(d < 0 for d in diffs))
     return out

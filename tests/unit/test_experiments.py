@@ -20,6 +20,7 @@ from planner.experiments import (
     Cell,
     get_sweep,
     mean_interval,
+    paired_difference,
     parse_values,
     run_cell,
     sort_rows,
@@ -111,6 +112,15 @@ def test_summary_groups_by_value_and_method():
     assert [(s.value, s.method) for s in summary] == [(1.0, "jtoratc"), (1.0, "local"), (2.0, "jtoratc"), (2.0, "local")]
     assert summary[0].mean["objective"] == 2.0 and summary[0].n == 3
     assert [r["method"] for r in sort_rows(rows)][:6] == ["jtoratc"] * 3 + ["local"] * 3
+
+
+def test_paired_difference_pairs_by_seed():
+    rows = [{"method": "jtoratc", "seed": s, "objective": o} for s, o in enumerate([1.0, 5.0, 9.0])]
+    rows += [{"method": "erjotc", "seed": s, "objective": o} for s, o in enumerate([1.5, 4.0, 10.0])]
+    rows += [{"method": "erjotc", "seed": 7, "objective": 0.0}]  # no partner: ignored
+    mean, half, n, wins = paired_difference(rows)[(None, "erjotc")]
+    assert (n, wins) == (3, 1) and mean == pytest.approx(0.5 / 3)
+    assert half == pytest.approx(mean_interval([0.5, -1.0, 1.0])[1])
 
 
 def test_cells_are_deterministic():
