@@ -1,8 +1,9 @@
 """A fleet of simulated vehicles in one asyncio task, on an injected clock.
 
 One task runs the loop: advance every vehicle's physics in fixed steps of
-``1/physics_hz`` sim seconds up to the clock's now, then send every
-telemetry stream that is due, one datagram per link per tick. Inbound
+``1/physics_hz`` sim seconds up to the clock's now; after each step, encode
+every telemetry stream that is due at that step's time; at the end of the
+tick send what each link collected, batched into datagrams. Inbound
 datagrams are handled as they arrive (asyncio protocol callbacks), so
 commands are acknowledged immediately. The geodetic position of every
 vehicle that needs one this tick is computed in one vectorised pymap3d call.
@@ -97,10 +98,16 @@ class Fleet:
             raise ValueError(f"bind address {bind!r} must be IPv4")
         if not isinstance(port_offset, int) or isinstance(port_offset, bool):
             raise ValueError("port_offset must be an integer")
+        local: set[int] = set()
+        remote: set[int] = set()
         for i in instances:
             for name, port in ports_of(i, port_offset).items():
                 if not 1 <= port <= 65535:
                     raise ValueError(f"port offset {port_offset} puts {name} of instance {i} at {port}")
+                (local if name.endswith("local") else remote).add(port)
+        if local & remote:
+            raise ValueError("instances 40 and above would send to instance 0's own port (PX4 SITL port "
+                             "layout: 14540+i vs 14580+i); run several fleets with different port offsets")
         if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32):
             raise ValueError("signing_key must be 32 bytes")
         if not (math.isfinite(physics_hz) and 50.0 <= physics_hz <= 2000.0):
@@ -112,6 +119,8 @@ class Fleet:
         self.signing_key = bytes(signing_key) if signing_key is not None else None
         self.dt_s = 1.0 / physics_hz
         self.vehicles: list[Vehicle] = [Vehicle(c, self.clock.now, self.signing_key) for c in configs]
+        for v in self.vehicles:
+            v.step_s = self.dt_s
         self.stats = FleetStats()
         self._t_phys = 0.0
         self._task: Optional[asyncio.Task] = None
@@ -192,10 +201,12 @@ class Fleet:
                     v.advance(dt)
                 self._t_phys += dt
                 steps += 1
+                self._telemetry(self._t_phys)  # a snapshot of every step, so rates hold when steps batch
             stats.ticks += 1
             stats.steps += steps
             if steps:
-                self._telemetry(self._t_phys)
+                for v in vehicles:
+                    v.flush()
             lag = clock.now() - self._t_phys
             if lag > stats.max_lag_s:
                 stats.max_lag_s = lag
@@ -227,5 +238,3 @@ class Fleet:
                 v.set_geo(float(lat[k]), float(lon[k]), float(alt[k]))
         for v, due in work:
             v.emit_due(due)
-        for v in self.vehicles:
-            v.flush()

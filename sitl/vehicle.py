@@ -211,6 +211,7 @@ class Vehicle:
         mode = boot_mode(self.personality)
         self.state = VehicleState(mode=mode)
         self.links: list[Link] = []
+        self.step_s = 0.02  # the fleet sets its physics step here
         self.geo: Optional[tuple[float, float, float]] = None
         self._geo_t: float = -1.0
         self._ap = autopilot_id(self.personality)
@@ -281,7 +282,7 @@ class Vehicle:
     def stamp_s(self) -> float:
         """Sim time to stamp an arriving setpoint with: the clock, at most one step
         ahead of the physics (so an overloaded fleet does not over-extrapolate)."""
-        return min(self.now_s(), self.state.t_s + 0.05)
+        return min(self.now_s(), self.state.t_s + self.step_s)
 
     def advance(self, dt_s: float) -> None:
         """One physics step; report mode changes the model made by itself."""
@@ -541,12 +542,22 @@ class Vehicle:
             self.state, outcome = model.disarm(self.state, force)
         return outcome, []
 
+    @staticmethod
+    def _bad_lat_lon(p, frame) -> Optional[Outcome]:
+        """Latitude/longitude in param5/6 (degrees; COMMAND_INT: degE7) are not flown
+        to, but must be NaN or in range."""
+        scale = 1e-7 if frame is not None else 1.0
+        lat, lon = p[4] * scale, p[5] * scale
+        if not math.isnan(lat) and not -90.0 <= lat <= 90.0:
+            return Outcome(Result.DENIED, "latitude out of range")
+        if not math.isnan(lon) and not -180.0 <= lon <= 180.0:
+            return Outcome(Result.DENIED, "longitude out of range")
+        return None
+
     def _cmd_takeoff(self, p, frame):
-        for lat, lon in ((p[4], p[5]),):
-            if not math.isnan(lat) and frame is None and not -90.0 <= lat <= 90.0:
-                return Outcome(Result.DENIED, "latitude out of range"), []
-            if not math.isnan(lon) and frame is None and not -180.0 <= lon <= 180.0:
-                return Outcome(Result.DENIED, "longitude out of range"), []
+        bad = self._bad_lat_lon(p, frame)
+        if bad is not None:
+            return bad, []
         alt = p[6]
         ardupilot = self.personality is Personality.ARDUPILOT
         rel: Optional[float]
@@ -569,8 +580,9 @@ class Vehicle:
         return outcome, []
 
     def _cmd_land(self, p, frame):
-        if frame is None and not math.isnan(p[4]) and not -90.0 <= p[4] <= 90.0:
-            return Outcome(Result.DENIED, "latitude out of range"), []
+        bad = self._bad_lat_lon(p, frame)
+        if bad is not None:
+            return bad, []
         self.state, outcome = model.set_mode(self.state, self.inputs, Mode.LAND)
         return outcome, []
 

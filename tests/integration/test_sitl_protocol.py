@@ -466,3 +466,43 @@ async def test_setpoints_fly_a_moving_reference(port_offset, mav_client):
         rms = math.sqrt(sum(e * e for e in errors) / len(errors))
         print(f"tracking rms {rms:.3f} m over {len(errors)} samples")
         assert rms < 1.5, rms
+
+
+async def test_injected_manual_clock_drives_physics_and_time_boot_ms(port_offset, mav_client):
+    from sitl import ManualClock
+
+    clock = ManualClock()
+    client = await mav_client(14540 + port_offset)
+    async with Fleet(configs_from_scenario(None, count=1), port_offset=port_offset, clock=clock) as fleet:
+        v = fleet.vehicles[0]
+        await clock.advance(1.0)
+        hb = await client.recv("HEARTBEAT", timeout=2)
+        assert fleet.sim_time_s == pytest.approx(1.0) and v.state.t_s == pytest.approx(1.0)
+        await asyncio.sleep(0.2)  # wall time passes, sim time does not
+        assert fleet.sim_time_s == pytest.approx(1.0)
+        assert v.command(400, 1.0).ok and v.command(22).ok
+        mark = client.mark()
+        await clock.advance(3.0)
+        lpn = await client.recv("LOCAL_POSITION_NED", since=mark, timeout=2,
+                                pred=lambda m: m.time_boot_ms >= 3990)
+        assert lpn.time_boot_ms == 4000 and lpn.z < -2.0
+        assert hb.get_srcSystem() == 1
+
+
+async def test_rtl_over_mavlink_returns_and_lands(port_offset, mav_client):
+    client = await mav_client(14540 + port_offset)
+    cfg = [replace(c, param_defaults={"RTL_RETURN_ALT": 15.0}) for c in configs_from_scenario(None, count=1)]
+    async with Fleet(cfg, speedup=20, port_offset=port_offset) as fleet:
+        v = fleet.vehicles[0]
+        await client.recv("HEARTBEAT")
+        assert v.command(400, 1.0).ok and v.command(22).ok
+        await wait_state(v, lambda s: s.mode is Mode.HOLD)
+        v.state = replace(v.state, pos_ned_m=(60.0, -40.0, -8.0), hold_ned_m=(60.0, -40.0, -8.0))
+        mark = client.mark()
+        client.command_long(20)
+        assert (await client.ack(20, since=mark)).result == ACCEPTED
+        await client.recv("HEARTBEAT", since=mark, pred=lambda m: px4_mode(m.custom_mode) == (4, 5))
+        await wait_state(v, lambda s: s.altitude_m > 14.5)
+        await wait_state(v, lambda s: s.landed, timeout=30)
+        assert math.hypot(*v.state.pos_ned_m[:2]) < 1.5
+        await wait_state(v, lambda s: not s.armed and s.mode is Mode.HOLD)
