@@ -85,6 +85,12 @@ def _users(scenario: Scenario, value: float) -> Scenario:
     return scenario.replace(users={"count": int(value)})
 
 
+def _uavs(scenario: Scenario, value: float) -> Scenario:
+    if int(value) == scenario.uav.count:
+        return scenario  # keep the scenario's own start points; other counts take the default spread
+    return scenario.replace(uav={"count": int(value)})
+
+
 def _task_size(scenario: Scenario, value: float) -> Scenario:
     users = scenario.users
     mean = 0.5 * (users.task_bits_min + users.task_bits_max)
@@ -93,8 +99,8 @@ def _task_size(scenario: Scenario, value: float) -> Scenario:
 
 
 SWEEPS: dict[str, Sweep] = {
-    "uavs": Sweep("uavs", "number of UAVs M", (2, 4, 6), True,
-                  lambda s, v: s.replace(uav={"count": int(v)}), "Fig. 2 (system performance vs number of UAVs)"),
+    "uavs": Sweep("uavs", "number of UAVs M", (2, 4, 6), True, _uavs,
+                  "Fig. 2 (system performance vs number of UAVs)"),
     "cpu": Sweep("cpu", "UAV CPU f_max (MHz)", (200, 400, 600, 800, 1000, 1200), False,
                  lambda s, v: s.replace(uav={"cpu_max_hz": v * 1e6}), "Fig. 3 (UAV computation capacity)"),
     "intensity": Sweep("intensity", "computation intensity C (cycles/bit)", (100, 200, 300, 400, 500), False,

@@ -22,10 +22,12 @@ taking about half of the N−1 transitions (t headings each, turning
 ψ = π/(t+1) per slot), the straights the rest. Its start q_I is the beginning
 of the first straight; the shape is rotated to the one of 16 headings that
 leaves the widest margin to the area's edges. The speed is constant,
-V_min/cos(ψ/2)·(1 + 10⁻³), when N−1 is even; when it is odd one straight has
-one more slot than the other, and the least-norm speed correction
-s_n = V·(1 + u_nᵀλ) (u_n the heading) closes the loop — a smooth ±(a few) %
-speed modulation, scaled so the slowest point still flies at least V_min.
+V_min/cos(Δh/2)·(1 + 10⁻³) with Δh the largest heading step (the flown
+speed between slot boundaries dips to V cos(Δh/2)). When N−1 is odd one
+straight has one more slot than the other, and the least-norm heading
+correction that makes the unit velocities sum to zero (a few Gauss–Newton
+steps; ≈4° at most for N = 50) closes the loop at the same constant speed — the
+straights bow very slightly.
 Each candidate is checked against V_max, a_max, the acceleration-jump bound,
 the mid-slot speed and the area; the first admissible one wins, else
 :class:`~planner.reference.Infeasible`.

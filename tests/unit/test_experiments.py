@@ -60,6 +60,12 @@ def test_each_sweep_sets_its_key(name, value, check):
     assert check(get_sweep(name).apply(Scenario(), value))
 
 
+def test_uav_sweep_keeps_the_scenarios_own_start_points():
+    custom = Scenario().replace(uav={"start_pos_m": [[500, 500], [1500, 2500]]})
+    assert get_sweep("uavs").apply(custom, 2).uav.start_pos_m == ((500.0, 500.0), (1500.0, 2500.0))
+    assert len(get_sweep("uavs").apply(custom, 3).uav.start_pos_m) == 3
+
+
 def test_default_task_size_is_the_default_scenario():
     varied = get_sweep("task-size").apply(Scenario(), 1.0)
     assert (varied.users.task_bits_min, varied.users.task_bits_max) == (Scenario().users.task_bits_min,
