@@ -192,7 +192,10 @@ class Fleet:
         clock = self.clock
         vehicles = self.vehicles
         stats = self.stats
-        max_steps = max(1, int(math.ceil(0.25 / dt)))
+        # Catch up at most max(0.25 s sim, 50 ms wall) per tick, so an overloaded
+        # fleet still serves its sockets between ticks.
+        cap_s = max(0.25, 0.05 * float(getattr(clock, "speedup", 1.0)))
+        max_steps = max(1, int(math.ceil(cap_s / dt)))
         while True:
             now = clock.now()
             steps = 0

@@ -10,8 +10,8 @@ tracks them in OFFBOARD, runs physics at 50 Hz and sends its default
 telemetry (123 messages per vehicle per sim second) — the real workload.
 
 A run *keeps up* when the sim clock advanced by ≥ 99 % of speed-up × wall
-time, the physics never hit its catch-up cap (0.25 s of sim per tick), the
-lag behind the clock was under 0.25 s of sim time at the end, every vehicle
+time, the physics never hit its catch-up cap (max(0.25 s sim, 50 ms wall)
+per tick), the lag behind the clock was under that cap at the end, every vehicle
 stayed in OFFBOARD and ≥ 95 % of the expected telemetry frames went out. A
 point that falls behind is measured once more, since other work on a shared
 machine can steal the pinned CPU. PX4's port layout fits 40 instances per
@@ -121,8 +121,8 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
     from sitl.vehicle import API_RATES_HZ, GCS_RATES_HZ
 
     # PX4 SITL's port layout fits 40 instances per port offset: larger counts run as
-    # several fleets (offsets 1000 apart) in this one process and event loop.
-    groups = [(min(40, n_vehicles - g), port_offset + 1000 * (g // 40)) for g in range(0, n_vehicles, 40)]
+    # several fleets (offsets 100 apart, so no group sends to another one's socket) in this one process.
+    groups = [(min(40, n_vehicles - g), port_offset + 100 * (g // 40)) for g in range(0, n_vehicles, 40)]
     fleets = [Fleet([VehicleConfig(instance=i, param_defaults={"COM_OF_LOSS_T": 5.0}) for i in range(n)],
                     speedup=speedup, port_offset=off, physics_hz=PHYSICS_HZ) for n, off in groups]
     cmd = [sys.executable, __file__, "--bridge", json.dumps(groups), str(speedup), str(warmup_s + window_s + 3.0)]
@@ -187,7 +187,8 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
         "offboard": offboard,
         "radius_err_max_m": abs(track - 200.0),
     }
-    result["keeps_up"] = (result["sim_per_wall"] >= 0.99 * speedup and capped == 0 and lag_end < 0.25
+    result["keeps_up"] = (result["sim_per_wall"] >= 0.99 * speedup and capped == 0
+                          and lag_end < max(0.25, 0.05 * speedup)
                           and result["frames_ratio"] >= 0.95 and offboard == n_vehicles)
     return result
 
@@ -231,7 +232,7 @@ def main() -> int:
     else:
         print("real time (speed-up 1):", flush=True)
         best_n = 0
-        for n in ([10, 20, 50, 100] if args.quick else [10, 20, 40, 60, 80, 100, 130, 160, 200]):
+        for n in ([10, 20, 50, 100] if args.quick else [10, 20, 40, 80, 120, 160, 200, 250, 300]):
             r = run_one(n, 1.0, offset, warmup, window, bridge_cpu)
 
             results.append(r)
