@@ -7,7 +7,8 @@ parameter values and two :class:`Link` s (asyncio datagram endpoints):
 * the GCS link, local port 18570+i, sending to 14550.
 
 Each link sends to its default target until a datagram with at least one
-acceptable frame arrives, then to whoever sent the last such datagram.
+acceptable frame arrives (with signing: one signed frame), then to whoever
+sent the last such datagram.
 Handlers never raise into the event loop: a frame that makes one raise is
 counted (``drops.internal_error``) and dropped.
 """
@@ -120,7 +121,8 @@ class Link(asyncio.DatagramProtocol):
             return
         if not msgs:
             return
-        self.remote = (addr[0], addr[1])
+        if self.parser.key is None or any(_signed(m) for m in msgs):
+            self.remote = (addr[0], addr[1])  # with signing, unsigned heartbeats cannot steal the link
         self.frames_received += len(msgs)
         for msg in msgs:
             try:
@@ -776,6 +778,11 @@ class Vehicle:
         return self._link_in_use or self.links[0]
 
     _link_in_use: Optional[Link] = None
+
+
+def _signed(msg) -> bool:
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
 
 
 def _as_int(value: float, lo: int, hi: int) -> Optional[int]:

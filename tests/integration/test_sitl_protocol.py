@@ -10,7 +10,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import Fleet, Mode, Personality, VehicleConfig, configs_from_scenario, ports_of
+from sitl import Fleet, Mode, configs_from_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -391,6 +391,12 @@ async def test_signing_signed_command_accepted_unsigned_ignored(port_offset, mav
         signed.send_raw(wrong.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(wrong))
         await asyncio.sleep(0.2)
         assert not v.state.armed and v.drops.bad_signature == 1
+        # an unsigned heartbeat is let in, but does not redirect the link
+        signed.send_raw(unsigned.heartbeat_encode(6, 8, 0, 0, 4).pack(unsigned))
+        intruder = await mav_client(14540 + port_offset + 31)
+        intruder.send(intruder.mav.heartbeat_encode(6, 8, 0, 0, 4), to=("127.0.0.1", 14580 + port_offset))
+        await asyncio.sleep(0.3)
+        assert v.api_link.remote == ("127.0.0.1", 14540 + port_offset) and not intruder.messages
         mark = signed.mark()
         signed.command_long(400, 1.0)
         assert (await signed.ack(400, since=mark)).result == ACCEPTED
