@@ -55,8 +55,10 @@ async def fly_mission(system, vehicle, target_north_m: float = 20.0):
     return pv
 
 
-async def test_mavsdk_flies_arm_takeoff_offboard_land(port_offset, mavsdk_autopilot):
-    async with Fleet(configs_from_scenario(None, count=1), speedup=SPEEDUP, port_offset=port_offset) as fleet:
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+async def test_mavsdk_flies_arm_takeoff_offboard_land(port_offset, mavsdk_autopilot, personality):
+    configs = configs_from_scenario(None, count=1, personality=personality)
+    async with Fleet(configs, speedup=SPEEDUP, port_offset=port_offset) as fleet:
         system = await mavsdk_autopilot(14540 + port_offset)
         assert await system.get_system_id() == 1
         await fly_mission(system, fleet.vehicles[0])
