@@ -66,7 +66,7 @@ def allocate_cpu(
     w_energy: float,
     kappa: float,
     floor_hz: np.ndarray | None = None,
-    tol_hz: float = 1e-3,
+    tol_rel: float = 1e-7,
 ) -> Allocation:
     """KKT allocation for every (slot, UAV) at once.
 
@@ -111,13 +111,15 @@ def allocate_cpu(
                 break
             hi = np.where(too_low, hi * 4.0, hi)
         lo = np.zeros_like(hi)
+        sum_hi = f_of(hi).sum(axis=1)
         for steps in range(1, 201):
             mid = 0.5 * (lo + hi)
-            over = f_of(mid).sum(axis=1) > cpu_max_hz
+            sum_mid = f_of(mid).sum(axis=1)
+            over = sum_mid > cpu_max_hz
             lo = np.where(need & over, mid, lo)
             hi = np.where(need & ~over, mid, hi)
-            gap = f_of(hi).sum(axis=1)
-            if np.all(~need | (cpu_max_hz - gap <= tol_hz)):
+            sum_hi = np.where(need & ~over, sum_mid, sum_hi)
+            if np.all(~need | (cpu_max_hz - sum_hi <= tol_rel * cpu_max_hz)):
                 break
         lam = np.where(need, hi, 0.0)
     f = f_of(lam)

@@ -23,7 +23,7 @@ import numpy as np
 from planner.allocation import allocate_cpu
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
-from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
+from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
 from planner.reference import Infeasible, reference_loop
 from planner.result import PlanResult, Status, Timings
 from planner.scenario import Scenario
@@ -115,7 +115,35 @@ def optimal_offload(strategy: Strategy) -> OffloadFn:
                               w.delay_per_s, w.energy_per_j, w.bits_per_bit)
         result = solve_offloading(costs, scenario.uav.tasks_per_slot_max, strategy,
                                   scenario.solver.rounding_threshold, _lp_solver(scenario))
-        return OffloadStep(result.offload, result.solver_s, result.violation)
+        if strategy is not Strategy.ASSIGNMENT:
+            return OffloadStep(result.offload, result.solver_s, result.violation)
+        # Also price congestion (marginal delay of the k-th task on a server) and keep the
+        # proposal that, re-allocated by KKT, gives the lower ρ. Pricing newcomers as if they
+        # had the server to themselves fills every server and can make every proposal worse
+        # than the current A; the marginal prices propose partial loads the loop can accept.
+        marginal = marginal_offload_costs(instance.task_bits, work, instance.deadline_s, ev.rate_bps,
+                                          scenario.uav.cpu_max_hz, scenario.uav.tasks_per_slot_max,
+                                          scenario.users.cpu_hz, scenario.uav.switched_capacitance,
+                                          w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+        second = solve_offloading(marginal, scenario.uav.tasks_per_slot_max, strategy)
+        solver_s = result.solver_s + second.solver_s
+        best, best_rho, best_cpu = result.offload, np.inf, None
+        for proposal in (result.offload, second.offload):
+            offload, cpu = feasible_allocation(scenario, instance, proposal, ev.rate_bps, w)
+            rho = evaluate(scenario, instance, replace(d, offload=offload, cpu_hz=cpu), rate_bps_override=ev.rate_bps).metrics.objective
+            if rho < best_rho:
+                best, best_rho, best_cpu = offload, rho, cpu
+        # Neither price sees that a deadline-tight task held at a large CPU floor starves its
+        # neighbours: try sending home every task whose floor binds above its fair share.
+        floor = deadline_floor_hz(instance, ev.rate_bps)
+        fair = scenario.uav.cpu_max_hz / np.maximum(best.sum(axis=1, keepdims=True), 1)
+        hungry = best & (best_cpu <= floor * (1 + 1e-6)) & (floor > fair)
+        if hungry.any():
+            offload, cpu = feasible_allocation(scenario, instance, best & ~hungry, ev.rate_bps, w)
+            rho = evaluate(scenario, instance, replace(d, offload=offload, cpu_hz=cpu), rate_bps_override=ev.rate_bps).metrics.objective
+            if rho < best_rho:
+                best = offload
+        return OffloadStep(best, solver_s, 0.0)
 
     return step
 

@@ -28,7 +28,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "offload_costs", "solve_offloading"]
+__all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "marginal_offload_costs", "offload_costs",
+           "solve_offloading"]
 
 _BIG = 1e18  # stands for +∞ in the assignment matrix (scipy rejects rows of all-inf)
 
@@ -40,10 +41,15 @@ class Strategy(enum.Enum):
 
 @dataclass(frozen=True, eq=False)
 class OffloadCosts:
-    """offload: (n_slot, n_user, n_uav) with inf where infeasible; local: (n_slot, n_user)."""
+    """offload: (n_slot, n_user, n_uav) with inf where infeasible; local: (n_slot, n_user).
+
+    per_copy: optional (n_slot, n_user, n_uav, S_max) cost of being the k-th task
+    on the server (non-decreasing in k); the assignment then prices congestion.
+    """
 
     offload: np.ndarray
     local: np.ndarray
+    per_copy: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,21 +91,63 @@ def offload_costs(
     return OffloadCosts(np.where(ok, cost, np.inf), w_delay * work_cycles / user_cpu_hz)
 
 
-def _assignment(costs: OffloadCosts, capacity: int) -> np.ndarray:
+def marginal_offload_costs(
+    task_bits: np.ndarray,
+    work_cycles: np.ndarray,
+    deadline_s: np.ndarray,
+    rate_bps: np.ndarray,
+    cpu_max_hz: float,
+    capacity: int,
+    user_cpu_hz: float,
+    kappa: float,
+    w_delay: float,
+    w_energy: float,
+    w_bits: float,
+) -> OffloadCosts:
+    """Costs with congestion priced in: the k-th task on a server adds its marginal delay.
+
+    With k equal tasks sharing f_max, the server's total compute delay is
+    k²·W/f_max, so the k-th adds (2k−1)·W/f_max (for KKT shares ∝ √W the
+    marginal is (2·Σ√W_others·√W + W)/f_max, the same for equal tasks). The
+    k-th copy is feasible when the deadline holds at the share f_max/k.
+    """
+    k = np.arange(1, capacity + 1, dtype=float)  # (S,)
+    D = task_bits[:, :, None, None]
+    W = work_cycles[:, :, None, None]
+    share = cpu_max_hz / k
+    with np.errstate(divide="ignore", invalid="ignore"):
+        trans = D / rate_bps[..., None]
+        t_off = trans + W / share
+        cost = w_delay * (trans + (2 * k - 1) * W / cpu_max_hz) + w_energy * kappa * share**2 * W - w_bits * D
+    ok = (D > 0) & np.isfinite(t_off) & (t_off <= deadline_s[None, :, None, None])
+    per_copy = np.where(ok, cost, np.inf)
+    return OffloadCosts(per_copy[..., 0], w_delay * work_cycles / user_cpu_hz, per_copy)
+
+
+def _assignment(costs: OffloadCosts, capacity: int) -> tuple[np.ndarray, float]:
     n_slot, n_user, n_uav = costs.offload.shape
+    if costs.per_copy is not None:
+        capacity = costs.per_copy.shape[3]
+        copies = costs.per_copy
+    else:
+        copies = np.repeat(costs.offload[..., None], capacity, axis=3)
     offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
     local_block = np.full((n_user, n_user), _BIG)
     diag = np.arange(n_user)
+    total = 0.0
     for n in range(n_slot):  # one small assignment per slot; scipy's LAPJV is C
-        uav_block = np.repeat(np.where(np.isfinite(costs.offload[n]), costs.offload[n], _BIG), capacity, axis=1)
+        block = copies[n].reshape(n_user, n_uav * capacity)  # columns: UAV-major, copy-minor
+        uav_block = np.where(np.isfinite(block), block, _BIG)
         local_block[diag, diag] = costs.local[n]
         rows, cols = linear_sum_assignment(np.hstack([uav_block, local_block]))
         chosen = cols < n_uav * capacity
-        users = rows[chosen]
-        uavs = cols[chosen] // capacity
-        real = np.isfinite(costs.offload[n, users, uavs])
-        offload[n, users[real], uavs[real]] = True
-    return offload
+        users, picked = rows[chosen], cols[chosen]
+        real = np.isfinite(block[users, picked])
+        offload[n, users[real], picked[real] // capacity] = True
+        total += float(block[users[real], picked[real]].sum())
+        home = np.setdiff1d(np.arange(n_user), users[real])
+        total += float(costs.local[n, home].sum())
+    return offload, total
 
 
 def _relaxation_constraints(n_slot: int, n_user: int, n_uav: int) -> sp.csc_matrix:
@@ -173,9 +221,8 @@ def solve_offloading(
 ) -> OffloadResult:
     start = time.perf_counter()
     if strategy is Strategy.ASSIGNMENT:
-        offload, violation = _assignment(costs, capacity), 0.0
-        solve_s = time.perf_counter() - start
-    else:
-        offload, violation, solve_s = _rounding(costs, capacity, threshold, solver)
+        offload, cost = _assignment(costs, capacity)
+        return OffloadResult(offload, cost, 0.0, time.perf_counter() - start)
+    offload, violation, solve_s = _rounding(costs, capacity, threshold, solver)
     cost = float(np.where(offload, costs.offload, 0.0).sum() + np.where(offload.any(axis=2), 0.0, costs.local).sum())
     return OffloadResult(offload, cost, violation, solve_s)

@@ -70,7 +70,7 @@ def test_kkt_is_vectorised_over_slots_and_uavs():
         users = np.nonzero(offload[n, :, m])[0]
         if len(users):
             single = allocate_cpu(np.ones((1, len(users), 1), bool), work[n, users][None], 1.2e9, W_DELAY, W_ENERGY, KAPPA)
-            assert np.allclose(alloc.cpu_hz[n, users, m], single.cpu_hz[0, :, 0], rtol=1e-9)
+            assert np.allclose(alloc.cpu_hz[n, users, m], single.cpu_hz[0, :, 0], rtol=1e-6)  # bisection tolerance 1e-7 on the sum
     assert np.all(alloc.cpu_hz[~offload] == 0)
 
 
@@ -114,3 +114,32 @@ def test_assignment_never_worse_than_rounding(seed, threshold, solver):
     rounded = solve_offloading(costs, 2, Strategy.ROUNDING, threshold, solver)
     assert exact.cost <= rounded.cost + 1e-9
     assert (rounded.offload.sum(axis=1) <= 2).all() and (rounded.offload.sum(axis=2) <= 1).all()
+
+
+def _brute_force_copies(costs: OffloadCosts) -> float:
+    """Best user→(UAV, copy) matching by enumeration: each UAV's users take distinct copies."""
+    n_slot, n_user, n_uav, cap = costs.per_copy.shape
+    total = 0.0
+    for n in range(n_slot):
+        best = np.inf
+        for choice in itertools.product(range(-1, n_uav * cap), repeat=n_user):
+            used = [c for c in choice if c >= 0]
+            if len(used) != len(set(used)):
+                continue
+            cost = sum(costs.local[n, u] if c < 0 else costs.per_copy[n, u, c // cap, c % cap] for u, c in enumerate(choice))
+            best = min(best, cost)
+        total += best
+    return total
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10**6), n_user=st.integers(1, 4), n_uav=st.integers(1, 2), cap=st.integers(1, 2))
+def test_congestion_priced_assignment_matches_brute_force(seed, n_user, n_uav, cap):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(0, 1, (1, n_user, n_uav, 1))
+    per_copy = base + np.cumsum(rng.uniform(0, 1, (1, n_user, n_uav, cap)), axis=3)  # rising with the copy
+    per_copy[rng.uniform(size=per_copy.shape) < 0.2] = np.inf
+    costs = OffloadCosts(per_copy[..., 0], rng.normal(0.5, 0.6, (1, n_user)), per_copy)
+    result = solve_offloading(costs, cap, Strategy.ASSIGNMENT)
+    assert result.cost == pytest.approx(_brute_force_copies(costs), abs=1e-9)
+    assert (result.offload.sum(axis=1) <= cap).all()
