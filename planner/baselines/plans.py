@@ -95,9 +95,8 @@ def equal_allocate(scenario: Scenario, instance: Instance, offload: np.ndarray, 
     """f_max/|S| per task; tasks that would miss their deadline go home and the shares are redone."""
     f_max = scenario.uav.cpu_max_hz
     share = lambda off, work, floor: equal_shares(off, f_max)  # noqa: E731
-    cpu = np.zeros(offload.shape)
-    for _ in range(scenario.users.count + 1):
-        kept, cpu = feasible_allocation(scenario, instance, offload, rate_bps, w, share=share)
+    for _ in range(scenario.users.count + 1):  # each round sends ≥ 1 task of a group home
+        kept, _ = feasible_allocation(scenario, instance, offload, rate_bps, w, share=share)
         if np.array_equal(kept, offload):
             break
         offload = kept
