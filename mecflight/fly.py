@@ -44,7 +44,7 @@ from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
 
 from mecflight.app import make_plan
-from mecflight.bridge.clock import MissionClock
+from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun
 from mecflight.bridge.link import parse_url, udp_factory
@@ -141,13 +141,17 @@ def fly(
         raise InputError("--speedup", str(speedup), "must be a number in (0, 1000]")
     plan = load_plan_source(source, method, seed, plan_progress)
     n_uav = plan.scenario.uav.count
+    if not connect and n_uav > 10:
+        raise InputError("uav.count", str(n_uav), "the built-in SITL flies at most 10 UAVs here: on PX4's port layout "
+                         "instance 10's API port (14540+10) is every instance's GCS port (14550); start vehicles "
+                         "with `mecflight sitl --instance I` for I != 10 and pass --connect")
     if connect:
         if len(connect) != n_uav:
             raise InputError("--connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
         for url in connect:
             parse_url(url)
     # Refuse an unflyable plan before any vehicle is touched (the flight re-plans setpoints from measured homes).
-    nominal = generate_setpoints(plan)
+    nominal = generate_setpoints(plan, source=str(source) if isinstance(source, (str, Path)) else "plan")
     if on_plan is not None:
         on_plan(plan, nominal.speed)
     out = Path(out_dir)
@@ -157,8 +161,9 @@ def fly(
         raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
     config = FlightConfig(speedup=float(speedup), end_action=plan.scenario.flight.end_action,
                           timeouts=timeouts or Timeouts(), clock_check_wall_s=clock_check_wall_s)
-    return asyncio.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
-                            sitl_port_offset, factory or udp_factory, progress))
+    with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
+        return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
+                               sitl_port_offset, factory or udp_factory, progress))
 
 
 async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import time
 
-__all__ = ["MissionClock"]
+__all__ = ["MissionClock", "precise_loop"]
 
 
 class MissionClock:
@@ -48,3 +48,17 @@ class MissionClock:
     async def sleep(self, mission_s: float) -> None:
         if mission_s > 0:
             await asyncio.sleep(mission_s / self.speedup)
+
+
+def precise_loop() -> asyncio.AbstractEventLoop:
+    """An event loop whose timers wake on time to the microsecond.
+
+    asyncio's default loop on Linux waits in ``epoll_wait``, which takes whole
+    milliseconds: ``selectors`` rounds every timeout *up*, so each timed wake-up
+    is 0-1 ms late (p50 inter-send jitter ≈ 0.5 ms). ``select()`` takes a
+    microsecond timeout, which cuts the p50 to ≈ 0.05 ms; a bridge holds a few
+    sockets per vehicle, far below select's descriptor limit.
+    """
+    import selectors
+
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())

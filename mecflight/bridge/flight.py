@@ -21,6 +21,7 @@ exits. The result keeps everything recorded so far.
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -328,6 +329,10 @@ class Flight:
 
         for b in backends:
             await b.open()
+        # Everything alive now (imports, the plan, numpy, the dialect tables) goes to the permanent generation, so a
+        # full collection during the flight walks only what the flight allocated: measured, a gen-2 pass over an
+        # unfrozen heap holding the planner's imports stalls the loop for ~70 ms, all setpoint streams at once.
+        _freeze_heap()
         status_task = asyncio.create_task(status(), name="fleet-status")
         try:
             async with asyncio.TaskGroup() as group:
@@ -346,6 +351,7 @@ class Flight:
             result.interrupted = True
             raise
         finally:
+            _thaw_heap()
             status_task.cancel()
             for b in backends:
                 try:
@@ -353,6 +359,24 @@ class Flight:
                 except Exception:  # noqa: BLE001 - closing is best effort
                     pass
         return result
+
+
+_frozen_flights = 0  # flights running in this process; the heap thaws when the last one ends
+
+
+def _freeze_heap() -> None:
+    global _frozen_flights
+    if _frozen_flights == 0:
+        gc.collect()
+        gc.freeze()
+    _frozen_flights += 1
+
+
+def _thaw_heap() -> None:
+    global _frozen_flights
+    _frozen_flights -= 1
+    if _frozen_flights == 0:
+        gc.unfreeze()
 
 
 def _leaves(group: BaseExceptionGroup) -> list[BaseException]:

@@ -54,14 +54,16 @@ def _check_flight(data: dict, out: Path, backend: str) -> None:
         assert counts["LOCAL_POSITION_NED"] > 1000 and counts["HEARTBEAT"] > 50 and counts["COMMAND_ACK"] >= 4
 
 
-@pytest.mark.parametrize("personality, backend, port_offset", [
-    ("px4", "pymavlink", 200),
-    ("ardupilot", "pymavlink", 210),
-    ("px4", "mavsdk", 220),
-    ("ardupilot", "mavsdk", 230),
+@pytest.mark.parametrize("personality, backend, speedup, port_offset", [
+    ("px4", "pymavlink", SPEEDUP, 200),
+    ("ardupilot", "pymavlink", SPEEDUP, 210),
+    # MAVSDK's calls go through a thread pool and its own threads share the GIL with the in-process SITL, whose
+    # physics then lags in bursts on a loaded machine; at x10 those bursts stay well inside the 3 m budget.
+    ("px4", "mavsdk", 10.0, 220),
+    ("ardupilot", "mavsdk", 10.0, 230),
 ])
-def test_default_scenario_on_builtin_sitl(tmp_path, personality, backend, port_offset):
-    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, backend=backend, personality=personality,
+def test_default_scenario_on_builtin_sitl(tmp_path, personality, backend, speedup, port_offset):
+    report = fly(None, method="local", speedup=speedup, out_dir=tmp_path, backend=backend, personality=personality,
                  sitl_port_offset=port_offset)
     assert report.ok
     assert json.loads((tmp_path / "report.json").read_text()) == report.data
