@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import random
 import struct
@@ -150,19 +151,23 @@ async def test_fuzzed_vehicle_still_flies_a_mavsdk_takeoff(port_offset, mav_clie
         system = await mavsdk_autopilot(14540 + port_offset)
         telemetry, action = TelemetryAsync(system), ActionAsync(system)
 
+        # close every MAVSDK subscription explicitly: one left to the garbage collector
+        # would unsubscribe after the Mavsdk instance is gone
         async def healthy():
-            async for ok in telemetry.subscribe_health_all_ok():
-                if ok:
-                    return
+            async with contextlib.aclosing(telemetry.subscribe_health_all_ok()) as stream:
+                async for ok in stream:
+                    if ok:
+                        return
 
         await asyncio.wait_for(healthy(), 10)
         await action.arm()
         await action.takeoff()
 
         async def climbed():
-            async for pos in telemetry.subscribe_position():
-                if pos.relative_altitude_m > 2.0:
-                    return
+            async with contextlib.aclosing(telemetry.subscribe_position()) as stream:
+                async for pos in stream:
+                    if pos.relative_altitude_m > 2.0:
+                        return
 
         await asyncio.wait_for(climbed(), 20)
         assert v.state.altitude_m > 2.0 and v.drops.internal_error == 0

@@ -17,7 +17,10 @@ SPEEDUP = 4.0
 
 
 async def first(agen, pred, timeout: float):
-    """First item of an async generator matching ``pred``, within ``timeout`` s."""
+    """First item of an async generator matching ``pred``, within ``timeout`` s.
+
+    The generator is closed here, so its MAVSDK subscription ends before the
+    Mavsdk instance is destroyed (not later, from the garbage collector)."""
     async def scan():
         async for item in agen:
             if pred(item):

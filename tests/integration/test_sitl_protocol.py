@@ -330,7 +330,7 @@ async def _fly_offboard(client, v, seconds_sim: float, speedup: float, rate_hz: 
 
 @pytest.mark.parametrize("loss_s,action,mode,wire", [(1.0, 5, Mode.HOLD, (4, 3)), (2.0, 4, Mode.LAND, (4, 6))])
 async def test_offboard_loss_failsafe_fires_within_timeout(port_offset, mav_client, loss_s, action, mode, wire):
-    speedup = 10.0
+    speedup = 5.0  # the 10 Hz stream leaves 200 ms of wall time before a loss, even on a busy machine
     client = await mav_client(14540 + port_offset)
     async with Fleet(configs_from_scenario(None, count=1), speedup=speedup, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
