@@ -261,11 +261,13 @@ def main(argv=None) -> int:
         if not parent.poll(20) or parent.recv() != "ready":
             raise RuntimeError("the wire tap did not start")
         t_start = time.monotonic()
+        cpu_start = time.process_time()
         from mecflight.bridge.clock import precise_loop
 
         with asyncio.Runner(loop_factory=precise_loop if not args.epoll else None) as runner:
             out = runner.run(_run(args))
         wall = time.monotonic() - t_start
+        cpu = time.process_time() - cpu_start
         stop.set()
         if not parent.poll(30):
             raise RuntimeError("the wire tap did not report")
@@ -292,7 +294,7 @@ def main(argv=None) -> int:
                  "send_p99_ms": None})
     bridge_p99 = [r["jitter_p99_ms"] for r in rows[:args.vehicles] if r["jitter_p99_ms"] is not None]
     summary = {"vehicles": args.vehicles, "rate_hz": args.rate, "duration_s": args.duration, "speedup": args.speedup,
-               "wall_s": round(wall, 1), "bridge_worst_p99_ms": max(bridge_p99) if bridge_p99 else None,
+               "wall_s": round(wall, 1), "bridge_process_cpu_s": round(cpu, 1), "bridge_worst_p99_ms": max(bridge_p99) if bridge_p99 else None,
                "mavsdk_calls_p99_ms": rows[-2]["jitter_p99_ms"], "mavsdk_own_p99_ms": rows[-1]["jitter_p99_ms"],
                "streams": rows}
     print(f"{'stream':<30}{'n':>7}{'s':>8}{'rate Hz':>10}{'p50 ms':>9}{'p99 ms':>9}{'max ms':>9}{'send p99':>10}")
@@ -302,7 +304,8 @@ def main(argv=None) -> int:
         print(f"{r['stream']:<30}{r['n']:>7}{f(r.get('seconds')):>8}{f(r['rate_hz']):>10}{f(r['jitter_p50_ms']):>9}"
               f"{f(r['jitter_p99_ms']):>9}{f(r['max_ms']):>9}{f(r['send_p99_ms']):>10}")
     print(f"bridge worst p99 {summary['bridge_worst_p99_ms']} ms; MAVSDK (our calls) p99 {summary['mavsdk_calls_p99_ms']} ms; "
-          f"MAVSDK own stream p99 {summary['mavsdk_own_p99_ms']} ms; wall {summary['wall_s']} s")
+          f"MAVSDK own stream p99 {summary['mavsdk_own_p99_ms']} ms; wall {summary['wall_s']} s, "
+          f"bridge process CPU {summary['bridge_process_cpu_s']} s")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1) + "\n")
     return 0
