@@ -216,3 +216,32 @@ def test_parse_url(url, expected):
 def test_bad_urls_are_input_errors(url):
     with pytest.raises(InputError, match="--connect"):
         parse_url(url)
+
+
+def test_only_the_bridge_imports_pymavlink_and_mavsdk():
+    import ast
+    from pathlib import Path
+
+    import mecflight
+
+    root = Path(mecflight.__file__).parent
+    offenders = []
+    for path in root.rglob("*.py"):
+        if "bridge" in path.relative_to(root).parts:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            if any(n.split(".")[0] in ("pymavlink", "mavsdk") for n in names):
+                offenders.append(str(path.relative_to(root)))
+    assert offenders == []
+
+
+def test_bridge_public_api():
+    import mecflight.bridge as bridge
+
+    assert sorted(bridge.__all__) == sorted([
+        "Autopilot", "Flight", "FlightConfig", "FlightError", "FlightResult", "MissionClock", "ProgressEvent",
+        "PymavlinkBackend", "Telemetry", "Timeouts", "TlogWriter", "VehicleBackend", "VehicleInfo", "VehicleRun",
+        "fly_fleet", "parse_url", "udp_factory"])
+    assert all(hasattr(bridge, name) for name in bridge.__all__)
