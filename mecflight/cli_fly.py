@@ -72,9 +72,9 @@ def report_table(report: FlyReport) -> Table:
     d = report.data
     table = Table(title=f"flight: {d['method']} plan, seed {d['seed']}, {d['backend']}, x{d['speedup']:g}",
                   caption="tracking at slot boundaries; energy over the horizon; jitter of setpoint sends")
-    # Short headers so the table fits 80 columns: tracking RMS/max (m), energy planned/flown (kJ),
+    # Short headers so the table fits 80 columns: autopilot, tracking RMS/max (m), energy planned/flown (kJ),
     # achieved setpoint rate (mission Hz), inter-send jitter p99 (wall ms).
-    for col in ("uav", "autopilot", "rms m", "max m", "plan kJ", "flown kJ", "sp Hz", "p99 ms", "landed", "lost"):
+    for col in ("uav", "ap", "rms m", "max m", "plan kJ", "flown kJ", "sp Hz", "p99 ms", "landed", "lost"):
         table.add_column(col, justify="right")
     for u in d["uavs"]:
         kj = [None if u[k] is None else u[k] / 1e3 for k in ("planned_energy_j", "flown_energy_j")]
