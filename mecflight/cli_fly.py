@@ -18,6 +18,7 @@ from planner.methods import METHODS
 
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, fly
+from mecflight.mission import planned_vs_realized
 
 __all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]
 
@@ -43,6 +44,9 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
                    help="planning method when SOURCE is a scenario (default jtoratc if available)")
     p.add_argument("--seed", type=int, default=0, help="instance seed when planning (default 0)")
     p.add_argument("--personality", choices=PERSONALITIES, default="px4", help="built-in SITL dialect (default px4)")
+    p.add_argument("--rerun", default=None, metavar="SINK", help="show the flight in rerun: spawn, serve or save:PATH.rrd")
+    p.add_argument("--edge-executor", default="emulated", metavar="EXEC",
+                   help="where offloaded tasks run: emulated (default) or dask://HOST:PORT")
     p.add_argument("--sitl-port-offset", type=int, default=0, metavar="N",
                    help="added to the built-in SITL's ports 14540+i (default 0)")
     p.set_defaults(func=cmd_fly)
@@ -85,6 +89,18 @@ def report_table(report: FlyReport) -> Table:
     return table
 
 
+def jobs_table(report: FlyReport) -> Table:
+    jobs = report.data["jobs"]
+    table = Table(title="edge jobs: planned vs realised (sampled channel, flown positions, server queues)",
+                  caption=", ".join(f"{k} {v}" for k, v in jobs.items()))
+    for col in ("metric", "planned", "realised", "ratio"):
+        table.add_column(col, justify="right")
+    for key, planned, realized, ratio in planned_vs_realized(report.data):
+        table.add_row(key, _fmt(planned, 1) if planned is not None else "-", _fmt(realized, 1) if realized is not None else "-",
+                      f"{ratio:.3f}" if ratio is not None else "-")
+    return table
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     def on_plan(plan, speed) -> None:
         err.print(f"plan: {plan.method}, seed {plan.instance.seed}, {plan.scenario.uav.count} UAVs, "
@@ -100,9 +116,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
     report = fly(args.source, connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
                  method=args.method, seed=args.seed, personality=args.personality,
                  sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
-                 on_plan=on_plan)
+                 on_plan=on_plan, rerun=args.rerun, edge_executor=args.edge_executor,
+                 say=lambda line: err.print(line, markup=False))
     out.print(report_table(report))
+    if report.data.get("jobs"):
+        out.print(jobs_table(report))
     out.print(f"wrote {report.path} and {len(report.data['uavs'])} tlog(s) in {report.path.parent}")
+    if report.data.get("jobs"):
+        out.print(f"wrote {report.path.parent / 'jobs.csv'}")
+        if report.data["jobs"]["lost"]:
+            sys.stderr.write(f"{report.data['jobs']['lost']} task(s) lost\n")
     if report.data["error"]:
         sys.stderr.write(f"flight failed: {report.data['error']}\n")
     for u in report.data["uavs"]:

@@ -5,8 +5,11 @@ TOML (planned here with ``method``/``seed``), a plan JSON, or None for the
 embedded default scenario. Without ``connect`` the built-in SITL runs
 in-process, one vehicle per UAV at the plan's start points, on loopback.
 
-Outputs in ``out_dir``: ``report.json`` (schema ``mecflight.flight/1``) and
-``uav<ID>.tlog`` per vehicle. Report fields per UAV:
+Outputs in ``out_dir``: ``report.json`` (schema ``mecflight.flight/1``),
+``uav<ID>.tlog`` per vehicle and ``jobs.csv`` (one row per task, see
+:mod:`mecflight.dispatch`). ``jobs`` counts the tasks' terminal states and
+``realized`` puts the flown mission's delay, UAV energy (compute + flown),
+offloaded bits and deadline misses next to ``planned``. Report fields per UAV:
 
 ``tracking_rms_m`` / ``tracking_max_m``  horizontal distance between the flown
     position (LOCAL_POSITION_NED, mapped to the area frame through the
@@ -49,6 +52,7 @@ from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun
 from mecflight.bridge.link import parse_url, udp_factory
 from mecflight.frames import Geodetic, geodetic_from_area
+from mecflight.mission import MissionObserver, jobs_report, parse_edge_executor
 from mecflight.setpoints import SpeedCheck, generate_setpoints
 
 __all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "fly", "load_plan_source", "sitl_configs"]
@@ -125,6 +129,9 @@ def fly(
     progress: Callable[[ProgressEvent], None] | None = None,
     plan_progress: Callable[[int, float], None] | None = None,
     on_plan: Callable[[Plan, SpeedCheck], None] | None = None,
+    rerun: str | None = None,
+    edge_executor: str | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> FlyReport:
     """Fly a plan and write ``out_dir/report.json`` and ``out_dir/uav<ID>.tlog``.
 
@@ -161,14 +168,41 @@ def fly(
         raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
     config = FlightConfig(speedup=float(speedup), end_action=plan.scenario.flight.end_action,
                           timeouts=timeouts or Timeouts(), clock_check_wall_s=clock_check_wall_s)
-    with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
-        return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
-                               sitl_port_offset, factory or udp_factory, progress))
+    scheduler = parse_edge_executor(edge_executor)
+    from mecflight.viz import make_recorder
+
+    recorder = make_recorder(rerun, layout="flight", announce=say)  # a bad sink fails before any vehicle is touched
+    client = None
+    try:
+        if scheduler is not None:
+            client = _dask_client(scheduler)
+        if recorder.enabled:
+            recorder.log_plan(plan, planned_links=False)
+        with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
+            return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
+                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say))
+    finally:
+        recorder.close()
+        if client is not None:
+            client.close()
+
+
+def _dask_client(address: str):
+    try:
+        from distributed import Client
+
+        return Client(address, timeout=10)
+    except (OSError, TimeoutError) as exc:
+        raise InputError("--edge-executor", address, f"cannot reach the Dask scheduler: {exc}") from None
 
 
 async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,
-               port_offset: int, factory: ConnectionFactory, progress) -> FlyReport:
+               port_offset: int, factory: ConnectionFactory, progress, recorder=None, dask_client=None,
+               say=None) -> FlyReport:
+    from mecflight.viz import NullRecorder
+
     clock = MissionClock(config.speedup)
+    observer = MissionObserver(plan, clock, recorder or NullRecorder(), dask_client=dask_client, say=say)
     fleet = None
     if connect is None:
         from sitl import Fleet
@@ -180,16 +214,26 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
         connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(plan.scenario.uav.count)]
     backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog") for i, url in enumerate(connect)]
-    flight = Flight(plan, backends, clock, config, progress)
+    flight = Flight(plan, backends, clock, config, progress, observer=observer)
     try:
         result = await flight.run()
+        ledger = await observer.finish()
     except BaseException:
-        _write(out, build_report(flight.result, backend, connect, interrupted=True))
+        await observer.cancel()
+        data = build_report(flight.result, backend, connect, interrupted=True)
+        data.update(jobs_report(observer.dispatcher.ledger if observer.dispatcher else None, plan, data["uavs"]))
+        _write(out, data)
+        if observer.dispatcher is not None:
+            observer.dispatcher.ledger.write_csv(out / "jobs.csv")
         raise
     finally:
         if fleet is not None:
             await fleet.stop()
     data = build_report(result, backend, connect)
+    data.update(jobs_report(ledger, plan, data["uavs"]))
+    if ledger is not None:
+        ledger.write_csv(out / "jobs.csv")
+        data["dispatch_events"] = list(observer.dispatcher.events)
     return FlyReport(data, _write(out, data), result)
 
 

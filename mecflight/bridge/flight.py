@@ -104,6 +104,22 @@ class FlightResult:
     interrupted: bool = False
 
 
+class FlightObserver:
+    """Hooks for what rides along a flight (job dispatch, visualisation); the default does nothing.
+
+    Called on the flight's event loop; they must not block. Times are mission-clock seconds.
+    """
+
+    def on_timeline(self, t0_s: float, setpoints: Setpoints, runs: list[VehicleRun]) -> None:
+        """The shared timeline starts at clock time ``t0_s`` (its t = 0)."""
+
+    def on_setpoint(self, run: VehicleRun, k: int, t_s: float) -> None:
+        """Timeline sample ``k`` (timeline time ``t_s``) was sent to ``run``."""
+
+    def on_event(self, run: VehicleRun | None, step: str, detail: str, clock_s: float) -> None:
+        """A step of the sequence (``lost`` when a vehicle's link is given up)."""
+
+
 class _Rendezvous:
     """Wait until all n parties arrived; the last one runs ``action(values)`` and everyone gets its result."""
 
@@ -156,11 +172,12 @@ class Flight:
     """
 
     def __init__(self, plan: Plan, backends: list[VehicleBackend], clock, config: FlightConfig = FlightConfig(),
-                 progress: Callable[[ProgressEvent], None] | None = None) -> None:
+                 progress: Callable[[ProgressEvent], None] | None = None, observer: "FlightObserver | None" = None) -> None:
         n = plan.scenario.uav.count
         if len(backends) != n:
             raise InputError("--connect", "", f"the plan has {n} UAVs but {len(backends)} vehicles were given")
         self.plan, self.backends, self.clock, self.config, self.progress = plan, backends, clock, config, progress
+        self.observer = observer or FlightObserver()
         self.result = FlightResult(plan, config, [VehicleRun(i, b.name, b) for i, b in enumerate(backends)])
 
     async def run(self) -> FlightResult:
@@ -172,6 +189,7 @@ class Flight:
         origin = Geodetic.from_origin(scenario.origin)
         timeouts = config.timeouts
         say = progress or (lambda event: None)
+        observer = self.observer
         t0_holder: dict[str, float] = {}
 
         def timeline_t() -> float:
@@ -183,6 +201,7 @@ class Flight:
                     run.step = step
                 run.telemetry.events.append((clock.now(), step + (f": {detail}" if detail else "")))
             say(ProgressEvent(timeline_t(), run.name if run else None, step, detail))
+            observer.on_event(run, step, detail, clock.now())
 
         def make_setpoints(frames: list[VehicleFrame]) -> Setpoints:
             homes = np.array([f.home_area_m for f in frames])
@@ -200,6 +219,7 @@ class Flight:
             t0 = clock.now() + 2.0 / rate
             t0_holder["t0"] = t0
             result.t0_s = t0
+            observer.on_timeline(t0, result.setpoints, runs)
             return t0
 
         home_gate = _Rendezvous(n, make_setpoints)
@@ -235,6 +255,7 @@ class Flight:
                     return
                 await b.send_setpoint(tk, k, pos[k], vel[k], acc[k])
                 run.sent += 1
+                observer.on_setpoint(run, k, tk)
                 if not mission_logged and sp.phase[run.index, k] == Phase.MISSION:
                     mission_logged = True
                     event(run, "mission", f"slot 0 at t = {tk:.1f} s", set_step=False)

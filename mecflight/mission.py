@@ -1,0 +1,171 @@
+"""What rides along a flight: job dispatch on the flown positions, and rerun logging.
+
+:class:`MissionObserver` plugs into :class:`mecflight.bridge.flight.Flight`:
+when the shared timeline starts it starts the :class:`Dispatcher` on a clock
+whose zero is slot 0 of the plan, feeds it each UAV's latest flown position
+(telemetry through the vehicle's measured frame), reroutes a UAV's tasks when
+the bridge gives its link up, and logs setpoints, flown positions, tracking
+error, offload links and queues to the recorder (a no-op without ``--rerun``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import re
+from typing import Any, Callable
+
+import numpy as np
+
+from mecflight.bridge.flight import FlightObserver, VehicleRun
+from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor, Ledger, TaskResult
+from mecflight.setpoints import Setpoints
+from planner.errors import InputError
+from planner.plan import Plan
+
+__all__ = ["MissionObserver", "OffsetClock", "parse_edge_executor"]
+
+
+class OffsetClock:
+    """A mission clock shifted so that ``now() == 0`` at ``origin_s`` of the base clock."""
+
+    def __init__(self, base, origin_s: float) -> None:
+        self.base = base
+        self.origin_s = origin_s
+
+    def now(self) -> float:
+        return self.base.now() - self.origin_s
+
+    async def sleep_until(self, t_s: float) -> None:
+        await self.base.sleep_until(t_s + self.origin_s)
+
+
+def parse_edge_executor(spec: str | None) -> str | None:
+    """``None``/``emulated`` → None (the emulator); ``dask://HOST:PORT`` → the scheduler address."""
+    if spec in (None, "", "emulated"):
+        return None
+    match = re.fullmatch(r"dask://([^:/]+):(\d+)", spec)
+    if not match:
+        raise InputError("--edge-executor", spec, "expected emulated or dask://HOST:PORT")
+    return f"tcp://{match.group(1)}:{match.group(2)}"
+
+
+class MissionObserver(FlightObserver):
+    def __init__(self, plan: Plan, clock, recorder, *, seed: int | None = None, dask_client=None,
+                 say: Callable[[str], None] | None = None) -> None:
+        self.plan = plan
+        self.base_clock = clock
+        self.recorder = recorder
+        self.seed = plan.instance.seed if seed is None else seed
+        self.dask_client = dask_client
+        self.say = say or (lambda line: None)
+        self.dispatcher: Dispatcher | None = None
+        self.executor: EmulatedExecutor | None = None
+        self._task: asyncio.Task | None = None
+        self._runs: list[VehicleRun] = []
+        self._setpoints: Setpoints | None = None
+        self._mission_origin_s = 0.0
+        self._t0_s = 0.0
+
+    # --- the flight's hooks -------------------------------------------------------------
+    def on_timeline(self, t0_s: float, setpoints: Setpoints, runs: list[VehicleRun]) -> None:
+        self._runs, self._setpoints, self._t0_s = runs, setpoints, t0_s
+        self._mission_origin_s = t0_s + setpoints.mission_start_s
+        clock = OffsetClock(self.base_clock, self._mission_origin_s)
+        if self.dask_client is not None:
+            self.executor = DaskExecutor(self.plan, self.flown_position, clock, self.dask_client, seed=self.seed)
+        else:
+            self.executor = EmulatedExecutor(self.plan, self.flown_position, clock, seed=self.seed)
+        self.dispatcher = Dispatcher(self.plan, self.executor, clock, on_result=self._on_result)
+        self._task = asyncio.ensure_future(self.dispatcher.run())
+
+    def on_setpoint(self, run: VehicleRun, k: int, t_s: float) -> None:
+        rec = self.recorder
+        if not rec.enabled or self._setpoints is None:
+            return
+        t = t_s - self._setpoints.mission_start_s  # mission_time: slot 0 at 0
+        target = self._setpoints.pos_m[run.index][k]
+        rec.log_setpoint(run.index, t, target)
+        flown = self._flown_xyz(run)
+        if flown is not None:
+            rec.log_flown(run.index, t, flown)
+            rec.log_tracking_error(run.index, t, float(np.linalg.norm(flown - target)))
+
+    def on_event(self, run: VehicleRun | None, step: str, detail: str, clock_s: float) -> None:
+        t = clock_s - self._mission_origin_s if self._setpoints is not None else 0.0
+        if self.recorder.enabled:
+            self.recorder.log_event(t, f"{run.name if run else 'fleet'}: {step}" + (f": {detail}" if detail else ""))
+        if step == "lost" and run is not None and self.dispatcher is not None:
+            self.dispatcher.uav_lost(run.index)
+            self.say(self.dispatcher.events[-1])
+
+    # --- positions and results -------------------------------------------------------------
+    def _flown_xyz(self, run: VehicleRun) -> np.ndarray | None:
+        local = run.telemetry.local
+        if not local or run.frame is None:
+            return None
+        return run.frame.to_area(np.asarray(local[-1][2:5], dtype=float))
+
+    def flown_position(self, uav: int, t_s: float) -> np.ndarray | None:
+        """The latest flown (x, y) of ``uav`` — the dispatcher asks at the task's release, live."""
+        if uav >= len(self._runs):
+            return None
+        xyz = self._flown_xyz(self._runs[uav])
+        return None if xyz is None else xyz[:2]
+
+    def _on_result(self, result: TaskResult) -> None:
+        rec = self.recorder
+        if not rec.enabled:
+            return
+        if result.where != "local":
+            m = int(result.where[3:])
+            rec.log_link(result.task.user, m, result.start_s)
+            rec.log_link(result.task.user, None, result.start_s + result.task.bits / max(result.rate_bps, 1.0))
+            if self.executor is not None:
+                rec.log_queue(m, result.finish_s, self.executor.queue_length(m, result.finish_s))
+        rec.log_metric("task_delay_s", result.finish_s, result.delay_s)
+
+    async def finish(self, timeout_mission_s: float | None = None) -> Ledger | None:
+        """Wait for every task to reach a terminal state (bounded); None if the mission never started."""
+        if self._task is None or self.dispatcher is None:
+            return None
+        horizon = self.plan.scenario.time.horizon_s
+        limit = timeout_mission_s if timeout_mission_s is not None else 4 * horizon + 60
+        wall = limit / getattr(self.base_clock, "speedup", 1.0)
+        try:
+            await asyncio.wait_for(asyncio.shield(self._task), wall)
+        except asyncio.TimeoutError:
+            self.say(f"dispatch: tasks still running after {limit:g} mission s; they are reported as lost")
+            self._task.cancel()
+        return self.dispatcher.ledger
+
+    async def cancel(self) -> None:
+        if self._task is not None and not self._task.done():
+            self._task.cancel()
+            try:
+                await self._task
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001 — shutting down
+                pass
+
+
+def jobs_report(ledger: Ledger | None, plan: Plan, uavs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The report's ``jobs`` and ``realized`` blocks (None when no task was dispatched)."""
+    if ledger is None:
+        return {"jobs": None, "realized": None}
+    flown = [u.get("flown_energy_j") for u in uavs]
+    flown_j = float(sum(f for f in flown if f is not None)) if any(f is not None for f in flown) else None
+    realized = ledger.realized(flown_j)
+    if flown_j is None:
+        realized["uav_energy_j"] = None
+    return {"jobs": ledger.summary(), "realized": realized}
+
+
+def planned_vs_realized(report: dict[str, Any]) -> list[tuple[str, float | None, float | None, float | None]]:
+    """Rows (metric, planned, realised, realised/planned) for the printed table."""
+    planned, realized = report.get("planned") or {}, report.get("realized") or {}
+    rows = []
+    for key in ("delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses"):
+        p, r = planned.get(key), realized.get(key)
+        ratio = r / p if (p not in (None, 0) and r is not None and math.isfinite(p)) else None
+        rows.append((key, p, r, ratio))
+    return rows
