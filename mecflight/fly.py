@@ -40,6 +40,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from planner.constraints import check_constraints
 from planner.errors import InputError
 from planner.methods import METHODS
 from planner.model import propulsion_power_w
@@ -157,7 +158,8 @@ def fly(
             raise InputError("--connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
         for url in connect:
             parse_url(url)
-    # Refuse an unflyable plan before any vehicle is touched (the flight re-plans setpoints from measured homes).
+    # Refuse a plan that breaks the scenario's limits, then an unflyable one, before any vehicle is touched.
+    preflight_check(plan, str(source) if isinstance(source, (str, Path)) else "plan")
     nominal = generate_setpoints(plan, source=str(source) if isinstance(source, (str, Path)) else "plan")
     if on_plan is not None:
         on_plan(plan, nominal.speed)
@@ -185,6 +187,21 @@ def fly(
         recorder.close()
         if client is not None:
             client.close()
+
+
+def preflight_check(plan: Plan, source: str) -> None:
+    """Raise InputError naming the first violated limit (area, speed, acceleration, separation, CPU, capacity, …).
+
+    There is deliberately no way to force a violating plan onto vehicles.
+    """
+    report = check_constraints(plan.scenario, plan.instance, plan.decisions)
+    first = report.first()
+    if first is not None:
+        raise InputError(source, first.family, f"{first.where}: exceeds the scenario's limit by {first.amount:.6g} {first.unit}; "
+                         "refusing to fly")
+    altitude = plan.scenario.uav.altitude_m
+    if not 0 < altitude <= 2000:
+        raise InputError(source, "scenario.uav.altitude_m", f"{altitude:g} m is outside (0, 2000]; refusing to fly")
 
 
 def _dask_client(address: str):

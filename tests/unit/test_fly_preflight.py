@@ -1,0 +1,42 @@
+"""`fly` refuses a plan that breaks the scenario's limits, with one line naming the first violation."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from mecflight.app import check_plan, make_plan
+from planner.plan import write_plan
+
+
+@pytest.mark.parametrize("family, mutate", [
+    ("area", lambda d: d["trajectory"]["pos_m"][0][5].__setitem__(0, -400.0)),
+    ("speed_max", lambda d: d["trajectory"]["vel_m_s"][1][3].__setitem__(0, 90.0)),
+    ("cpu_sum", lambda d: [r.__setitem__("cpu_hz", 5e9) for r in d["offload"][:1]]),
+])
+def test_fly_refuses_a_violating_plan(tmp_path, family, mutate):
+    plan_path = tmp_path / "p.json"
+    write_plan(make_plan(None, "jtoratc", 0), plan_path)
+    data = json.loads(plan_path.read_text())
+    mutate(data)
+    plan_path.write_text(json.dumps(data))
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", str(plan_path), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    violated = [v.family for v in check_plan(plan_path).constraints.violations]
+    assert family in violated
+    assert last.startswith(f"{plan_path}: {violated[0]}:") and "refusing to fly" in last
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "o" / "report.json").exists()
+
+
+def test_fly_refuses_a_wrong_schema(tmp_path):
+    plan_path = tmp_path / "p.json"
+    write_plan(make_plan(None, "local", 0), plan_path)
+    data = json.loads(plan_path.read_text())
+    data["schema"] = "mecflight.plan/0"
+    plan_path.write_text(json.dumps(data))
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", str(plan_path)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "schema" in proc.stderr.strip().splitlines()[-1]
