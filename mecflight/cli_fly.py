@@ -8,15 +8,18 @@ land); 2 bad input; 130 interrupted (after landing/returning the vehicles).
 from __future__ import annotations
 
 import argparse
+import inspect
 import math
 import sys
 
 from rich.console import Console
 from rich.table import Table
 
+from planner.errors import InputError
 from planner.methods import METHODS
 
 from mecflight.bridge.flight import ProgressEvent
+from mecflight.bridge.link import read_signing_key
 from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, fly
 from mecflight.mission import planned_vs_realized
 
@@ -49,6 +52,10 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
                    help="where offloaded tasks run: emulated (default) or dask://HOST:PORT")
     p.add_argument("--sitl-port-offset", type=int, default=0, metavar="N",
                    help="added to the built-in SITL's ports 14540+i (default 0)")
+    p.add_argument("--signing-key-file", default=None, metavar="F",
+                   help="MAVLink 2 signing: a 32-byte key as 64 hex characters; the bridge signs everything it sends "
+                        "and believes only signed frames, the built-in SITL gets the same key (pymavlink backend only; "
+                        "MAVSDK cannot sign)")
     p.set_defaults(func=cmd_fly)
     return p
 
@@ -101,7 +108,23 @@ def jobs_table(report: FlyReport) -> Table:
     return table
 
 
+def signing_kwargs(args: argparse.Namespace) -> dict:
+    """``{"signing_key": bytes}`` from ``--signing-key-file``, or ``{}``; InputError for a bad file or backend."""
+    path = getattr(args, "signing_key_file", None)
+    if path is None:
+        return {}
+    key = read_signing_key(path)
+    if args.backend == "mavsdk":
+        raise InputError("--backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink "
+                         "with --signing-key-file, or fly unsigned")
+    if "signing_key" not in inspect.signature(fly).parameters:
+        raise InputError("--signing-key-file", str(path), "this fly() cannot pass a signing key to the vehicles yet")
+    return {"signing_key": key}
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
+    signing = signing_kwargs(args)  # a bad key file fails before anything is planned or flown
+
     def on_plan(plan, speed) -> None:
         err.print(f"plan: {plan.method}, seed {plan.instance.seed}, {plan.scenario.uav.count} UAVs, "
                   f"{plan.scenario.time.n_slots} slots of {plan.scenario.time.slot_s:g} s; setpoints: {speed.describe()}")
@@ -112,12 +135,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
         err.print(f"planning: outer iteration {iteration}: objective {objective:.6f}")
 
     where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
-    err.print(f"flying on {where} at x{args.speedup:g}; Ctrl-C lands the vehicles")
+    err.print(f"flying on {where} at x{args.speedup:g}{', MAVLink 2 signed' if signing else ''}; Ctrl-C lands the vehicles")
     report = fly(args.source, connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
                  method=args.method, seed=args.seed, personality=args.personality,
                  sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
                  on_plan=on_plan, rerun=args.rerun, edge_executor=args.edge_executor,
-                 say=lambda line: err.print(line, markup=False))
+                 say=lambda line: err.print(line, markup=False), **signing)
     out.print(report_table(report))
     if report.data.get("jobs"):
         out.print(jobs_table(report))

@@ -3,18 +3,34 @@
 ``udp_factory`` is the real connection factory (STYLE §7); tests pass a fake
 one with the same signature. URLs:
 
-``udpin://HOST:PORT``  listen on HOST:PORT and answer whoever sends (the PX4
-                       SITL convention: the vehicle sends to 14540 + i);
+``udpin://HOST:PORT``  listen on HOST:PORT and answer whoever last sent a
+                       valid frame (the PX4 SITL convention: the vehicle sends
+                       to 14540 + i); garbage, and with signing an unsigned or
+                       forged frame, never redirects the link;
 ``udpout://HOST:PORT`` send to HOST:PORT from an ephemeral port.
 
 mavutil's ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` and MAVSDK's
 ``udp://HOST:PORT`` (= udpin) spellings are accepted too.
+
+MAVLink 2 signing (``signing_key``, 32 bytes): every outgoing frame is
+signed (``sha256(key + frame)[:6]``, a 48-bit timestamp in 10 µs since
+2015-01-01 that never goes backwards, our ``link_id``), and only signed
+frames are accepted: unsigned frames of any type — HEARTBEAT included, since
+an unsigned heartbeat could spoof the armed state or mode and keep a dead
+link looking alive — forged signatures and replays are dropped and counted
+in :class:`SigningDrops`. The signature is checked *before* a stream's
+timestamp is advanced (pymavlink's own check does it the other way round, so
+one forged frame with a future timestamp would lock out the real vehicle).
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import math
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -24,9 +40,62 @@ from planner.errors import InputError
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
-__all__ = ["MavlinkCodec", "MavlinkLink", "mavlink", "parse_url", "udp_factory"]
+__all__ = ["MavlinkCodec", "MavlinkLink", "SigningDrops", "mavlink", "parse_url", "read_signing_key",
+           "signing_timestamp", "udp_factory"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
+SIGNING_KEY_BYTES = 32
+_EPOCH_2015_S = 1420070400
+_NEW_STREAM_WINDOW = 60 * 100_000  # a new signed stream may start at most one minute behind our clock (10 µs units)
+_SIG_LEN = 13  # link id, 6-byte timestamp, 6-byte signature
+
+
+def signing_timestamp() -> int:
+    """Now in MAVLink signing units (10 µs since 2015-01-01 00:00 UTC), wall clock."""
+    return int((time.time() - _EPOCH_2015_S) * 100_000)
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """A 32-byte MAVLink 2 signing key from a file of 64 hex characters (whitespace ignored).
+
+    Raises :class:`InputError` ``F: signing key: what is wrong``.
+    """
+    src = str(path)
+    try:
+        text = Path(path).read_text(encoding="ascii")
+    except FileNotFoundError:
+        raise InputError(src, "signing key", "no such file") from None
+    except UnicodeDecodeError:
+        raise InputError(src, "signing key", "not ASCII hex text") from None
+    except OSError as exc:
+        raise InputError(src, "signing key", f"cannot read: {exc.strerror or exc}") from None
+    digits = "".join(text.split())
+    if len(digits) != 2 * SIGNING_KEY_BYTES:
+        raise InputError(src, "signing key", f"expected 64 hex characters (32 bytes), got {len(digits)}")
+    try:
+        key = bytes.fromhex(digits)
+    except ValueError:
+        raise InputError(src, "signing key", "not hexadecimal") from None
+    if key == bytes(SIGNING_KEY_BYTES):
+        raise InputError(src, "signing key", "all zeros; generate one, e.g. `python -c \"import secrets; "
+                         "print(secrets.token_hex(32))\"`")
+    return key
+
+
+@dataclass(slots=True)
+class SigningDrops:
+    """Frames a signing link refused, by reason; ``accepted`` counts the good signatures."""
+
+    accepted: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0  # timestamp not after the stream's last, or a new stream over a minute old
+
+    def refused(self) -> int:
+        return self.unsigned + self.bad_signature + self.replayed
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 def parse_url(url: str) -> tuple[str, str, int]:
@@ -59,9 +128,9 @@ class _UdpPipe(asyncio.DatagramProtocol):
         self.transport = transport
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        if not self.fixed_peer:
-            self.peer = addr  # udpin: answer the latest sender
-        self.on_datagram(data)
+        accepted = self.on_datagram(data)
+        if not self.fixed_peer and accepted is not False:
+            self.peer = addr  # udpin: answer the latest sender of a valid frame (garbage cannot steal the link)
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable on loopback: keep going
         pass
@@ -91,17 +160,85 @@ async def udp_factory(url: str, on_datagram: Callable[[bytes], None]) -> Datagra
 
 
 class MavlinkCodec:
-    """pymavlink's MAVLink 2 encoder/decoder without its file IO."""
+    """pymavlink's MAVLink 2 encoder/decoder without its file IO, optionally signing.
 
-    def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID) -> None:
+    With ``signing_key`` every encoded frame is signed and :meth:`decode`
+    returns only frames with a good signature and a fresh timestamp; what it
+    refuses is counted in ``signing_drops``. ``bad_data`` counts datagram
+    parts pymavlink could not decode at all.
+    """
+
+    def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
+        if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != SIGNING_KEY_BYTES):
+            raise ValueError(f"signing_key must be {SIGNING_KEY_BYTES} bytes")
+        if not 0 <= link_id <= 255:
+            raise ValueError("link_id must be in 0..255")
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.key = bytes(signing_key) if signing_key is not None else None
+        self.signing_drops = SigningDrops()
+        self.bad_data = 0
+        self._streams: dict[tuple[int, int, int], int] = {}  # (link id, sysid, compid) -> last timestamp
+        if self.key is not None:
+            self._rx = mavlink.MAVLink(None)  # decodes without pymavlink's signature check; ours is in _verify
+            self._rx.robust_parsing = True
+            sign = self.mav.signing
+            sign.secret_key, sign.link_id, sign.sign_outgoing = self.key, link_id, True
+            sign.timestamp = signing_timestamp()
+        else:
+            self._rx = self.mav
+
+    @property
+    def signing(self) -> bool:
+        return self.key is not None
 
     def decode(self, data: bytes) -> list[Any]:
-        msgs = self.mav.parse_buffer(data) or []
-        return [m for m in msgs if m.get_type() != "BAD_DATA"]
+        """The acceptable messages in one datagram (a frame never spans datagrams: leftovers are dropped)."""
+        rx = self._rx
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # hostile input: robust parsing should not raise, but never let a datagram kill the link
+            msgs = [None]
+        if rx.buf_len() > 0 or msgs == [None]:
+            self.bad_data += 1  # a truncated frame: forget it, so it cannot swallow the next datagram
+            rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+            msgs = [m for m in msgs if m is not None]
+        good = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.bad_data += 1
+            elif self.key is None or self._verify(bytes(m.get_msgbuf()), m.get_srcSystem(), m.get_srcComponent()):
+                good.append(m)
+        return good
+
+    def _verify(self, buf: bytes, sysid: int, compid: int) -> bool:
+        """Signature first, then the stream's timestamp (so a forged frame cannot advance it)."""
+        drops = self.signing_drops
+        if len(buf) < 12 + _SIG_LEN or buf[0] != mavlink.PROTOCOL_MARKER_V2 or not buf[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+            drops.unsigned += 1
+            return False
+        if hashlib.sha256(self.key + buf[:-6]).digest()[:6] != buf[-6:]:
+            drops.bad_signature += 1
+            return False
+        stream = (buf[-13], sysid, compid)
+        stamp = int.from_bytes(buf[-12:-6], "little")
+        last = self._streams.get(stream)
+        if last is not None:
+            if stamp <= last:
+                drops.replayed += 1
+                return False
+        elif stamp + _NEW_STREAM_WINDOW < signing_timestamp():
+            drops.replayed += 1
+            return False
+        self._streams[stream] = stamp
+        drops.accepted += 1
+        return True
 
     def encode(self, msg: Any) -> bytes:
+        sign = self.mav.signing
+        if sign.sign_outgoing:  # wall clock, never backwards (pymavlink adds 1 per frame)
+            sign.timestamp = max(sign.timestamp, signing_timestamp())
         buf = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
@@ -115,13 +252,14 @@ class MavlinkLink:
     """
 
     def __init__(self, name: str, url: str, factory: ConnectionFactory, clock, tlog: TlogWriter | None,
-                 on_message: Callable[[Any, float, float], None] | None = None) -> None:
+                 on_message: Callable[[Any, float, float], None] | None = None, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
         self.name = name
         self.url = url
         self.factory = factory
         self.clock = clock
         self.tlog = tlog
-        self.codec = MavlinkCodec()
+        self.codec = MavlinkCodec(signing_key=signing_key, link_id=link_id)
         self.on_message = on_message
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
@@ -143,9 +281,11 @@ class MavlinkLink:
                 fut.cancel()
         self._waiters.clear()
 
-    def _on_datagram(self, data: bytes) -> None:
+    def _on_datagram(self, data: bytes) -> bool:
+        """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
         t, wall = self.clock.now(), self.clock.wall_now()
-        for msg in self.codec.decode(data):
+        msgs = self.codec.decode(data)
+        for msg in msgs:
             self.rx += 1
             if self.tlog is not None:
                 self.tlog.write(self.clock.unix_us(t), bytes(msg.get_msgbuf()))
@@ -165,6 +305,7 @@ class MavlinkLink:
                     else:
                         keep.append((pred, fut))
                 self._waiters = keep
+        return bool(msgs)
 
     def send(self, msg: Any) -> None:
         buf = self.codec.encode(msg)

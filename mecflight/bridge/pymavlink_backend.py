@@ -16,6 +16,11 @@ end                     MAV_CMD_NAV_LAND / _RETURN_TO_LAUNCH   same (DO_SET_MODE
 Setpoints are SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with
 position, velocity and acceleration (yaw and yaw rate ignored). The bridge
 sends its own GCS HEARTBEAT once per mission second.
+
+``signing_key`` (32 bytes) turns on MAVLink 2 signing for this vehicle's
+link: everything sent is signed, and only signed frames from the vehicle are
+believed (see :mod:`mecflight.bridge.link`); ``signing_drops`` counts what
+was refused.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from mecflight.bridge.common import (
     mode_name,
     px4_custom_mode,
 )
-from mecflight.bridge.link import MavlinkLink, mavlink, udp_factory
+from mecflight.bridge.link import MavlinkLink, SigningDrops, mavlink, udp_factory
 from mecflight.bridge.tlog import TlogWriter
 from mecflight.frames import Geodetic
 
@@ -69,17 +74,27 @@ _OK = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 
 class PymavlinkBackend(VehicleBackend):
     def __init__(self, name: str, url: str, clock, factory: ConnectionFactory = udp_factory,
-                 tlog_path: str | None = None, command_retries: int = 3) -> None:
+                 tlog_path: str | None = None, command_retries: int = 3, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
         self.name = name
         self.url = url
         self.clock = clock
         self.telemetry = Telemetry()
         self.info: VehicleInfo | None = None
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
-        self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message)
+        self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message,
+                                signing_key=signing_key, link_id=link_id)
         self.command_retries = max(1, command_retries)
         self._heartbeat_task: asyncio.Task | None = None
         self._setpoint = mavlink.MAVLink_set_position_target_local_ned_message
+
+    @property
+    def signing(self) -> bool:
+        return self.link.codec.signing
+
+    @property
+    def signing_drops(self) -> SigningDrops:
+        return self.link.codec.signing_drops
 
     # -- plumbing -------------------------------------------------------------
 
