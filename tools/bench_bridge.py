@@ -220,8 +220,37 @@ async def _run(args) -> dict:
             "mavsdk": (r_mavsdk, build_report(r_mavsdk, "mavsdk", [])), "own_window": own_window}
 
 
+def rerun_overhead(speedup: float, repeats: int, port_offset: int) -> int:
+    """The default mission flown with and without ``--rerun save:`` (alternating); setpoint rate and jitter."""
+    import statistics
+    import tempfile
+
+    from mecflight.fly import fly
+
+    runs: dict[str, list[tuple[float, float]]] = {"without": [], "with": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for label in ("without", "with"):
+                sink = f"save:{tmp}/run{i}.rrd" if label == "with" else None
+                report = fly(None, method="local", speedup=speedup, out_dir=f"{tmp}/{label}{i}", rerun=sink,
+                             sitl_port_offset=port_offset)
+                rates = [u["setpoint_rate_hz"] for u in report.data["uavs"]]
+                p99 = [u["setpoint_jitter_p99_ms"] for u in report.data["uavs"]]
+                runs[label].append((min(rates), max(p99)))
+                print(f"run {i} {label:>7} --rerun save: rate {min(rates):.3f} Hz, p99 jitter {max(p99):.2f} ms", flush=True)
+    rate = {k: statistics.median(r for r, _ in v) for k, v in runs.items()}
+    jitter = {k: statistics.median(j for _, j in v) for k, v in runs.items()}
+    ratio = rate["with"] / rate["without"]
+    print(f"median setpoint rate: without {rate['without']:.3f} Hz, with {rate['with']:.3f} Hz, ratio {ratio:.4f} "
+          f"({'within' if abs(ratio - 1) <= 0.05 else 'OUTSIDE'} 5 %); p99 jitter {jitter['without']:.2f} vs {jitter['with']:.2f} ms")
+    return 0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--rerun-overhead", action="store_true",
+                   help="instead: fly the default mission with and without --rerun save: and compare setpoint rates")
+    p.add_argument("--repeats", type=int, default=2, help="with --rerun-overhead: pairs of flights (default 2)")
     p.add_argument("--vehicles", type=int, default=10)
     p.add_argument("--rate", type=float, default=50.0, help="setpoint rate, Hz (default 50)")
     p.add_argument("--duration", type=float, default=60.0, help="mission seconds of slots to fly (default 60)")
@@ -232,6 +261,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None, help="write the figures here too")
     p.add_argument("--epoll", action="store_true", help="use asyncio's default (epoll, ms timers) loop instead of the bridge's")
     args = p.parse_args(argv)
+    if args.rerun_overhead:
+        return rerun_overhead(args.speedup if args.speedup != 1.0 else 5.0, args.repeats, args.port_offset)
     if not 1 <= args.vehicles <= 20:
         p.error("--vehicles must be in 1..20")
     inst = instances(args.vehicles)

@@ -50,7 +50,8 @@ def test_unflyable_plan_names_uav_and_slot(plan_file, tmp_path, capsys):
     bad.write_text(json.dumps(data))
     assert main(["fly", str(bad), "--out", str(tmp_path / "out")]) == 2
     line = _err_line(capsys)
-    assert line.startswith(f"{bad}: UAV 1 slot "), line
+    # Pre-flight validation catches the broken dynamics before ruckig is asked (which would name it too).
+    assert line.startswith(f"{bad}: dynamics: uav 1, slot 7"), line
 
 
 def test_too_many_uavs_for_the_builtin_sitl(tmp_path, capsys):
