@@ -206,8 +206,8 @@ class MavlinkCodec:
             msgs = [m for m in msgs if m is not None]
         good = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.bad_data += 1
+            if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
+                self.bad_data += 1  # an unknown msgid cannot be CRC-checked: for us it is noise, not a frame
             elif self.key is None or self._verify(bytes(m.get_msgbuf()), m.get_srcSystem(), m.get_srcComponent()):
                 good.append(m)
         return good

@@ -89,6 +89,7 @@ def test_garbage_and_truncated_frames_never_swallow_the_next_datagram():
         assert bridge.decode(good[:-5]) == []  # truncated: its tail would otherwise be waited for
         bridge.decode(random.Random(1).randbytes(300))  # seeded noise (ends mid-"frame")
         assert bridge.decode(b"\xfd\xff" + bytes(10)) == []
+        assert bridge.decode(b"\xfd\x02\x00\x00\x05\x01\x01\x39\x30\x00\xaa\xbb\x00\x00") == []  # msgid 12345: no CRC
         assert [m.get_type() for m in bridge.decode(vehicle.pack(_heartbeat()))] == ["HEARTBEAT"]
         assert bridge.bad_data >= 2
 

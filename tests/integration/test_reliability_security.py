@@ -1,0 +1,288 @@
+"""Signed flights, rogue senders and garbage floods on loopback (issue 9, part B).
+
+The built-in SITL with a signing key flies a short plan driven by the signing
+pymavlink backend, on one event loop in this process; a rogue or a flood
+(subprocess, so it does not share the GIL) runs alongside. Ports: offsets
+500-599 belong to these tests. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from planner.scenario import Scenario
+
+from mecflight.app import make_plan
+from mecflight.bridge.clock import MissionClock, precise_loop
+from mecflight.bridge.flight import Flight, FlightConfig
+from mecflight.bridge.pymavlink_backend import PymavlinkBackend
+from mecflight.fly import build_report, sitl_configs
+from sitl import Fleet, ports_of
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+KEY = bytes.fromhex("5f1d0c2a9e7b44e6a3c1f0b8d2e6a7c49b1e3f5a7c9d0e2f4a6b8c0d1e3f5a7b")
+SPEEDUP = 20.0
+
+
+@pytest.fixture(scope="module")
+def short_plan():
+    """Two UAVs, 10 slots of 4 s (a closed loop at the 20 m/s minimum speed within 5 m/s²): a real plan, flown in seconds."""
+    scenario = Scenario().replace(time={"horizon_s": 40.0, "n_slots": 10})
+    return make_plan(scenario, "local", 0)
+
+
+async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: bytes | None = KEY):
+    """Fleet with ``key`` + signing backends; ``during(fleet, backends)`` runs as a task while the plan is flown."""
+    fleet = Fleet(sitl_configs(plan), speedup=SPEEDUP, port_offset=port_offset, signing_key=key)
+    await fleet.start()
+    clock = MissionClock(SPEEDUP)
+    urls = [f"udpin://127.0.0.1:{ports_of(i, port_offset)['api_remote']}" for i in range(plan.scenario.uav.count)]
+    backends = [PymavlinkBackend(f"uav{i}", url, clock, signing_key=key, link_id=i,
+                                 tlog_path=str(tmp_path / f"uav{i}.tlog") if tmp_path else None)
+                for i, url in enumerate(urls)]
+    side = None
+    try:
+        flight = Flight(plan, backends, clock, FlightConfig(speedup=SPEEDUP, end_action="land"))
+        if during is not None:
+            side = asyncio.create_task(during(fleet, backends))
+        result = await asyncio.wait_for(flight.run(), 150)
+        side_out = None
+        if side is not None:
+            side.cancel()
+            side_out = await asyncio.gather(side, return_exceptions=True)
+        return build_report(result, "pymavlink", urls), fleet, backends, side_out
+    finally:
+        if side is not None and not side.done():
+            side.cancel()
+        await fleet.stop()
+
+
+def _run(coro):
+    with asyncio.Runner(loop_factory=precise_loop) as runner:
+        return runner.run(coro)
+
+
+def _check_flown(data: dict) -> None:
+    assert data["error"] is None and not data["interrupted"], data["error"]
+    for u in data["uavs"]:
+        assert u["landed"] and not u["lost"], u
+        assert u["slots_tracked"] == 10 and u["tracking_rms_m"] <= 3.0, u
+
+
+# ---------------------------------------------------------------------------
+# signed flight, end to end
+
+
+def test_signed_flight_end_to_end(short_plan, tmp_path):
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, 500, tmp_path=tmp_path))
+    _check_flown(data)
+    for v, b in zip(fleet.vehicles, backends):
+        assert b.signing and b.signing_drops.accepted > 500 and b.signing_drops.refused() == 0
+        assert v.drops.unsigned == 0 and v.drops.bad_signature == 0 and v.drops.replayed == 0
+        assert abs(v.state.pos_ned_m[2]) < 0.5  # on the ground
+    print(json.dumps({"signed_flight": [{k: u[k] for k in ("tracking_rms_m", "tracking_max_m", "setpoint_rate_hz")}
+                                        for u in data["uavs"]]}))
+
+
+def test_signed_vehicle_ignores_an_unsigned_bridge(short_plan):
+    """Half a key is no key: an unsigned bridge cannot even get the stream rates set, so it fails at the first step."""
+    async def go():
+        async with Fleet(sitl_configs(short_plan)[:1], speedup=SPEEDUP, port_offset=510, signing_key=KEY) as fleet:
+            clock = MissionClock(SPEEDUP)
+            b = PymavlinkBackend("uav0", f"udpin://127.0.0.1:{ports_of(0, 510)['api_remote']}", clock, command_retries=1)
+            await b.open()
+            try:
+                await b.connect(5.0)  # signed heartbeats are read by an unsigned decoder
+                with pytest.raises(Exception, match="no COMMAND_ACK"):
+                    await b.arm(2.0)
+            finally:
+                await b.close()
+            return fleet.vehicles[0]
+    v = _run(go())
+    assert not v.state.armed and v.drops.unsigned >= 1
+
+
+# ---------------------------------------------------------------------------
+# a rogue on loopback without the key
+
+
+class _Rogue(asyncio.DatagramProtocol):
+    def __init__(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)  # poses as the bridge's own GCS id
+        self.transport = None
+
+    def connection_made(self, transport) -> None:  # type: ignore[override]
+        self.transport = transport
+
+    def send(self, msg, to) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        self.transport.sendto(buf, to)
+
+
+def _rogue_salvo(rogue: _Rogue, vehicle_ports: list[tuple[str, int]], sysid: int, t_ms: int) -> int:
+    """ARM, DISARM (force), DO_SET_MODE to manual/land, and a setpoint 500 m off; returns how many were sent."""
+    msgs = [
+        mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 6, 0, 0, 0, 0),
+        mavlink.MAVLink_set_mode_message(sysid, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1 << 16),
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            t_ms, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000, 500.0, -500.0, -30.0, 0, 0, 0, 0, 0, 0, 0, 0),
+    ]
+    for to in vehicle_ports:
+        for m in msgs:
+            rogue.send(m, to)
+    return len(msgs) * len(vehicle_ports)
+
+
+def _vehicle_ports(port_offset: int, i: int) -> list[tuple[str, int]]:
+    p = ports_of(i, port_offset)
+    return [("127.0.0.1", p["api_local"]), ("127.0.0.1", p["gcs_local"])]
+
+
+def test_rogue_on_the_ground_changes_nothing(short_plan):
+    """Disarmed, on the ground: the rogue's ARM, DO_SET_MODE, SET_MODE and setpoints are dropped and counted."""
+    async def go():
+        async with Fleet(sitl_configs(short_plan)[:1], speedup=SPEEDUP, port_offset=520, signing_key=KEY) as fleet:
+            v = fleet.vehicles[0]
+            _, rogue = await asyncio.get_running_loop().create_datagram_endpoint(_Rogue, local_addr=("127.0.0.1", 0))
+            await asyncio.sleep(0.2)
+            before = (v.state.armed, v.state.mode, np.array(v.state.pos_ned_m, dtype=float).copy(), v.drops.unsigned)
+            sent = 0
+            for k in range(20):
+                sent += _rogue_salvo(rogue, _vehicle_ports(520, 0), v.sysid, k * 50)
+                await asyncio.sleep(0.02)
+            await asyncio.sleep(0.3)
+            rogue.transport.close()
+            return v, before, sent
+    v, (armed, mode, pos, unsigned0), sent = _run(go())
+    assert not armed and not v.state.armed
+    assert v.state.mode == mode
+    assert np.allclose(np.asarray(v.state.pos_ned_m, dtype=float), pos)
+    assert v.drops.unsigned - unsigned0 == sent
+    print(json.dumps({"rogue_ground": {"sent": sent, "unsigned_dropped": v.drops.unsigned - unsigned0}}))
+
+
+def test_rogue_during_a_signed_flight_changes_nothing(short_plan):
+    """In flight: the rogue commands, mode changes and 500 m-off setpoints at 50 Hz to both vehicles (and spoofed
+    unsigned HEARTBEAT/LOCAL_POSITION_NED to the bridge); the plan is still tracked, both land, every frame counted."""
+    spoofed = {"sent": 0}
+
+    async def rogue_task(fleet, backends):
+        _, rogue = await asyncio.get_running_loop().create_datagram_endpoint(_Rogue, local_addr=("127.0.0.1", 0))
+        sent = 0
+        try:
+            while True:
+                for i, v in enumerate(fleet.vehicles):
+                    sent += _rogue_salvo(rogue, _vehicle_ports(530, i), v.sysid, int(time.monotonic() * 1000) & 0xFFFFFFFF)
+                    bridge = ("127.0.0.1", ports_of(i, 530)["api_remote"])
+                    spoof = mavlink.MAVLink(None, srcSystem=v.sysid, srcComponent=1)
+                    for m in (mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),  # disarmed, mode 0
+                              mavlink.MAVLink_local_position_ned_message(0, 900.0, 900.0, -5.0, 0, 0, 0)):
+                        rogue.transport.sendto(bytes(m.pack(spoof)), bridge)
+                        spoofed["sent"] += 1
+                await asyncio.sleep(0.02)
+        finally:
+            rogue.transport.close()
+            fleet.rogue_sent = sent
+
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, 530, during=rogue_task))
+    _check_flown(data)
+    sent = fleet.rogue_sent
+    assert sent > 1000
+    dropped = sum(v.drops.unsigned for v in fleet.vehicles)
+    assert dropped == sent  # every rogue frame was refused for want of a signature, none acted on
+    bridge_refused = sum(b.signing_drops.unsigned for b in backends)
+    # the bridge closes its sockets before the rogue is cancelled: at most the last round (2 per UAV) misses it
+    assert spoofed["sent"] - 4 <= bridge_refused <= spoofed["sent"]
+    for u in data["uavs"]:
+        assert not u["left_offboard"], u  # no rogue mode change reached the vehicle or fooled the bridge
+    print(json.dumps({"rogue_flight": {"sent_to_vehicles": sent, "vehicle_unsigned_drops": dropped,
+                                       "spoofed_to_bridge": spoofed["sent"], "bridge_unsigned_drops": bridge_refused,
+                                       "tracking_rms_m": [u["tracking_rms_m"] for u in data["uavs"]],
+                                       "tracking_max_m": [u["tracking_max_m"] for u in data["uavs"]]}}))
+
+
+# ---------------------------------------------------------------------------
+# a garbage flood during a flight
+
+_FLOOD = r"""
+import random, socket, sys, time
+port, rate, seconds, seed = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+rnd = random.Random(seed)
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+# noise, frames that start like MAVLink 2/1 but lie about their length or CRC, and truncated headers
+pool = []
+for _ in range(512):
+    kind = rnd.random()
+    body = rnd.randbytes(rnd.randint(1, 280))
+    if kind < 0.4:
+        pool.append(body)
+    elif kind < 0.7:
+        pool.append(b"\xfd" + bytes([rnd.randint(0, 255), 0, 0, rnd.randint(0, 255), 1, 1]) + body)
+    elif kind < 0.9:
+        pool.append(b"\xfe" + body)
+    else:
+        pool.append(b"\xfd" + body[:5])
+sys.stdout.write("ready\n"); sys.stdout.flush()
+sent, t0, batch = 0, time.monotonic(), max(1, int(rate / 200))
+while (now := time.monotonic()) - t0 < seconds:
+    due = int((now - t0) * rate)
+    while sent < due:
+        s.sendto(pool[sent % len(pool)], ("127.0.0.1", port))
+        sent += 1
+    time.sleep(1.0 / 200)
+print(sent, time.monotonic() - t0)
+"""
+
+
+@pytest.mark.parametrize("target, port_offset", [("vehicle", 540), ("bridge", 550)])
+def test_garbage_flood_during_a_signed_flight(short_plan, target, port_offset):
+    """10 000 datagrams/s of garbage at the vehicle's API port (or the bridge's): the flight still completes."""
+    rate, seconds = 10_000.0, 3.0
+    port = ports_of(0, port_offset)["api_local" if target == "vehicle" else "api_remote"]
+
+    async def flood(fleet, backends):
+        # start once the vehicles are in the air, so the flood overlaps take-off, the timeline and landing
+        while not fleet.vehicles[0].state.armed:
+            await asyncio.sleep(0.05)
+        proc = await asyncio.create_subprocess_exec(sys.executable, "-c", _FLOOD, str(port), str(rate), str(seconds), "9",
+                                                    stdout=asyncio.subprocess.PIPE)
+        try:
+            out, _ = await asyncio.wait_for(proc.communicate(), seconds + 20)
+        except asyncio.CancelledError:
+            proc.kill()
+            await proc.wait()
+            raise
+        sent_s, wall_s = out.decode().split()[-2:]
+        return int(sent_s), float(wall_s)
+
+    async def flood_then_wait(fleet, backends):
+        fleet.flood = await flood(fleet, backends)
+        await asyncio.Event().wait()
+
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, port_offset, during=flood_then_wait))
+    _check_flown(data)
+    sent, wall_s = fleet.flood
+    assert sent >= 0.9 * rate * seconds and sent / wall_s >= 9_000
+    v, b = fleet.vehicles[0], backends[0]
+    junk_seen = v.drops.total() if target == "vehicle" else b.link.codec.bad_data + b.signing_drops.refused()
+    assert junk_seen > 0.5 * sent
+    print(json.dumps({"flood": {"target": target, "datagrams": sent, "rate_hz": round(sent / wall_s),
+                                "vehicle_drops": v.drops.as_dict() if target == "vehicle" else None,
+                                "bridge_bad_data": b.link.codec.bad_data, "bridge_refused": b.signing_drops.as_dict(),
+                                "tracking_rms_m": [u["tracking_rms_m"] for u in data["uavs"]],
+                                "tracking_max_m": [u["tracking_max_m"] for u in data["uavs"]]}}))
