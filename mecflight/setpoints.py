@@ -231,6 +231,12 @@ def _pieces_from_trajectory(traj: ruckig.Trajectory, start_s: float, reverse: bo
     return arr[0], arr[1], arr[2], arr[3], arr[4]
 
 
+
+def _flush(values) -> list[float]:
+    """Floats for ruckig with tiny magnitudes set to 0: subnormal inputs make its profile search fail."""
+    return [float(x) if abs(x) >= 1e-12 else 0.0 for x in values]
+
+
 class _Solver:
     """Reusable ruckig instances by (dofs, interface)."""
 
@@ -247,13 +253,13 @@ class _Solver:
         inp = ruckig.InputParameter(n)
         if velocity_interface:
             inp.control_interface = ruckig.ControlInterface.Velocity
-        inp.current_position = [float(x) for x in current[0]]
-        inp.current_velocity = [float(x) for x in current[1]]
-        inp.current_acceleration = [float(x) for x in current[2]]
+        inp.current_position = _flush(current[0])
+        inp.current_velocity = _flush(current[1])
+        inp.current_acceleration = _flush(current[2])
         if target[0] is not None:
-            inp.target_position = [float(x) for x in target[0]]
-        inp.target_velocity = [float(x) for x in target[1]]
-        inp.target_acceleration = [float(x) for x in target[2]]
+            inp.target_position = _flush(target[0])
+        inp.target_velocity = _flush(target[1])
+        inp.target_acceleration = _flush(target[2])
         inp.max_velocity = [float(x) for x in vmax]
         inp.max_acceleration = [float(x) for x in amax]
         inp.max_jerk = [float(x) for x in jmax]

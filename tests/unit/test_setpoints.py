@@ -129,7 +129,7 @@ def _timed(f) -> float:
 # ---------------------------------------------------------------------------
 # The numpy sampler against ruckig's own Trajectory.at_time (the oracle).
 
-_state = st.floats(-30, 30, allow_nan=False)
+_state = st.floats(-30, 30, allow_nan=False, allow_subnormal=False).map(lambda x: 0.0 if abs(x) < 1e-12 else x)
 
 
 def _ruckig(cur, tgt, minimum_duration=None, velocity=False):
@@ -150,8 +150,8 @@ def _ruckig(cur, tgt, minimum_duration=None, velocity=False):
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-@given(p0=st.tuples(_state, _state), v0=st.tuples(_state, _state), a0=st.tuples(st.floats(-4.9, 4.9), st.floats(-4.9, 4.9)),
-       p1=st.tuples(_state, _state), v1=st.tuples(_state, _state), a1=st.tuples(st.floats(-4.9, 4.9), st.floats(-4.9, 4.9)),
+@given(p0=st.tuples(_state, _state), v0=st.tuples(_state, _state), a0=st.tuples(*[st.floats(-4.9, 4.9, allow_subnormal=False).map(lambda x: 0.0 if abs(x) < 1e-12 else x)] * 2),
+       p1=st.tuples(_state, _state), v1=st.tuples(_state, _state), a1=st.tuples(*[st.floats(-4.9, 4.9, allow_subnormal=False).map(lambda x: 0.0 if abs(x) < 1e-12 else x)] * 2),
        velocity=st.booleans(), reverse=st.booleans(), tmin=st.sampled_from([None, 2.0, 7.0]))
 def test_numpy_sampler_matches_ruckig_at_time(p0, v0, a0, p1, v1, a1, velocity, reverse, tmin):
     from mecflight.setpoints import _segment
