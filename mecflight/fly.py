@@ -26,12 +26,29 @@ offloaded bits and deadline misses next to ``planned``. Report fields per UAV:
 ``setpoint_jitter_p99_ms``  99th percentile of |interval − nominal| between
     consecutive timeline setpoint sends, in wall-clock ms;
 ``landed``  the end action finished with the vehicle on the ground;
-``lost``  its HEARTBEAT stopped for ``link_loss_s`` during the mission.
+``lost``  its HEARTBEAT stopped for ``give_up_s`` during the mission (the
+    dispatcher re-routed its work; the end action was commanded best effort);
+``link_gaps``  every outage the bridge declared (HEARTBEAT older than
+    ``link_loss_s``): ``start_s``/``end_s`` the vehicle's silence (last message
+    before, first after), ``duration_s``, ``heartbeat_gap_s``, ``detected_s``,
+    ``mode_on_return`` (e.g. ``AUTO.LOITER`` after the autopilot's own
+    offboard-loss failsafe), ``resumed``/``resumed_s`` (OFFBOARD/GUIDED taken
+    back), ``gave_up``; ``resumes`` counts the re-entries.
+
+Times in ``link_gaps`` and in ``--link-faults blackout=START+DURATION`` are
+*mission time*: seconds from slot 0 of the plan (the dispatcher's and the
+recording's zero), so ``blackout=20s+3s`` cuts the link from slot 0 + 20 s to
+slot 0 + 23 s; before slot 0 (take-off, transit) mission time is negative.
+
+``link`` (with ``link_faults``): the faults injected, the policy's timeouts
+and each fault proxy's counts per direction (``up`` vehicle → bridge,
+``down`` bridge → vehicle): forwarded, dropped, duplicated.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -55,10 +72,14 @@ from mecflight.bridge.link import parse_url, udp_factory
 from mecflight.frames import Geodetic, geodetic_from_area
 from mecflight.mission import MissionObserver, jobs_report, parse_edge_executor
 from mecflight.setpoints import SpeedCheck, generate_setpoints
+from mecflight.testing.faults import FaultProxy, LinkFaults, parse_link_faults
 
 __all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "fly", "load_plan_source", "sitl_configs"]
 
 REPORT_SCHEMA = "mecflight.flight/1"
+# With link faults the built-in SITL sends to its API port + this, where the fault proxy listens and forwards to the
+# bridge's usual port (14540+i+offset).
+PROXY_PORT_SHIFT = 20
 BACKENDS = ("pymavlink", "mavsdk")
 PERSONALITIES = ("px4", "ardupilot")
 
@@ -133,6 +154,9 @@ def fly(
     rerun: str | None = None,
     edge_executor: str | None = None,
     say: Callable[[str], None] | None = None,
+    link_faults: str | LinkFaults | None = None,
+    link_loss_s: float | None = None,
+    give_up_s: float | None = None,
 ) -> FlyReport:
     """Fly a plan and write ``out_dir/report.json`` and ``out_dir/uav<ID>.tlog``.
 
@@ -140,6 +164,12 @@ def fly(
     cannot fly, a speed-up that does not match the vehicles' clocks) and
     KeyboardInterrupt after landing or returning the vehicles on Ctrl-C;
     a failed step is reported in the result (``report.data["error"]``).
+
+    ``link_faults`` (a :func:`~mecflight.testing.faults.parse_link_faults` spec or a
+    :class:`LinkFaults`) puts a seeded fault proxy between each built-in SITL vehicle
+    and the bridge, both directions, blackouts in mission time (from slot 0).
+    ``link_loss_s``/``give_up_s`` override the link-loss policy's
+    :class:`Timeouts` (mission seconds).
     """
     if backend not in BACKENDS:
         raise InputError("--backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
@@ -147,6 +177,8 @@ def fly(
         raise InputError("--personality", personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
     if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0 < speedup <= 1000):
         raise InputError("--speedup", str(speedup), "must be a number in (0, 1000]")
+    faults = _link_faults(link_faults, connect)
+    timeouts = _policy_timeouts(timeouts or Timeouts(), link_loss_s, give_up_s)
     plan = load_plan_source(source, method, seed, plan_progress)
     n_uav = plan.scenario.uav.count
     if not connect and n_uav > 10:
@@ -169,7 +201,7 @@ def fly(
     except OSError as exc:
         raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
     config = FlightConfig(speedup=float(speedup), end_action=plan.scenario.flight.end_action,
-                          timeouts=timeouts or Timeouts(), clock_check_wall_s=clock_check_wall_s)
+                          timeouts=timeouts, clock_check_wall_s=clock_check_wall_s)
     scheduler = parse_edge_executor(edge_executor)
     from mecflight.viz import make_recorder
 
@@ -182,11 +214,32 @@ def fly(
             recorder.log_plan(plan, planned_links=False)
         with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
             return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
-                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say))
+                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say, faults))
     finally:
         recorder.close()
         if client is not None:
             client.close()
+
+
+def _link_faults(spec: str | LinkFaults | None, connect) -> LinkFaults | None:
+    if spec is None or spec == "":
+        return None
+    faults = spec if isinstance(spec, LinkFaults) else parse_link_faults(str(spec))
+    if connect:
+        raise InputError("--link-faults", str(spec), "injects faults on the built-in SITL's links; drop --connect")
+    return faults
+
+
+def _policy_timeouts(timeouts: Timeouts, link_loss_s: float | None, give_up_s: float | None) -> Timeouts:
+    for flag, value in (("--link-loss-s", link_loss_s), ("--give-up-s", give_up_s)):
+        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= 3600):
+            raise InputError(flag, str(value), "must be a number of mission seconds in (0, 3600]")
+    changes = {k: float(v) for k, v in (("link_loss_s", link_loss_s), ("give_up_s", give_up_s)) if v is not None}
+    timeouts = dataclasses.replace(timeouts, **changes)
+    if timeouts.give_up_s < timeouts.link_loss_s:
+        raise InputError("--give-up-s", f"{timeouts.give_up_s:g}", f"must be at least --link-loss-s "
+                         f"({timeouts.link_loss_s:g}): the link is declared down before the vehicle is given up")
+    return timeouts
 
 
 def preflight_check(plan: Plan, source: str) -> None:
@@ -215,23 +268,43 @@ def _dask_client(address: str):
 
 async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,
                port_offset: int, factory: ConnectionFactory, progress, recorder=None, dask_client=None,
-               say=None) -> FlyReport:
+               say=None, faults: LinkFaults | None = None) -> FlyReport:
     from mecflight.viz import NullRecorder
 
     clock = MissionClock(config.speedup)
     observer = MissionObserver(plan, clock, recorder or NullRecorder(), dask_client=dask_client, say=say)
     fleet = None
+    proxies: list[FaultProxy] = []
+    flight: Flight | None = None
+
+    def mission_now() -> float:
+        """Seconds from slot 0 of the plan (−inf until the timeline is fixed): the blackout windows' clock."""
+        r = flight.result if flight is not None else None
+        if r is None or r.t0_s is None or r.setpoints is None:
+            return -math.inf
+        return clock.now() - (r.t0_s + r.setpoints.mission_start_s)
+
     if connect is None:
         from sitl import Fleet
 
-        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset)
+        n_uav = plan.scenario.uav.count
+        shift = PROXY_PORT_SHIFT if faults is not None else 0
+        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset + shift)
         try:
+            for i in range(n_uav if faults is not None else 0):
+                proxy = FaultProxy(("127.0.0.1", 14540 + i + port_offset + shift), ("127.0.0.1", 14540 + i + port_offset),
+                                   faults if faults.applies_to(i) else LinkFaults(), mission_now, speedup=config.speedup)
+                proxies.append(proxy)
+                await proxy.start()
             await fleet.start()
         except OSError as exc:
+            for proxy in proxies:
+                await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
-        connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(plan.scenario.uav.count)]
+        connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(n_uav)]
     backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog") for i, url in enumerate(connect)]
     flight = Flight(plan, backends, clock, config, progress, observer=observer)
+    link = _link_block(faults, config, proxies) if faults is not None else None
     try:
         result = await flight.run()
         ledger = await observer.finish()
@@ -239,6 +312,8 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
         await observer.cancel()
         data = build_report(flight.result, backend, connect, interrupted=True)
         data.update(jobs_report(observer.dispatcher.ledger if observer.dispatcher else None, plan, data["uavs"]))
+        if link is not None:
+            data["link"] = _link_block(faults, config, proxies)
         _write(out, data)
         if observer.dispatcher is not None:
             observer.dispatcher.ledger.write_csv(out / "jobs.csv")
@@ -246,12 +321,25 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
     finally:
         if fleet is not None:
             await fleet.stop()
+        for proxy in proxies:
+            await proxy.stop()
     data = build_report(result, backend, connect)
     data.update(jobs_report(ledger, plan, data["uavs"]))
+    if link is not None:
+        data["link"] = _link_block(faults, config, proxies)
     if ledger is not None:
         ledger.write_csv(out / "jobs.csv")
         data["dispatch_events"] = list(observer.dispatcher.events)
     return FlyReport(data, _write(out, data), result)
+
+
+def _link_block(faults: LinkFaults, config: FlightConfig, proxies: list[FaultProxy]) -> dict[str, Any]:
+    spec = dataclasses.asdict(faults)
+    spec["blackouts"] = [list(w) for w in faults.blackouts]
+    return {"faults": spec, "time": "mission seconds from slot 0", "link_loss_s": config.timeouts.link_loss_s,
+            "give_up_s": config.timeouts.give_up_s,
+            "proxies": [{"uav": i, "forwarded": dict(p.stats.forwarded), "dropped": dict(p.stats.dropped),
+                         "duplicated": dict(p.stats.duplicated)} for i, p in enumerate(proxies)]}
 
 
 def _backend(kind: str, name: str, url: str, clock, factory: ConnectionFactory, tlog: Path):
@@ -368,6 +456,21 @@ def _setpoint_timing(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
     return out
 
 
+def _gaps(run: VehicleRun, result: FlightResult) -> list[dict[str, Any]]:
+    """The run's link gaps in mission seconds from slot 0 (clock seconds when the timeline never started)."""
+    zero = 0.0
+    if result.t0_s is not None and result.setpoints is not None:
+        zero = result.t0_s + result.setpoints.mission_start_s
+
+    def t(x: float | None) -> float | None:
+        return None if x is None else _num(x - zero, 3)
+
+    return [{"start_s": t(g.start_s), "end_s": t(g.end_s), "duration_s": _num(g.duration_s, 3),
+             "heartbeat_gap_s": _num(g.heartbeat_gap_s, 3), "detected_s": t(g.detected_s),
+             "mode_on_return": g.mode_on_return, "resumed": g.resumed, "resumed_s": t(g.resumed_s),
+             "gave_up": g.gave_up} for g in run.link_gaps]
+
+
 def build_report(result: FlightResult, backend: str, urls: Sequence[str], interrupted: bool = False) -> dict[str, Any]:
     plan, sp = result.plan, result.setpoints
     uavs = []
@@ -389,6 +492,8 @@ def build_report(result: FlightResult, backend: str, urls: Sequence[str], interr
             "landed": bool(run.landed),
             "lost": bool(run.lost),
             "left_offboard": run.left_offboard,
+            "link_gaps": _gaps(run, result),
+            "resumes": run.resumes,
             "error": run.error,
             "tlog": f"uav{run.index}.tlog",
             "events": [{"t_s": _num(t, 3), "event": e} for t, e in run.telemetry.events],

@@ -105,7 +105,8 @@ class Timeouts:
     arm_s: float = 10.0
     takeoff_s: float = 60.0  # scenario flight.takeoff_timeout_s overrides
     offboard_s: float = 10.0
-    link_loss_s: float = 3.0  # no HEARTBEAT for this long: the vehicle is lost
+    link_loss_s: float = 3.0  # no HEARTBEAT for this long: the link is down (setpoints keep streaming)
+    give_up_s: float = 10.0  # no HEARTBEAT for this long (≥ link_loss_s): the vehicle is lost and ended
     land_s: float | None = None  # None: 60 s + 2 s per metre of altitude (+ RTL distance at 5 m/s)
 
 
@@ -135,7 +136,10 @@ class Telemetry:
       battery: (t, energy_consumed_j (nan if unknown), current_a, voltage_v)  BATTERY_STATUS
       clock:   (wall_s, boot_s)  perf_counter on arrival vs time_boot_ms, any stamped message
       setpoints: (wall_s, t, index)  each setpoint sent; index −1 for the pre-OFFBOARD prime
+      silences: (start_t, end_t)  the vehicle said nothing for longer than ``SILENCE_S`` between these arrivals
     """
+
+    SILENCE_S = 0.5  # mission seconds without any message that count as a silence
 
     local: list[tuple[float, ...]] = field(default_factory=list)
     glob: list[tuple[float, ...]] = field(default_factory=list)
@@ -144,7 +148,9 @@ class Telemetry:
     setpoints: list[tuple[float, float, int]] = field(default_factory=list)
     statustext: list[tuple[float, int, str]] = field(default_factory=list)
     events: list[tuple[float, str]] = field(default_factory=list)
+    silences: list[tuple[float, float]] = field(default_factory=list)
     last_heartbeat_t: float = -math.inf
+    last_message_t: float = -math.inf  # any message from the vehicle
     base_mode: int = 0
     custom_mode: int = 0
     system_status: int = 0
@@ -162,9 +168,13 @@ class Telemetry:
         if vehicle_sysid is not None and msg.get_srcSystem() != vehicle_sysid:
             return
         kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS or companion, not the vehicle
+            return
+        if kind != "BAD_DATA":
+            if t - self.last_message_t > self.SILENCE_S and math.isfinite(self.last_message_t):
+                self.silences.append((self.last_message_t, t))
+            self.last_message_t = max(self.last_message_t, t)
         if kind == "HEARTBEAT":
-            if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS or companion, not the vehicle
-                return
             self.last_heartbeat_t = t
             self.heartbeats += 1
             self.autopilot = msg.autopilot

@@ -9,9 +9,18 @@ Each vehicle task runs DESIGN §5's sequence; two rendezvous tie them together:
 3. arm → take-off → stream the first setpoint for ≥ ``prime_s`` → OFFBOARD (PX4)
    or GUIDED (ArduPilot);
 4. *all in offboard*: the timeline's t = 0 is fixed for every vehicle;
-5. follow: setpoint k is sent at t0 + k / rate; a vehicle whose HEARTBEAT stops
-   for ``link_loss_s`` is marked lost, one that leaves OFFBOARD/GUIDED is left
-   to its autopilot; 6. RTL or land, and wait until it is down.
+5. follow: setpoint k is sent at t0 + k / rate, under the link-loss policy
+   (:func:`link_step`): a HEARTBEAT older than ``link_loss_s`` marks the link
+   *down* — setpoints keep streaming, on the clock; when HEARTBEATs return and
+   the autopilot fell back to a hold mode (its own offboard-loss failsafe,
+   e.g. PX4 COM_OF_LOSS_T → Hold), the bridge asks for OFFBOARD/GUIDED again
+   while it streams, so the plan resumes at the *current* timeline sample, not
+   where the vehicle stopped; a HEARTBEAT older than ``give_up_s`` gives the
+   vehicle up (``lost``, the observer re-routes its work, the end action is
+   commanded best effort) while the others fly on. Each outage is recorded in
+   ``VehicleRun.link_gaps``. A vehicle that leaves OFFBOARD/GUIDED for any
+   other reason (an operator took over) is left to its autopilot;
+   6. RTL or land, and wait until it is down.
 
 Failure of any step in any vehicle cancels the others; cancellation (also
 Ctrl-C) commands the end action on every vehicle that armed before the task
@@ -21,6 +30,7 @@ exits. The result keeps everything recorded so far.
 from __future__ import annotations
 
 import asyncio
+import enum
 import gc
 import math
 from dataclasses import dataclass, field
@@ -31,11 +41,12 @@ import numpy as np
 from planner.errors import InputError
 from planner.plan import Plan
 
-from mecflight.bridge.common import FlightError, Timeouts, VehicleBackend, VehicleInfo
+from mecflight.bridge.common import Autopilot, FlightError, Timeouts, VehicleBackend, VehicleInfo, mode_name
 from mecflight.frames import Geodetic, VehicleFrame
 from mecflight.setpoints import TAKEOFF_ALT_M, Phase, Setpoints, generate_setpoints
 
-__all__ = ["Flight", "FlightConfig", "FlightResult", "ProgressEvent", "VehicleRun", "fly_fleet"]
+__all__ = ["Flight", "FlightConfig", "FlightResult", "LinkGap", "LinkState", "LinkWatch", "ProgressEvent", "VehicleRun",
+           "fly_fleet", "link_step"]
 
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 20.0,
@@ -70,6 +81,73 @@ class ProgressEvent:
     detail: str = ""
 
 
+class LinkState(enum.Enum):
+    UP = "up"
+    DOWN = "down"  # HEARTBEAT older than link_loss_s: still streaming, waiting for it
+    LOST = "lost"  # HEARTBEAT older than give_up_s: given up
+
+
+@dataclass(frozen=True)
+class LinkWatch:
+    """The link-loss policy's state for one vehicle (mission-clock seconds)."""
+
+    state: LinkState = LinkState.UP
+    last_heard_s: float = math.nan  # when DOWN/LOST: the last message from the vehicle before the outage
+    detected_s: float = math.nan  # when the outage was declared
+    outage_since_offboard: bool = False  # an outage happened since OFFBOARD/GUIDED was last seen
+
+
+def link_step(watch: LinkWatch, now_s: float, last_heard_s: float, link_loss_s: float,
+              give_up_s: float) -> tuple[LinkWatch, str | None]:
+    """One look at the link: ``(new state, transition)`` with transition ``"down"``, ``"back"``, ``"lost"`` or None.
+
+    Pure: the age of the last thing heard from the vehicle (its HEARTBEAT or any other of its messages)
+    against ``link_loss_s`` (down / back) and ``give_up_s`` (lost, counted from the last thing heard, never
+    shorter than ``link_loss_s``). LOST is final.
+    """
+    if watch.state is LinkState.LOST:
+        return watch, None
+    age = now_s - last_heard_s
+    if watch.state is LinkState.UP:
+        if age > link_loss_s:
+            watch = LinkWatch(LinkState.DOWN, last_heard_s, now_s, True)
+            if age > max(give_up_s, link_loss_s):
+                return LinkWatch(LinkState.LOST, last_heard_s, now_s, True), "lost"
+            return watch, "down"
+        return watch, None
+    if age <= link_loss_s:  # DOWN, and the vehicle spoke again
+        return LinkWatch(LinkState.UP, outage_since_offboard=True), "back"
+    if now_s - watch.last_heard_s > max(give_up_s, link_loss_s):
+        return LinkWatch(LinkState.LOST, watch.last_heard_s, watch.detected_s, True), "lost"
+    return watch, None
+
+
+# Where an autopilot's own failsafe parks a vehicle that lost its offboard stream; the bridge may take it back.
+HOLD_MODES = frozenset({"AUTO.LOITER", "POSCTL", "ALTCTL", "LOITER", "BRAKE", "POSHOLD", "ALT_HOLD"})
+
+
+@dataclass
+class LinkGap:
+    """One outage of a vehicle's link, mission-clock seconds.
+
+    ``start_s``/``end_s``: the vehicle's silence (its last message before, its first after; ``end_s`` None when
+    given up); ``heartbeat_gap_s``: between its HEARTBEATs either side; ``detected_s``: when ``link_loss_s`` ran out.
+    """
+
+    start_s: float
+    detected_s: float | None  # None: shorter than link_loss_s (seen only because the autopilot's failsafe fired)
+    end_s: float | None = None
+    heartbeat_gap_s: float | None = None
+    mode_on_return: str | None = None
+    resumed: bool = False  # OFFBOARD/GUIDED re-entered by the bridge after this gap
+    resumed_s: float | None = None
+    gave_up: bool = False
+
+    @property
+    def duration_s(self) -> float | None:
+        return None if self.end_s is None else self.end_s - self.start_s
+
+
 @dataclass
 class VehicleRun:
     index: int
@@ -85,6 +163,8 @@ class VehicleRun:
     lost: bool = False
     landed: bool = False
     left_offboard: str | None = None
+    link_gaps: list[LinkGap] = field(default_factory=list)
+    resumes: int = 0  # times OFFBOARD/GUIDED was re-entered after the autopilot's failsafe
     error: str | None = None
     ned: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (n_sample, 3) pos, vel, acc in LOCAL_NED
 
@@ -238,27 +318,111 @@ class Flight:
                 t += period
                 await clock.sleep_until(t)
 
+        def mode_of(run: VehicleRun) -> str:
+            return mode_name(run.info.autopilot if run.info else None, run.telemetry.custom_mode)
+
+        def failsafe_evidence(run: VehicleRun, watch: LinkWatch, since_s: float) -> bool:
+            """Did the vehicle lose us since ``since_s``: an outage, a silence, or a failsafe STATUSTEXT?"""
+            tel = run.telemetry
+            return (watch.outage_since_offboard or any(b_s > since_s for _, b_s in tel.silences[-8:])
+                    or any(t >= since_s and "failsafe" in text.lower() for t, _, text in tel.statustext[-8:]))
+
         async def follow(run: VehicleRun, sp: Setpoints, t0: float) -> None:
+            """Stream the timeline under the link-loss policy (module docstring, :func:`link_step`)."""
             pos, vel, acc = run.ned
             tel, b = run.telemetry, run.backend
+            rate, n = sp.rate_hz, len(sp.t_s)
+            give_up = max(timeouts.give_up_s, timeouts.link_loss_s)
+            watch = LinkWatch()
+            offboard_seen_s = clock.now()
+            resume_task: asyncio.Task | None = None
             mission_logged = False
-            for k, tk in enumerate(sp.t_s):
-                await clock.sleep_until(t0 + tk)
-                now = clock.now()
-                if now - tel.last_heartbeat_t > timeouts.link_loss_s:
-                    run.lost = True
-                    event(run, "lost", f"no HEARTBEAT for {now - tel.last_heartbeat_t:.1f} s")
-                    return
-                if not b.in_offboard():
-                    run.left_offboard = getattr(b, "mode", lambda: "?")()
-                    event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
-                    return
-                await b.send_setpoint(tk, k, pos[k], vel[k], acc[k])
-                run.sent += 1
-                observer.on_setpoint(run, k, tk)
-                if not mission_logged and sp.phase[run.index, k] == Phase.MISSION:
-                    mission_logged = True
-                    event(run, "mission", f"slot 0 at t = {tk:.1f} s", set_step=False)
+            hb_before = -math.inf  # the last HEARTBEAT before the current outage
+            fresh_after = -math.inf  # HEARTBEATs from before this (the last outage's end) carry a stale mode
+            gap_open: LinkGap | None = None  # back, waiting for the first HEARTBEAT to say the mode
+            is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
+            what = "GUIDED" if is_ardupilot else "OFFBOARD"
+
+            async def resume(gap: LinkGap | None) -> bool:
+                try:
+                    await b.start_offboard(timeouts.offboard_s)
+                except FlightError as exc:
+                    event(run, "resume failed", exc.problem, set_step=False)
+                    return False
+                run.resumes += 1
+                now_s = clock.now()
+                if gap is not None:
+                    gap.resumed, gap.resumed_s = True, now_s
+                event(run, "resumed", f"{what} again; the plan goes on at timeline t = {now_s - t0:.1f} s", set_step=False)
+                return True
+
+            k = 0
+            try:
+                while k < n or watch.state is LinkState.DOWN:  # past the timeline's end: hold its last sample
+                    kd = min(k, n - 1)
+                    t_k = t0 + (sp.t_s[k] if k < n else sp.t_s[-1] + (k - n + 1) / rate)
+                    await clock.sleep_until(t_k)
+                    now = clock.now()
+                    before = watch
+                    watch, change = link_step(watch, now, tel.last_message_t, timeouts.link_loss_s, give_up)
+                    if change in ("down", "lost") and before.state is LinkState.UP:
+                        run.link_gaps.append(LinkGap(start_s=watch.last_heard_s, detected_s=now))
+                        hb_before = tel.last_heartbeat_t
+                        if change == "down":
+                            event(run, "link down", f"nothing heard for {now - tel.last_message_t:.1f} s; streaming on, "
+                                  f"giving up after {give_up:g} s", set_step=False)
+                    if change == "lost":
+                        gap = run.link_gaps[-1]
+                        gap.gave_up = True
+                        run.lost = True
+                        event(run, "lost", f"nothing heard for {now - tel.last_message_t:.1f} s")
+                        return
+                    if change == "back":
+                        gap = run.link_gaps[-1]
+                        gap.end_s = next((b_s for a, b_s in reversed(tel.silences) if a <= gap.start_s + 1e-9), now)
+                        gap_open = gap
+                        fresh_after = gap.end_s
+                        event(run, "link back", f"silent {gap.duration_s:.1f} s", set_step=False)
+                    if gap_open is not None and tel.last_heartbeat_t >= fresh_after:
+                        gap_open.heartbeat_gap_s = tel.last_heartbeat_t - hb_before
+                        gap_open.mode_on_return = mode_of(run)  # the first HEARTBEAT after the gap
+                        gap_open = None
+                    # The mode is only looked at when a HEARTBEAT newer than the last outage says it.
+                    if watch.state is LinkState.UP and tel.last_heartbeat_t >= fresh_after:
+                        if b.in_offboard():
+                            offboard_seen_s = tel.last_heartbeat_t
+                            watch = LinkWatch()
+                            if resume_task is not None and resume_task.done():
+                                resume_task = None
+                        elif resume_task is None or resume_task.done():
+                            mode = mode_of(run)
+                            if (mode in HOLD_MODES and failsafe_evidence(run, watch, offboard_seen_s)
+                                    and now - offboard_seen_s <= give_up + timeouts.offboard_s):
+                                gap = run.link_gaps[-1] if run.link_gaps and run.link_gaps[-1].end_s is not None and \
+                                    run.link_gaps[-1].end_s >= offboard_seen_s else None
+                                silence = next((w for w in reversed(tel.silences) if w[1] > offboard_seen_s), None)
+                                if gap is None and silence is not None:  # shorter than link_loss_s, long enough for the failsafe
+                                    gap = LinkGap(start_s=silence[0], detected_s=None, end_s=silence[1], mode_on_return=mode)
+                                    run.link_gaps.append(gap)
+                                if resume_task is None:
+                                    event(run, "failsafe", f"autopilot in {mode} after losing the link; asking for "
+                                          f"{what} again", set_step=False)
+                                resume_task = asyncio.create_task(resume(gap), name=f"{run.name}-resume")
+                            else:
+                                run.left_offboard = getattr(b, "mode", lambda: mode)()
+                                event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
+                                return
+                    await b.send_setpoint(sp.t_s[kd], kd, pos[kd], vel[kd], acc[kd])
+                    if k < n:
+                        run.sent += 1
+                        observer.on_setpoint(run, kd, sp.t_s[kd])
+                    if not mission_logged and k < n and sp.phase[run.index, k] == Phase.MISSION:
+                        mission_logged = True
+                        event(run, "mission", f"slot 0 at t = {sp.t_s[k]:.1f} s", set_step=False)
+                    k += 1
+            finally:
+                if resume_task is not None and not resume_task.done():
+                    resume_task.cancel()
 
         def land_timeout(run: VehicleRun) -> float:
             if timeouts.land_s is not None:

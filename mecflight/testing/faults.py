@@ -33,6 +33,10 @@ class LinkFaults:
     reorder: float = 0.0  # probability a datagram is held back an extra 2×jitter (or 20 ms)
     blackouts: tuple[tuple[float, float], ...] = ()  # (start_s, duration_s) in mission time
     seed: int = 0
+    uav: int | None = None  # `fly` applies these faults to this UAV's link only (None: every link)
+
+    def applies_to(self, uav: int) -> bool:
+        return self.uav is None or self.uav == uav
 
     def in_blackout(self, t_s: float) -> bool:
         return any(start <= t_s < start + length for start, length in self.blackouts)
@@ -52,9 +56,10 @@ class LinkFaults:
 
 
 def parse_link_faults(spec: str, source: str = "--link-faults") -> LinkFaults:
-    """``loss=0.1,delay_ms=20,jitter_ms=30,duplicate=0.01,reorder=0.05,blackout=20s+3s,seed=1``.
+    """``loss=0.1,delay_ms=20,jitter_ms=30,duplicate=0.01,reorder=0.05,blackout=20s+3s,seed=1,uav=1``.
 
     ``blackout`` may repeat; each is START+DURATION in mission seconds (the ``s`` is optional).
+    ``uav=I`` puts every fault of the spec on UAV I's link only.
     """
     values: dict[str, float] = {}
     blackouts: list[tuple[float, float]] = []
@@ -73,8 +78,8 @@ def parse_link_faults(spec: str, source: str = "--link-faults") -> LinkFaults:
                 raise InputError(source, "blackout", f"expected START+DURATION seconds, got {raw!r}")
             blackouts.append(window)
             continue
-        if key not in ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "seed"):
-            raise InputError(source, key, "unknown fault (loss, delay_ms, jitter_ms, duplicate, reorder, blackout, seed)")
+        if key not in ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "seed", "uav"):
+            raise InputError(source, key, "unknown fault (loss, delay_ms, jitter_ms, duplicate, reorder, blackout, seed, uav)")
         try:
             value = float(raw)
         except ValueError:
@@ -83,7 +88,10 @@ def parse_link_faults(spec: str, source: str = "--link-faults") -> LinkFaults:
             raise InputError(source, key, f"out of range: {raw}")
         values[key] = value
     seed = int(values.pop("seed", 0))
-    return LinkFaults(**values, blackouts=tuple(blackouts), seed=seed)
+    uav = values.pop("uav", None)
+    if uav is not None and uav != int(uav):
+        raise InputError(source, "uav", f"expected a UAV index, got {uav:g}")
+    return LinkFaults(**values, blackouts=tuple(blackouts), seed=seed, uav=None if uav is None else int(uav))
 
 
 @dataclass

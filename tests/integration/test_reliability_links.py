@@ -1,0 +1,132 @@
+"""Link faults on loopback: lossy links, a blackout the autopilot's failsafe rides out, a vehicle process killed.
+
+Port offsets 400-499 belong to these tests (with link faults the built-in SITL sits 20 ports above the bridge,
+see ``mecflight.fly.PROXY_PORT_SHIFT``). Every wait is bounded: fly() bounds each step, subprocesses run under
+a timeout, each test under pytest-timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from planner.plan import write_plan
+
+from mecflight.app import make_plan
+from mecflight.fly import fly
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+SPEEDUP = 10.0
+
+
+def _quiet_dispatch(line: str) -> None:
+    pass
+
+
+def test_lossy_jittery_links_complete_the_default_mission(tmp_path):
+    """10 % loss and 30 ms jitter (mission time) on both links, both directions."""
+    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=400,
+                 link_faults="loss=0.1,jitter_ms=30,seed=3", say=_quiet_dispatch)
+    data = report.data
+    assert data["error"] is None and report.ok
+    assert data["jobs"]["lost"] == 0 and data["jobs"]["total"] > 0
+    for u, proxy in zip(data["uavs"], data["link"]["proxies"]):
+        assert u["landed"] and not u["lost"]
+        assert u["slots_tracked"] == 50 and u["tracking_rms_m"] <= 5.0, u
+        assert not any(g["gave_up"] for g in u["link_gaps"])
+        for direction in ("up", "down"):  # about a tenth of each direction's datagrams dropped
+            sent = proxy["forwarded"][direction] + proxy["dropped"][direction]
+            assert 0.06 < proxy["dropped"][direction] / sent < 0.14, proxy
+    assert json.loads((tmp_path / "report.json").read_text())["link"]["faults"]["loss"] == 0.1
+
+
+def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path):
+    """3.5 s of silence both ways to UAV 1 from mission t = 30 s: it holds (COM_OF_LOSS_T 1 s), the bridge resumes."""
+    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=480,
+                 link_faults="blackout=30s+3.5s,uav=1", say=_quiet_dispatch)
+    data = report.data
+    assert data["error"] is None and report.ok and data["jobs"]["lost"] == 0
+    steady, hit = data["uavs"]
+    assert steady["link_gaps"] == [] and steady["resumes"] == 0 and steady["tracking_rms_m"] <= 3.0
+    assert hit["landed"] and not hit["lost"] and hit["resumes"] == 1
+    [gap] = hit["link_gaps"]
+    assert gap["start_s"] == pytest.approx(30.0, abs=0.3) and gap["duration_s"] == pytest.approx(3.5, abs=0.4)
+    assert gap["mode_on_return"] == "AUTO.LOITER"  # the SITL's own offboard-loss failsafe: Hold
+    assert gap["detected_s"] == pytest.approx(30.0 + 3.0, abs=0.4) and gap["resumed"] and not gap["gave_up"]
+    assert gap["resumed_s"] - gap["end_s"] < 3.0
+    events = [e["event"] for e in hit["events"]]
+    for step in ("link down", "link back", "failsafe", "resumed"):
+        assert any(e.startswith(step) for e in events), events
+    assert hit["slots_tracked"] == 50 and hit["timeline_setpoints"] == data["setpoints"]["samples"]
+    dropped = data["link"]["proxies"][1]["dropped"]
+    assert dropped["up"] > 0 and dropped["down"] > 0 and data["link"]["proxies"][0]["dropped"] == {"up": 0, "down": 0}
+
+
+def _sitl(instance: int, offset: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sitl", "--instance", str(instance), "--port-offset", str(offset),
+                             "--speedup", str(SPEEDUP)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+
+
+def test_killed_vehicle_process_is_detected_rerouted_and_the_other_lands(tmp_path):
+    """Two `python -m sitl --instance I` processes; SIGKILL one 40 mission s into the mission."""
+    offset = 440
+    plan = make_plan(None, "jtoratc", 0)  # offloads to the UAVs: the victim's tasks have somewhere to go
+    write_plan(plan, tmp_path / "plan.json")
+    procs = [_sitl(i, offset) for i in range(2)]
+    fly_proc = None
+    try:
+        for p in procs:
+            assert p.stdout.readline().startswith("sitl: sysid"), p.stderr.read() if p.poll() is not None else ""
+        urls = [f"udpin://127.0.0.1:{14540 + i + offset}" for i in range(2)]
+        out = tmp_path / "flight"
+        fly_proc = subprocess.Popen([sys.executable, "-m", "mecflight", "fly", str(tmp_path / "plan.json"), "--connect",
+                                     *urls, "--speedup", str(SPEEDUP), "--out", str(out)],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # The mission's slot 0 is logged as "mission" on stderr; kill 4 wall s (40 mission s) after it.
+        deadline = time.monotonic() + 60
+        for line in fly_proc.stderr:
+            if "mission" in line and "slot 0" in line:
+                break
+            assert time.monotonic() < deadline, "the mission did not start"
+        time.sleep(40.0 / SPEEDUP)
+        os.kill(procs[1].pid, signal.SIGKILL)  # only the process this test started
+        _, err = fly_proc.communicate(timeout=90)
+        assert fly_proc.returncode == 1, err[-2000:]  # a lost vehicle fails the run, cleanly
+        assert "Traceback" not in err
+    finally:
+        if fly_proc is not None and fly_proc.poll() is None:
+            fly_proc.kill()
+            fly_proc.wait(10)
+        for p in procs:
+            _stop(p)
+    data = json.loads((out / "report.json").read_text())
+    survivor, victim = data["uavs"]
+    assert survivor["landed"] and not survivor["lost"] and survivor["slots_tracked"] == 50
+    assert victim["lost"] and not victim["landed"]
+    [gap] = victim["link_gaps"]
+    assert gap["gave_up"] and gap["end_s"] is None
+    # Killed ~40 mission s after slot 0: the link is declared down 3 s after the last message (± loop tolerance),
+    # and given up at give_up_s (10 s).
+    assert gap["start_s"] == pytest.approx(40.0, abs=3.0)
+    assert gap["detected_s"] - gap["start_s"] == pytest.approx(3.0, abs=0.3)
+    lost_t = next(e["t_s"] for e in victim["events"] if e["event"].startswith("lost"))
+    down_t = next(e["t_s"] for e in victim["events"] if e["event"].startswith("link down"))
+    assert lost_t - down_t == pytest.approx(7.0, abs=0.3)
+    assert data["jobs"]["rerouted"] > 0 and data["jobs"]["lost"] == 0
