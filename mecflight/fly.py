@@ -157,6 +157,7 @@ def fly(
     link_faults: str | LinkFaults | None = None,
     link_loss_s: float | None = None,
     give_up_s: float | None = None,
+    signing_key: bytes | None = None,
 ) -> FlyReport:
     """Fly a plan and write ``out_dir/report.json`` and ``out_dir/uav<ID>.tlog``.
 
@@ -169,7 +170,8 @@ def fly(
     :class:`LinkFaults`) puts a seeded fault proxy between each built-in SITL vehicle
     and the bridge, both directions, blackouts in mission time (from slot 0).
     ``link_loss_s``/``give_up_s`` override the link-loss policy's
-    :class:`Timeouts` (mission seconds).
+    :class:`Timeouts` (mission seconds). ``signing_key`` (32 bytes) signs the
+    bridge's MAVLink 2 and gives the built-in SITL the same key (pymavlink backend only).
     """
     if backend not in BACKENDS:
         raise InputError("--backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
@@ -178,6 +180,12 @@ def fly(
     if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0 < speedup <= 1000):
         raise InputError("--speedup", str(speedup), "must be a number in (0, 1000]")
     faults = _link_faults(link_faults, connect)
+    if signing_key is not None:
+        if not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32:
+            raise InputError("--signing-key-file", "", "the signing key must be 32 bytes")
+        if backend == "mavsdk":
+            raise InputError("--backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink")
+        signing_key = bytes(signing_key)
     timeouts = _policy_timeouts(timeouts or Timeouts(), link_loss_s, give_up_s)
     plan = load_plan_source(source, method, seed, plan_progress)
     n_uav = plan.scenario.uav.count
@@ -214,7 +222,8 @@ def fly(
             recorder.log_plan(plan, planned_links=False)
         with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
             return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
-                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say, faults))
+                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say, faults,
+                                   signing_key))
     finally:
         recorder.close()
         if client is not None:
@@ -268,7 +277,7 @@ def _dask_client(address: str):
 
 async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,
                port_offset: int, factory: ConnectionFactory, progress, recorder=None, dask_client=None,
-               say=None, faults: LinkFaults | None = None) -> FlyReport:
+               say=None, faults: LinkFaults | None = None, signing_key: bytes | None = None) -> FlyReport:
     from mecflight.viz import NullRecorder
 
     clock = MissionClock(config.speedup)
@@ -289,7 +298,8 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
 
         n_uav = plan.scenario.uav.count
         shift = PROXY_PORT_SHIFT if faults is not None else 0
-        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset + shift)
+        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset + shift,
+                      signing_key=signing_key)
         try:
             for i in range(n_uav if faults is not None else 0):
                 proxy = FaultProxy(("127.0.0.1", 14540 + i + port_offset + shift), ("127.0.0.1", 14540 + i + port_offset),
@@ -302,7 +312,8 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
                 await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
         connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(n_uav)]
-    backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog") for i, url in enumerate(connect)]
+    backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog", signing_key)
+                for i, url in enumerate(connect)]
     flight = Flight(plan, backends, clock, config, progress, observer=observer)
     link = _link_block(faults, config, proxies) if faults is not None else None
     try:
@@ -342,13 +353,16 @@ def _link_block(faults: LinkFaults, config: FlightConfig, proxies: list[FaultPro
                          "duplicated": dict(p.stats.duplicated)} for i, p in enumerate(proxies)]}
 
 
-def _backend(kind: str, name: str, url: str, clock, factory: ConnectionFactory, tlog: Path):
+def _backend(kind: str, name: str, url: str, clock, factory: ConnectionFactory, tlog: Path,
+             signing_key: bytes | None = None):
     if kind == "mavsdk":
         from mecflight.bridge.mavsdk_backend import MavsdkBackend
 
         return MavsdkBackend(name, url, clock, factory=factory, tlog_path=str(tlog))
     from mecflight.bridge.pymavlink_backend import PymavlinkBackend
 
+    if signing_key is not None:
+        return PymavlinkBackend(name, url, clock, factory=factory, tlog_path=str(tlog), signing_key=signing_key)
     return PymavlinkBackend(name, url, clock, factory=factory, tlog_path=str(tlog))
 
 

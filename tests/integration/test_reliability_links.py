@@ -47,10 +47,13 @@ def test_lossy_jittery_links_complete_the_default_mission(tmp_path):
     assert json.loads((tmp_path / "report.json").read_text())["link"]["faults"]["loss"] == 0.1
 
 
-def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path):
-    """3.5 s of silence both ways to UAV 1 from mission t = 30 s: it holds (COM_OF_LOSS_T 1 s), the bridge resumes."""
-    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=480,
-                 link_faults="blackout=30s+3.5s,uav=1", say=_quiet_dispatch)
+@pytest.mark.parametrize("personality, hold, offset", [("px4", "AUTO.LOITER", 480), ("ardupilot", "LOITER", 490)])
+def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path, personality, hold, offset):
+    """3.5 s of silence both ways to UAV 1 from mission t = 30 s: it holds (COM_OF_LOSS_T / GUID_TIMEOUT 1 s),
+    the bridge takes OFFBOARD / GUIDED back; the ArduPilot run is also signed end to end, through the proxy."""
+    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=offset, personality=personality,
+                 link_faults="blackout=30s+3.5s,uav=1", say=_quiet_dispatch,
+                 signing_key=bytes(range(32)) if personality == "ardupilot" else None)
     data = report.data
     assert data["error"] is None and report.ok and data["jobs"]["lost"] == 0
     steady, hit = data["uavs"]
@@ -58,7 +61,7 @@ def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path):
     assert hit["landed"] and not hit["lost"] and hit["resumes"] == 1
     [gap] = hit["link_gaps"]
     assert gap["start_s"] == pytest.approx(30.0, abs=0.3) and gap["duration_s"] == pytest.approx(3.5, abs=0.4)
-    assert gap["mode_on_return"] == "AUTO.LOITER"  # the SITL's own offboard-loss failsafe: Hold
+    assert gap["mode_on_return"] == hold  # the SITL's own offboard-loss failsafe
     assert gap["detected_s"] == pytest.approx(30.0 + 3.0, abs=0.4) and gap["resumed"] and not gap["gave_up"]
     assert gap["resumed_s"] - gap["end_s"] < 3.0
     events = [e["event"] for e in hit["events"]]
