@@ -8,7 +8,6 @@ land); 2 bad input; 130 interrupted (after landing/returning the vehicles).
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import sys
 
@@ -52,6 +51,14 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
                    help="where offloaded tasks run: emulated (default) or dask://HOST:PORT")
     p.add_argument("--sitl-port-offset", type=int, default=0, metavar="N",
                    help="added to the built-in SITL's ports 14540+i (default 0)")
+    p.add_argument("--link-faults", default=None, metavar="SPEC",
+                   help="fault proxy between the built-in SITL and the bridge: loss=0.1,delay_ms=20,jitter_ms=30,"
+                        "duplicate=0.01,reorder=0.05,blackout=20s+3s,seed=1,uav=1 (ms and s are mission time; "
+                        "blackouts count from slot 0)")
+    p.add_argument("--link-loss-s", type=float, default=None, metavar="S",
+                   help="mission s without a message before a vehicle's link is declared down (default 3)")
+    p.add_argument("--give-up-s", type=float, default=None, metavar="S",
+                   help="mission s without a message before a vehicle is given up and its tasks re-routed (default 10)")
     p.add_argument("--signing-key-file", default=None, metavar="F",
                    help="MAVLink 2 signing: a 32-byte key as 64 hex characters; the bridge signs everything it sends "
                         "and believes only signed frames, the built-in SITL gets the same key (pymavlink backend only; "
@@ -117,8 +124,6 @@ def signing_kwargs(args: argparse.Namespace) -> dict:
     if args.backend == "mavsdk":
         raise InputError("--backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink "
                          "with --signing-key-file, or fly unsigned")
-    if "signing_key" not in inspect.signature(fly).parameters:
-        raise InputError("--signing-key-file", str(path), "this fly() cannot pass a signing key to the vehicles yet")
     return {"signing_key": key}
 
 
@@ -140,6 +145,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                  method=args.method, seed=args.seed, personality=args.personality,
                  sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
                  on_plan=on_plan, rerun=args.rerun, edge_executor=args.edge_executor,
+                 link_faults=args.link_faults, link_loss_s=args.link_loss_s, give_up_s=args.give_up_s,
                  say=lambda line: err.print(line, markup=False), **signing)
     out.print(report_table(report))
     if report.data.get("jobs"):

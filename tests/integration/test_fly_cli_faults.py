@@ -1,0 +1,31 @@
+"""`mecflight fly` from the command line with a signing key and injected link faults."""
+
+import json
+import secrets
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(200)]
+
+
+def test_cli_signed_flight_through_a_lossy_link(tmp_path):
+    key = tmp_path / "key.hex"
+    key.write_text(secrets.token_hex(32))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "20",
+                           "--signing-key-file", str(key), "--link-faults", "loss=0.05,jitter_ms=20,seed=3",
+                           "--sitl-port-offset", "560", "--out", str(out)], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert all(u["landed"] and not u["lost"] for u in report["uavs"])
+    assert all(u["tracking_rms_m"] <= 5 for u in report["uavs"])
+    assert report["jobs"]["lost"] == 0
+    assert report["link"]["faults"]["loss"] == 0.05
+
+
+def test_cli_bad_link_fault_spec_is_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--link-faults", "loss=7", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1].startswith("--link-faults: loss")
