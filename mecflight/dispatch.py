@@ -334,6 +334,7 @@ class Dispatcher:
         self.on_result = on_result
         self.ledger = Ledger(tasks_from_plan(plan))
         self.lost_uavs: set[int] = set()
+        self.lost_at_s: dict[int, float] = {}  # mission time each UAV was declared lost
         self._by_slot: dict[int, list[Task]] = {}
         for task in self.ledger.tasks:
             self._by_slot.setdefault(task.slot, []).append(task)
@@ -383,6 +384,7 @@ class Dispatcher:
             return
         now = self.clock.now()
         self.lost_uavs.add(uav)
+        self.lost_at_s[uav] = now
         queued = self.executor.cancel_uav(uav, now)
         for task in queued:
             job = self._jobs.pop(task.task_id, None)

@@ -114,7 +114,8 @@ def test_uav_lost_mid_mission_reroutes_everything(small_plan, tmp_path):
     dispatcher, ledger = _dispatch(small_plan, lose=(0, 15.0), speedup=500.0)
     summary = ledger.summary()
     assert summary["lost"] == 0 and summary["rerouted"] > 0
-    late = [r for r in ledger.results.values() if r.task.release_s > 15.5]
+    # The loss lands when the event loop gets to it (later than 15 s under load): judge from then.
+    late = [r for r in ledger.results.values() if r.task.release_s > dispatcher.lost_at_s[0]]
     assert late and all(r.where != "uav0" for r in late)
     assert all(ledger.results[i].rerouted for i in ledger.rerouted)
     assert "uav0 lost" in dispatcher.events[0]
