@@ -5,7 +5,6 @@ import csv
 import dataclasses
 import time
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st

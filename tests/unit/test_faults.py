@@ -3,7 +3,6 @@
 import asyncio
 import random
 import socket
-import time
 
 import pytest
 
