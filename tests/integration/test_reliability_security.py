@@ -29,7 +29,7 @@ from sitl import Fleet, ports_of
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 KEY = bytes.fromhex("5f1d0c2a9e7b44e6a3c1f0b8d2e6a7c49b1e3f5a7c9d0e2f4a6b8c0d1e3f5a7b")
-SPEEDUP = 20.0
+SPEEDUP = 10.0  # x20 lets the in-process SITL lag in bursts on a busy 2-core machine (tracking 3-4 m)
 
 
 @pytest.fixture(scope="module")
