@@ -204,8 +204,20 @@ class MavsdkBackend(VehicleBackend):
                                "the end action's mode in HEARTBEAT")
 
 
+_LOGS_ROUTED = False
+
+
 def _route_mavsdk_logs() -> None:
-    """MAVSDK's C++ log lines go to the ``mecflight.mavsdk`` logger instead of stdout."""
+    """MAVSDK's C++ log lines go to the ``mecflight.mavsdk`` logger instead of stdout.
+
+    Once per process: mavsdk's ``log_subscribe`` drops its reference to the previous
+    ctypes callback, and a C++ thread still logging through it then calls freed
+    memory (a segfault seen when a second backend opened while the first logged).
+    """
+    global _LOGS_ROUTED
+    if _LOGS_ROUTED:
+        return
+    _LOGS_ROUTED = True
     import logging
 
     from mavsdk import LogLevel, log_subscribe
