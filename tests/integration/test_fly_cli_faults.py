@@ -11,11 +11,13 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(200)]
 
 
 def test_cli_signed_flight_through_a_lossy_link(tmp_path):
+    # Loss only: jitter reorders frames, and MAVLink 2 signing drops a frame whose timestamp is not
+    # after the stream's last (replay protection), so a signed link turns reordering into loss.
     key = tmp_path / "key.hex"
     key.write_text(secrets.token_hex(32))
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "20",
-                           "--signing-key-file", str(key), "--link-faults", "loss=0.05,jitter_ms=20,seed=3",
+                           "--signing-key-file", str(key), "--link-faults", "loss=0.05,seed=3",
                            "--sitl-port-offset", "560", "--out", str(out)], capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
