@@ -32,7 +32,7 @@ from typing import Awaitable, Callable, Protocol
 import numpy as np
 
 from planner.jtoratc import feasible_allocation
-from planner.model import channel_gain, objective_weights, rate_bps, uav_user_distance_m
+from planner.model import channel_gain, evaluate, objective_weights, rate_bps, uav_user_distance_m
 from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
 from planner.plan import Plan
 
@@ -114,8 +114,6 @@ class TaskResult:
 
 def tasks_from_plan(plan: Plan) -> list[Task]:
     """Every generated task (bits > 0), in (slot, user) order, with its planned route and delay."""
-    from planner.model import evaluate
-
     ev = evaluate(plan.scenario, plan.instance, plan.decisions)
     dt = plan.scenario.time.slot_s
     inst, d = plan.instance, plan.decisions

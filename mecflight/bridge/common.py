@@ -227,6 +227,16 @@ class VehicleBackend(abc.ABC):
     name: str
     telemetry: Telemetry
     info: VehicleInfo | None
+    clock: object  # the mission clock: now(), sleep()
+
+    async def _wait_state(self, pred, timeout_s: float, step: str, what: str) -> None:
+        """Poll telemetry until ``pred()`` holds (telemetry arrives by callback; this only looks)."""
+        deadline = self.clock.now() + timeout_s
+        while not pred():
+            if self.clock.now() >= deadline:
+                text = self.telemetry.last_statustext()
+                raise FlightError(self.name, step, f"{what} not reached within {timeout_s:g} s" + (f" ({text})" if text else ""))
+            await self.clock.sleep(0.05)
 
     @abc.abstractmethod
     async def open(self) -> None: ...

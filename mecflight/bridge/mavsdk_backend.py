@@ -116,14 +116,6 @@ class MavsdkBackend(VehicleBackend):
         if self.tlog is not None:
             self.tlog.close()
 
-    async def _wait_state(self, pred, timeout_s: float, step: str, what: str) -> None:
-        deadline = self.clock.now() + timeout_s
-        while not pred():
-            if self.clock.now() >= deadline:
-                text = self.telemetry.last_statustext()
-                raise FlightError(self.name, step, f"{what} not reached within {timeout_s:g} s" + (f" ({text})" if text else ""))
-            await self.clock.sleep(0.05)
-
     async def connect(self, timeout_s: float) -> VehicleInfo:
         system = await self._mavsdk.first_autopilot(timeout_s=max(self._wall(timeout_s), 1.0))
         if system is None:

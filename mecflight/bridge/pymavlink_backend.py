@@ -156,15 +156,6 @@ class PymavlinkBackend(VehicleBackend):
                               + (f" ({text})" if text else ""))
         raise FlightError(self.name, step, f"no COMMAND_ACK for {name} within {timeout_s:g} s")
 
-    async def _wait_state(self, pred, timeout_s: float, step: str, what: str) -> None:
-        """Poll telemetry until ``pred()`` holds (telemetry arrives by callback; this only looks)."""
-        deadline = self.clock.now() + timeout_s
-        while not pred():
-            if self.clock.now() >= deadline:
-                text = self.telemetry.last_statustext()
-                raise FlightError(self.name, step, f"{what} not reached within {timeout_s:g} s" + (f" ({text})" if text else ""))
-            await self.clock.sleep(0.05)
-
     # -- steps ----------------------------------------------------------------
 
     async def connect(self, timeout_s: float) -> VehicleInfo:
