@@ -123,14 +123,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 1 if bad or not check.metrics_match else 0
 
 
-def cmd_sitl(args: argparse.Namespace) -> int:
-    from sitl.cli import main as sitl_main
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line usage error (``mecflight sitl: --count: …``), exit 2, for every subcommand."""
 
-    return sitl_main(args.sitl_args)
+    def error(self, message: str):  # type: ignore[override]
+        _error_line(f"{self.prog}: {message} (see `{self.prog} --help`)")
+        sys.exit(2)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mecflight", description="Plan, compare and fly multi-UAV MEC missions (JTORATC).")
+    parser = _Parser(prog="mecflight", description="Plan, compare and fly multi-UAV MEC missions (JTORATC).")
     parser.add_argument("--version", action="version", version=f"mecflight {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -158,15 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     for module_name in _COMMAND_MODULES:
         importlib.import_module(module_name).add_parsers(sub)
-
-    sitl = sub.add_parser("sitl", help="run the built-in SITL autopilots (see `mecflight sitl --help`)", add_help=False)
-    sitl.add_argument("sitl_args", nargs=argparse.REMAINDER)
-    sitl.set_defaults(func=cmd_sitl)
     return parser
 
 
 # Modules that each register their own subcommands via add_parsers(subparsers).
-_COMMAND_MODULES: tuple[str, ...] = ("mecflight.cli_view", "mecflight.cli_experiments", "mecflight.cli_fly")
+_COMMAND_MODULES: tuple[str, ...] = ("mecflight.cli_view", "mecflight.cli_experiments", "mecflight.cli_fly",
+                                     "mecflight.cli_sitl")
 
 
 def _default_method() -> str:

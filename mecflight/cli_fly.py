@@ -35,9 +35,9 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
                     "per UAV. Without --connect the built-in SITL runs in-process on loopback.")
     p.add_argument("source", nargs="?", default=None, metavar="SCENARIO | PLAN.json",
                    help="scenario TOML (planned here) or a plan JSON (default: the embedded paper scenario)")
-    p.add_argument("--connect", nargs="+", default=None, metavar="URL",
-                   help="one MAVLink URL per UAV, in plan order: udpin://HOST:PORT or udpout://HOST:PORT "
-                        "(default: start the built-in SITL)")
+    p.add_argument("--connect", nargs="+", action="extend", default=None, metavar="URL",
+                   help="one MAVLink URL per UAV, in plan order: udpin://HOST:PORT or udpout://HOST:PORT; "
+                        "`--connect A B` and `--connect A --connect B` are the same (default: start the built-in SITL)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="mission seconds per wall second; must match the vehicles' clocks (default 1)")
     p.add_argument("--out", default="flight", metavar="DIR", help="where report.json and uav<ID>.tlog go (default ./flight)")

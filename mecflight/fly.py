@@ -69,7 +69,6 @@ from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun
 from mecflight.bridge.link import parse_url, udp_factory
-from mecflight.frames import Geodetic, geodetic_from_area
 from mecflight.mission import MissionObserver, jobs_report, parse_edge_executor
 from mecflight.setpoints import SpeedCheck, generate_setpoints
 from mecflight.testing.faults import FaultProxy, LinkFaults, parse_link_faults
@@ -119,19 +118,9 @@ def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | 
 
 def sitl_configs(plan: Plan, personality: str = "px4"):
     """Built-in SITL vehicles for the plan: homes at the start points, the plan's limits and propulsion."""
-    from sitl import Personality, Propulsion, VehicleConfig
+    from mecflight.vehicles import vehicle_configs
 
-    s = plan.scenario
-    origin = Geodetic.from_origin(s.origin)
-    prop = Propulsion(**{name: getattr(s.propulsion, name) for name in Propulsion.__dataclass_fields__})
-    configs = []
-    for i, (x, y) in enumerate(s.uav.start_pos_m):
-        lat, lon, alt = geodetic_from_area(origin, np.array([x, y, 0.0]))
-        configs.append(VehicleConfig(instance=i, personality=Personality.parse(personality), home_lat_deg=float(lat),
-                                     home_lon_deg=float(lon), home_alt_m=float(alt), speed_max_m_s=s.uav.speed_max_m_s,
-                                     accel_max_m_s2=s.uav.accel_max_m_s2, jerk_max_m_s3=s.uav.jerk_max_m_s3,
-                                     propulsion=prop))
-    return configs
+    return vehicle_configs(plan.scenario, personality)
 
 
 def fly(

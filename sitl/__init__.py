@@ -2,12 +2,13 @@
 
 In-process use::
 
-    from sitl import Fleet, configs_from_scenario
-    async with Fleet(configs_from_scenario(None, count=2), speedup=10) as fleet:
+    from sitl import Fleet, default_configs
+    async with Fleet(default_configs(2), speedup=10) as fleet:
         fleet.vehicles[0].state.pos_ned_m   # pure VehicleState, local NED about home
         fleet.vehicles[0].drops             # DropCounters: what it refused, by reason
 
-Command line: ``python -m sitl --count 2`` (the same as ``mecflight sitl``).
+Command line: ``mecflight sitl --count 2`` (homes from the scenario, read by
+``mecflight``; this package reads no scenario file).
 Ports are PX4 SITL's: instance i is sysid i+1, its API link sends to
 127.0.0.1:14540+i from 14580+i, its GCS link to 127.0.0.1:14550 from 18570+i.
 See docs/sitl.md. This package imports neither ``planner`` nor ``mecflight``.
@@ -15,7 +16,7 @@ See docs/sitl.md. This package imports neither ``planner`` nor ``mecflight``.
 
 from .clock import ManualClock, ScaledClock
 from .codec import DropCounters
-from .config import Personality, Propulsion, ScenarioError, VehicleConfig, configs_from_scenario
+from .config import Personality, Propulsion, VehicleConfig, default_configs
 from .fleet import Fleet, FleetStats, ports_of
 from .model import FlightParams, Mode, Outcome, Result, Setpoint, StepInputs, VehicleState, step
 from .vehicle import Vehicle
@@ -27,8 +28,7 @@ __all__ = [
     "VehicleConfig",
     "Personality",
     "Propulsion",
-    "configs_from_scenario",
-    "ScenarioError",
+    "default_configs",
     "ports_of",
     "VehicleState",
     "Setpoint",

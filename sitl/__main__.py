@@ -1,8 +1,8 @@
-"""``python -m sitl``: the same as ``mecflight sitl``."""
+"""``python -m sitl`` is not the SITL's command line: the vehicles come from a
+scenario, which only ``mecflight`` reads (``sitl`` never imports ``planner``)."""
 
 import sys
 
-from .cli import main
-
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.stderr.write("sitl: run the built-in SITL with `mecflight sitl` (see `mecflight sitl --help`)\n")
+    sys.exit(2)

@@ -1,33 +1,27 @@
-"""Vehicle configuration and the scenario keys the SITL reads.
+"""Vehicle configuration: what one simulated vehicle needs.
 
-The scenario file belongs to ``mecflight``; the SITL reads only the keys it
-needs with :mod:`tomllib` (so ``sitl`` never imports ``planner`` or
-``mecflight``) and defaults every missing key to the paper's value
-(DESIGN §3). Homes are placed with pymap3d: instance ``i`` sits at
-``origin + (east=start_pos_m[i][0], north=start_pos_m[i][1], up=0)``.
+The SITL reads no scenario file: ``mecflight.vehicles`` makes the configs
+from the planner's validated scenario (homes at the UAVs' start points), so
+there is one scenario reader and ``sitl`` imports neither ``planner`` nor
+``mecflight``. :func:`default_configs` is for using the SITL on its own.
 """
 
 from __future__ import annotations
 
 import enum
 import math
-import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import MappingProxyType
-from typing import Any
 
 import pymap3d
 
 __all__ = [
+    "DEFAULT_ORIGIN",
     "Personality",
     "Propulsion",
     "VehicleConfig",
-    "ScenarioError",
-    "configs_from_scenario",
-    "DEFAULT_ORIGIN",
-    "DEFAULT_START_POS_M",
+    "default_configs",
 ]
 
 
@@ -38,7 +32,7 @@ class Personality(enum.Enum):
     ARDUPILOT = "ardupilot"
 
     @classmethod
-    def parse(cls, value: "Personality | str") -> "Personality":
+    def parse(cls, value: Personality | str) -> Personality:
         if isinstance(value, Personality):
             return value
         try:
@@ -47,10 +41,6 @@ class Personality(enum.Enum):
             raise ValueError(
                 f"personality must be one of px4, ardupilot (got {value!r})"
             ) from None
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used; ``str()`` is one printable line."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,14 +82,12 @@ class Propulsion:
 
 
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
-DEFAULT_START_POS_M = ((800.0, 1200.0), (2000.0, 1000.0))
-_DEFAULT_COUNT = 2
-_EXTRA_SPACING_M = 50.0
+_SPACING_M = 50.0
 
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """Everything one simulated vehicle needs; see :func:`configs_from_scenario`.
+    """Everything one simulated vehicle needs; see :func:`default_configs` and ``mecflight.vehicles``.
 
     ``param_defaults`` overrides entries of the parameter table by their
     PX4 name (e.g. ``{"MIS_TAKEOFF_ALT": 10.0, "COM_OF_LOSS_T": 2.0}``);
@@ -147,122 +135,20 @@ class VehicleConfig:
         return self.instance + 1
 
 
-def _number(table: Mapping[str, Any], key: str, default: float, where: str) -> float:
-    value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where}.{key} must be a finite number (got {value!r})")
-    return float(value)
+def default_configs(count: int, personality: Personality | str = Personality.PX4) -> list[VehicleConfig]:
+    """Instances ``0 .. count-1`` with the default limits, homes 50 m apart east of the default origin.
 
-
-def _table(doc: Mapping[str, Any], key: str, where: str) -> Mapping[str, Any]:
-    value = doc.get(key, {})
-    if not isinstance(value, Mapping):
-        raise ScenarioError(f"{where}: [{key}] must be a table")
-    return value
-
-
-def configs_from_scenario(
-    path: str | Path | None,
-    count: int | None = None,
-    personality: Personality | str = Personality.PX4,
-) -> list[VehicleConfig]:
-    """Vehicle configs for instances ``0 .. count-1`` of a scenario.
-
-    ``path=None`` uses the paper defaults. ``count=None`` takes
-    ``[uav].count``. Instances beyond ``start_pos_m`` are spread 50 m apart
-    east of the last given start. Raises :class:`ScenarioError` with one
-    printable line for a file that cannot be used.
+    For a scenario's vehicles (homes at the UAVs' start points, the
+    scenario's limits) use ``mecflight.vehicles.vehicle_configs``: the scenario
+    is read by the planner's reader only, which this package does not import.
     """
-    where = "scenario"
-    doc: Mapping[str, Any] = {}
-    if path is not None:
-        where = f"scenario {path}"
-        try:
-            with open(path, "rb") as fh:
-                doc = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ScenarioError(f"{where}: no such file") from None
-        except IsADirectoryError:
-            raise ScenarioError(f"{where}: is a directory") from None
-        except PermissionError:
-            raise ScenarioError(f"{where}: permission denied") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{where}: invalid TOML: {exc}") from None
-        except OSError as exc:
-            raise ScenarioError(f"{where}: {exc.strerror or exc}") from None
-
-    origin = _table(doc, "origin", where)
-    uav = _table(doc, "uav", where)
-    prop = _table(doc, "propulsion", where)
-    lat0 = _number(origin, "lat_deg", DEFAULT_ORIGIN[0], f"{where}: origin")
-    lon0 = _number(origin, "lon_deg", DEFAULT_ORIGIN[1], f"{where}: origin")
-    alt0 = _number(origin, "alt_m", DEFAULT_ORIGIN[2], f"{where}: origin")
-    if not -90.0 <= lat0 <= 90.0 or not -180.0 <= lon0 <= 180.0:
-        raise ScenarioError(f"{where}: origin lat_deg/lon_deg out of range")
-
-    if count is None:
-        raw = uav.get("count", _DEFAULT_COUNT)
-        if isinstance(raw, bool) or not isinstance(raw, int) or raw < 1:
-            raise ScenarioError(f"{where}: uav.count must be a positive integer (got {raw!r})")
-        count = raw
-    if not 1 <= count <= 255:
-        raise ScenarioError(f"{where}: vehicle count must be in 1..255 (got {count})")
-
-    starts_raw = uav.get("start_pos_m", [list(p) for p in DEFAULT_START_POS_M])
-    starts: list[tuple[float, float]] = []
-    if not isinstance(starts_raw, Sequence) or isinstance(starts_raw, str):
-        raise ScenarioError(f"{where}: uav.start_pos_m must be a list of [x, y] pairs")
-    for k, pair in enumerate(starts_raw):
-        if (
-            not isinstance(pair, Sequence)
-            or isinstance(pair, str)
-            or len(pair) != 2
-            or not all(
-                isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
-                for c in pair
-            )
-        ):
-            raise ScenarioError(f"{where}: uav.start_pos_m[{k}] must be [x_m, y_m] numbers")
-        starts.append((float(pair[0]), float(pair[1])))
-    if not starts:
-        starts.append((0.0, 0.0))
-    while len(starts) < count:
-        x, y = starts[-1]
-        starts.append((x + _EXTRA_SPACING_M, y))
-
-    limits = {
-        "speed_max_m_s": _number(uav, "speed_max_m_s", 60.0, f"{where}: uav"),
-        "accel_max_m_s2": _number(uav, "accel_max_m_s2", 5.0, f"{where}: uav"),
-        "jerk_max_m_s3": _number(uav, "jerk_max_m_s3", 20.0, f"{where}: uav"),
-    }
-    for key, value in limits.items():
-        if value <= 0.0:
-            raise ScenarioError(f"{where}: uav.{key} must be positive (got {value})")
-    defaults = Propulsion()
-    propulsion = Propulsion(
-        **{
-            name: _number(prop, name, getattr(defaults, name), f"{where}: propulsion")
-            for name in Propulsion.__dataclass_fields__
-        }
-    )
-    try:
-        personality = Personality.parse(personality)
-    except ValueError as exc:
-        raise ScenarioError(str(exc)) from None
-
+    if not isinstance(count, int) or isinstance(count, bool) or not 1 <= count <= 255:
+        raise ValueError(f"vehicle count must be an integer in 1..255 (got {count!r})")
+    personality = Personality.parse(personality)
+    lat0, lon0, alt0 = DEFAULT_ORIGIN
     configs = []
     for i in range(count):
-        east, north = starts[i]
-        lat, lon, alt = pymap3d.enu2geodetic(east, north, 0.0, lat0, lon0, alt0)
-        configs.append(
-            VehicleConfig(
-                instance=i,
-                personality=personality,
-                home_lat_deg=float(lat),
-                home_lon_deg=float(lon),
-                home_alt_m=float(alt),
-                propulsion=propulsion,
-                **limits,
-            )
-        )
+        lat, lon, alt = pymap3d.enu2geodetic(_SPACING_M * i, 0.0, 0.0, lat0, lon0, alt0)
+        configs.append(VehicleConfig(instance=i, personality=personality, home_lat_deg=float(lat),
+                                     home_lon_deg=float(lon), home_alt_m=float(alt)))
     return configs

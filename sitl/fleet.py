@@ -71,6 +71,8 @@ class Fleet:
     ``min_tick_s`` (default :class:`~sitl.clock.ScaledClock` (``speedup``)).
     ``signing_key``: 32-byte MAVLink 2 signing key, or None for no signing.
     ``physics_hz``: physics rate in sim Hz (≥ 50).
+    ``learn_partner``: links start without a partner and keep the first valid
+    sender (PX4 without ``-o``); default False: the PX4 SITL ports are fixed.
     """
 
     def __init__(
@@ -83,6 +85,7 @@ class Fleet:
         signing_key: Optional[bytes] = None,
         *,
         physics_hz: float = 50.0,
+        learn_partner: bool = False,
     ) -> None:
         configs = list(configs)
         if not configs:
@@ -118,6 +121,7 @@ class Fleet:
         self.port_offset = port_offset
         self.signing_key = bytes(signing_key) if signing_key is not None else None
         self.dt_s = 1.0 / physics_hz
+        self.learn_partner = bool(learn_partner)
         self.vehicles: list[Vehicle] = [Vehicle(c, self.clock.now, self.signing_key) for c in configs]
         for v in self.vehicles:
             v.step_s = self.dt_s
@@ -146,7 +150,7 @@ class Fleet:
         loop = asyncio.get_running_loop()
         try:
             for v in self.vehicles:
-                for link in v.make_links(self.bind, self.port_offset):
+                for link in v.make_links(self.bind, self.port_offset, self.learn_partner):
                     try:
                         transport, _ = await loop.create_datagram_endpoint(lambda link=link: link,
                                                                            local_addr=link.local)

@@ -6,9 +6,10 @@ parameter values and two :class:`Link` s (asyncio datagram endpoints):
 * the API/offboard link, local port 14580+i, sending to 14540+i;
 * the GCS link, local port 18570+i, sending to 14550.
 
-Each link sends to its default target until a datagram with at least one
-acceptable frame arrives (with signing: one signed frame), then to whoever
-sent the last such datagram.
+Each link keeps its configured partner, as PX4 does with ``-o PORT``: a
+datagram from anyone else is answered on the partner's port, never redirects
+the link. With ``learn_partner`` a link starts without one and keeps the
+first valid sender (with signing: the first signed frame's sender).
 Handlers never raise into the event loop: a frame that makes one raise is
 counted (``drops.internal_error``) and dropped.
 """
@@ -85,16 +86,22 @@ _MISSION_ACCEPTED, _MISSION_NO_SPACE, _MISSION_INVALID_SEQUENCE = 0, 4, 13
 
 
 class Link(asyncio.DatagramProtocol):
-    """One UDP endpoint of a vehicle, with its own streams, sequence and reply target."""
+    """One UDP endpoint of a vehicle, with its own streams, sequence and partner.
+
+    ``remote`` is the configured partner (PX4's ``mavlink start -o PORT``): the
+    link sends there from the start and nothing ever changes it, so a stray
+    sender cannot take a vehicle's telemetry away. ``remote=None`` is PX4's
+    mode without ``-o``: the link is silent until the first valid frame and
+    then keeps that sender for good (with signing, only a signed frame counts).
+    """
 
     def __init__(self, vehicle: "Vehicle", name: str, local: tuple[str, int],
-                 default_remote: tuple[str, int], rates_hz: dict[int, float],
+                 remote: Optional[tuple[str, int]], rates_hz: dict[int, float],
                  signing_key: Optional[bytes], link_id: int) -> None:
         self.vehicle = vehicle
         self.name = name
         self.local = local
-        self.default_remote = default_remote
-        self.remote = default_remote
+        self.remote = remote
         self.transport: Optional[asyncio.DatagramTransport] = None
         self.encoder = Encoder(vehicle.sysid, 1, signing_key, link_id)
         self.parser = FrameParser(vehicle.drops, signing_key)
@@ -121,8 +128,8 @@ class Link(asyncio.DatagramProtocol):
             return
         if not msgs:
             return
-        if self.parser.key is None or any(_signed(m) for m in msgs):
-            self.remote = (addr[0], addr[1])  # with signing, unsigned heartbeats cannot steal the link
+        if self.remote is None and (self.parser.key is None or any(_signed(m) for m in msgs)):
+            self.remote = (addr[0], addr[1])  # learnt once, as PX4's get_client_source_initialized()
         self.frames_received += len(msgs)
         for msg in msgs:
             try:
@@ -144,7 +151,7 @@ class Link(asyncio.DatagramProtocol):
             return
         out, self.out = self.out, []
         transport = self.transport
-        if transport is None or transport.is_closing():
+        if transport is None or transport.is_closing() or self.remote is None:
             return
         self.frames_sent += len(out)
         chunk: list[bytes] = []
@@ -263,12 +270,13 @@ class Vehicle:
         }
 
     # ------------------------------------------------------------ links
-    def make_links(self, bind: str, port_offset: int) -> list[Link]:
+    def make_links(self, bind: str, port_offset: int, learn_partner: bool = False) -> list[Link]:
+        """The API and GCS links; ``learn_partner`` starts them without a partner (see :class:`Link`)."""
         i = self.config.instance
-        api = Link(self, "api", (bind, 14580 + i + port_offset), ("127.0.0.1", 14540 + i + port_offset),
-                   API_RATES_HZ, self.signing_key, 0)
-        gcs = Link(self, "gcs", (bind, 18570 + i + port_offset), ("127.0.0.1", 14550 + port_offset),
-                   GCS_RATES_HZ, self.signing_key, 1)
+        api_remote = None if learn_partner else ("127.0.0.1", 14540 + i + port_offset)
+        gcs_remote = None if learn_partner else ("127.0.0.1", 14550 + port_offset)
+        api = Link(self, "api", (bind, 14580 + i + port_offset), api_remote, API_RATES_HZ, self.signing_key, 0)
+        gcs = Link(self, "gcs", (bind, 18570 + i + port_offset), gcs_remote, GCS_RATES_HZ, self.signing_key, 1)
         self.links = [api, gcs]
         return self.links
 

@@ -6,7 +6,7 @@
 
 Set-up (three processes, loopback only):
 
-* the built-in SITL (``python -m sitl``) with ``vehicles + 2`` instances in use, at speed-up 1
+* the built-in SITL (``mecflight sitl``) with ``vehicles + 2`` instances in use, at speed-up 1
   (instance 10 is skipped: on PX4's port layout its API port is the GCS port 14550);
 * a *wire tap* process: a plain ``selectors`` relay between every client and its
   vehicle that stamps each datagram carrying SET_POSITION_TARGET_LOCAL_NED with
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
         starts[i] = bridge_starts[k] if k < args.vehicles else (mavsdk_start if k == args.vehicles else [100.0, 100.0])
     field = Path(tempfile.mkdtemp(prefix="bench_bridge_")) / "field.toml"
     field.write_text(Scenario().replace(uav={"count": n_total, "start_pos_m": starts, "separation_min_m": 0.0}).to_toml())
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(field), "--count", str(n_total),
+    sitl = subprocess.Popen([sys.executable, "-m", "mecflight", "sitl", "--scenario", str(field), "--count", str(n_total),
                              "--speedup", str(args.speedup), "--port-offset", str(args.port_offset)], cwd=ROOT,
                             stdout=subprocess.DEVNULL)
     ctx = mp.get_context("spawn")

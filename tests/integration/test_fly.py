@@ -85,7 +85,7 @@ def test_cli_fly_default_scenario(tmp_path):
 
 
 def _start_sitl(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sitl", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "mecflight", "sitl", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
 
 
@@ -109,7 +109,9 @@ def test_external_sitl_with_displaced_homes(tmp_path):
         time.sleep(0.5)  # let it bind (the bridge waits for heartbeats anyway, bounded)
         urls = [f"udpin://127.0.0.1:{14540 + i + 260}" for i in range(2)]
         out = tmp_path / "flight"
-        proc = _run(["fly", str(tmp_path / "plan.json"), "--connect", *urls, "--speedup", "20", "--out", str(out)], 180)
+        # the flag repeated, as users of docker, ssh or pytest write it
+        proc = _run(["fly", str(tmp_path / "plan.json"), "--connect", urls[0], "--connect", urls[1],
+                     "--speedup", "20", "--out", str(out)], 180)
         assert proc.returncode == 0, proc.stderr[-2000:]
     finally:
         _stop(sitl)

@@ -73,7 +73,7 @@ def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path, personali
 
 
 def _sitl(instance: int, offset: int) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sitl", "--instance", str(instance), "--port-offset", str(offset),
+    return subprocess.Popen([sys.executable, "-m", "mecflight", "sitl", "--instance", str(instance), "--port-offset", str(offset),
                              "--speedup", str(SPEEDUP)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -88,7 +88,7 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def test_killed_vehicle_process_is_detected_rerouted_and_the_other_lands(tmp_path):
-    """Two `python -m sitl --instance I` processes; SIGKILL one 40 mission s into the mission."""
+    """Two `mecflight sitl --instance I` processes; SIGKILL one 40 mission s into the mission."""
     offset = 440
     plan = make_plan(None, "jtoratc", 0)  # offloads to the UAVs: the victim's tasks have somewhere to go
     write_plan(plan, tmp_path / "plan.json")

@@ -1,4 +1,4 @@
-"""``python -m sitl`` as a process: one line per vehicle, MAVLink on the ports, clean exit on signals."""
+"""``mecflight sitl`` as a process: one line per vehicle, MAVLink on the ports, clean exit on signals."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
 async def start(*args: str):
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sitl", *args, stdin=asyncio.subprocess.DEVNULL,
+        sys.executable, "-m", "mecflight", "sitl", *args, stdin=asyncio.subprocess.DEVNULL,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     return proc
 
@@ -81,3 +81,27 @@ async def test_port_in_use_is_one_line_exit_1(port_offset, mav_client):
     rc = await asyncio.wait_for(proc.wait(), 20)
     err = (await proc.stderr.read()).decode().strip().splitlines()
     assert rc == 1 and len(err) == 1 and err[0].startswith("sitl: cannot bind UDP 127.0.0.1:%d" % (14580 + port_offset))
+
+
+async def test_four_uav_homes_are_the_plans_start_points(port_offset, tmp_path):
+    """`mecflight sitl --scenario S` and `mecflight plan S` agree on where each UAV starts, for M = 4."""
+    import numpy as np
+    import pymap3d
+
+    from mecflight.app import make_plan
+
+    scenario = tmp_path / "s.toml"
+    scenario.write_text("[uav]\ncount = 4\n")
+    start_m = make_plan(str(scenario), "local", 0).decisions.pos_m[:, 0, :]
+    proc = await start("--scenario", str(scenario), "--port-offset", str(port_offset))
+    try:
+        out = await lines(proc, 4)
+    finally:
+        assert await stop(proc) == 0
+    homes = []
+    for line in out:
+        lat, lon, alt = (float(x) for x in line.rsplit("home ", 1)[1].split(","))
+        east, north, _up = pymap3d.geodetic2enu(lat, lon, alt, 47.397742, 8.545594, 488.0)
+        homes.append([float(east), float(north)])
+    np.testing.assert_allclose(homes, start_m, atol=0.05)  # the printed 7 decimals of a degree are ~1 cm
+

@@ -13,7 +13,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import Fleet, configs_from_scenario
+from sitl import Fleet, default_configs
 from sitl.codec import CRC_EXTRA
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -113,7 +113,7 @@ async def test_fuzzed_vehicle_still_flies_a_mavsdk_takeoff(port_offset, mav_clie
     grams = fuzz_datagrams()
     assert len(grams) >= 10_000
     api_peer = ("127.0.0.1", 14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         start = v.state
         # 1) straight into both links' receive path (what the socket calls), from the far end's address

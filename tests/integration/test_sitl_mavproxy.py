@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from sitl import Fleet, configs_from_scenario
+from sitl import Fleet, default_configs
 from sitl.params import param_table
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -37,7 +37,7 @@ async def read_until(proc, needle: str, seen: list[str], timeout: float) -> None
 
 @pytest.mark.parametrize("personality,mode_name", [("px4", "LOITER"), ("ardupilot", "STABILIZE")])
 async def test_mavproxy_reads_mode_and_arm_state(port_offset, tmp_path, personality, mode_name):
-    async with Fleet(configs_from_scenario(None, count=1, personality=personality), speedup=2,
+    async with Fleet(default_configs(1, personality), speedup=2,
                      port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -9,7 +9,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-from sitl import Fleet, Mode, configs_from_scenario
+from sitl import Fleet, Mode, default_configs
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -60,7 +60,7 @@ async def fly_mission(system, vehicle, target_north_m: float = 20.0):
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 async def test_mavsdk_flies_arm_takeoff_offboard_land(port_offset, mavsdk_autopilot, personality):
-    configs = configs_from_scenario(None, count=1, personality=personality)
+    configs = default_configs(1, personality)
     async with Fleet(configs, speedup=SPEEDUP, port_offset=port_offset) as fleet:
         system = await mavsdk_autopilot(14540 + port_offset)
         assert await system.get_system_id() == 1
@@ -71,7 +71,7 @@ async def test_mavsdk_flies_arm_takeoff_offboard_land(port_offset, mavsdk_autopi
 
 
 async def test_mavsdk_two_vehicles_at_once(port_offset, mavsdk_autopilot):
-    async with Fleet(configs_from_scenario(None, count=2), speedup=SPEEDUP, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(2), speedup=SPEEDUP, port_offset=port_offset) as fleet:
         a = await mavsdk_autopilot(14540 + port_offset)
         b = await mavsdk_autopilot(14541 + port_offset)
         assert {await a.get_system_id(), await b.get_system_id()} == {1, 2}
@@ -79,3 +79,44 @@ async def test_mavsdk_two_vehicles_at_once(port_offset, mavsdk_autopilot):
         await asyncio.gather(fly_mission(a, by_id[await a.get_system_id()], 20.0),
                              fly_mission(b, by_id[await b.get_system_id()], -15.0))
         assert all(v.state.mode is Mode.HOLD for v in fleet.vehicles)
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+async def test_foreign_traffic_does_not_steal_the_link(port_offset, mav_client, mavsdk_autopilot, personality):
+    """4 000 valid frames from a stranger's port at both links, then MAVSDK on the standard port still flies it.
+
+    Before the vehicle kept its configured partner, the stranger became the
+    reply target and MAVSDK on 14540 never heard the vehicle again."""
+    async with Fleet(default_configs(1, personality), speedup=SPEEDUP, port_offset=port_offset) as fleet:
+        stranger = await mav_client(14540 + port_offset + 33)
+        api, gcs = ("127.0.0.1", 14580 + port_offset), ("127.0.0.1", 18570 + port_offset)
+        for k in range(2000):
+            stranger.send(stranger.mav.heartbeat_encode(6, 8, 0, 0, 4), to=api)
+            stranger.send(stranger.mav.ping_encode(k, k, 0, 0), to=gcs)
+            if k % 20 == 19:
+                await asyncio.sleep(0.002)  # paced, so the loopback socket buffers do not drop them
+        # they arrived and were taken as valid (loopback UDP may drop some on a busy machine)
+        await stranger.until(lambda: min(link.frames_received for link in fleet.vehicles[0].links) >= 400, timeout=20)
+        v = fleet.vehicles[0]
+        assert v.api_link.remote == ("127.0.0.1", 14540 + port_offset)
+        assert v.gcs_link.remote == ("127.0.0.1", 14550 + port_offset)
+        assert not stranger.messages  # replies went to the partners, not to the sender
+        system = await mavsdk_autopilot(14540 + port_offset)
+        await fly_mission(system, v)
+
+
+async def test_learn_partner_keeps_the_first_sender(port_offset, mav_client):
+    """The explicit PX4-without-``-o`` mode: silent until someone talks, then that peer for good."""
+    async with Fleet(default_configs(1), speedup=SPEEDUP, port_offset=port_offset, learn_partner=True) as fleet:
+        first_peer = await mav_client(14540 + port_offset + 34)
+        second = await mav_client(14540 + port_offset + 35)
+        v = fleet.vehicles[0]
+        await asyncio.sleep(0.3)
+        assert v.api_link.remote is None and v.api_link.frames_sent == 0
+        api = ("127.0.0.1", 14580 + port_offset)
+        first_peer.send(first_peer.mav.heartbeat_encode(6, 8, 0, 0, 4), to=api)
+        assert (await first_peer.recv("HEARTBEAT")).get_srcSystem() == 1
+        second.send(second.mav.heartbeat_encode(6, 8, 0, 0, 4), to=api)
+        await asyncio.sleep(0.3)
+        assert v.api_link.remote == first_peer.transport.get_extra_info("sockname")[:2]
+        assert not second.messages

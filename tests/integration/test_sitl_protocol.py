@@ -10,7 +10,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import Fleet, Mode, configs_from_scenario
+from sitl import Fleet, Mode, default_configs
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
 
@@ -35,7 +35,7 @@ async def test_ports_sysids_and_heartbeats(port_offset, mav_client):
     api0 = await mav_client(14540 + port_offset)
     api1 = await mav_client(14541 + port_offset)
     gcs = await mav_client(14550 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=2), speedup=5, port_offset=port_offset):
+    async with Fleet(default_configs(2), speedup=5, port_offset=port_offset):
         hb0 = await api0.recv("HEARTBEAT")
         hb1 = await api1.recv("HEARTBEAT")
         assert hb0.get_srcSystem() == 1 and hb1.get_srcSystem() == 2
@@ -53,26 +53,31 @@ async def test_ports_sysids_and_heartbeats(port_offset, mav_client):
         assert ss.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_GPS
 
 
-async def test_link_replies_to_whoever_talked_last(port_offset, mav_client):
+async def test_link_keeps_its_partner(port_offset, mav_client):
+    """As PX4 with ``-o``: a valid frame from another port is answered on the partner's port, never redirects."""
     first = await mav_client(14540 + port_offset)
     other = await mav_client(14540 + port_offset + 30)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset):
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset):
         await first.recv("HEARTBEAT")
         other.send(other.mav.heartbeat_encode(6, 8, 0, 0, 4), to=("127.0.0.1", 14580 + port_offset))
-        await other.recv("HEARTBEAT", timeout=3)
-        await asyncio.sleep(0.2)
+        # REQUEST_MESSAGE AUTOPILOT_VERSION: the answer goes to the partner
+        other.send(other.mav.command_long_encode(1, 1, 512, 0, 148.0, 0, 0, 0, 0, 0, 0),
+                   to=("127.0.0.1", 14580 + port_offset))
         mark = first.mark()
-        await asyncio.sleep(0.5)
-        assert not any(m.get_type() == "HEARTBEAT" for _t, m in first.messages[mark:])
-        # garbage from a third party does not steal the link
-        first.send_raw(b"\x00garbage\xfd\x05", to=("127.0.0.1", 14580 + port_offset))
-        mark = other.mark()
-        await other.recv("LOCAL_POSITION_NED", since=mark, timeout=2)
+        await first.recv("AUTOPILOT_VERSION", since=mark, timeout=3)
+        await first.recv("HEARTBEAT", since=mark, timeout=3)
+        await asyncio.sleep(0.3)
+        assert not other.messages
+        # garbage from a third party changes nothing either
+        other.send_raw(b"\x00garbage\xfd\x05", to=("127.0.0.1", 14580 + port_offset))
+        mark = first.mark()
+        await first.recv("LOCAL_POSITION_NED", since=mark, timeout=2)
+        assert not other.messages
 
 
 async def test_time_boot_ms_runs_in_sim_time(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=8, port_offset=port_offset):
+    async with Fleet(default_configs(1), speedup=8, port_offset=port_offset):
         a = await client.recv("ATTITUDE")
         t_a = client.messages[-1][0]
         await asyncio.sleep(0.5)
@@ -113,7 +118,7 @@ COMMAND_CASES = [
 
 async def test_command_ack_results_for_bad_input(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         for command, params, expected in COMMAND_CASES:
@@ -155,7 +160,7 @@ async def test_command_ack_results_for_bad_input(port_offset, mav_client):
 
 async def test_parameter_protocol(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         mark = client.mark()
@@ -205,7 +210,7 @@ async def test_parameter_protocol(port_offset, mav_client):
 
 async def test_empty_mission_list_and_uploads(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset):
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset):
         await client.recv("HEARTBEAT")
         mark = client.mark()
         client.send(client.mav.mission_request_list_encode(1, 1, 0))
@@ -230,7 +235,7 @@ def _intervals_ms(client, mtype, since):
 async def test_set_message_interval_is_honoured_per_link(port_offset, mav_client):
     api = await mav_client(14540 + port_offset)
     gcs = await mav_client(14550 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset):
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset):
         await api.recv("HEARTBEAT")
         await gcs.recv("HEARTBEAT")
         mark = api.mark()
@@ -264,7 +269,7 @@ async def test_set_message_interval_is_honoured_per_link(port_offset, mav_client
 
 async def test_request_message_capabilities_and_timesync(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    configs = configs_from_scenario(None, count=1)
+    configs = default_configs(1)
     async with Fleet(configs, speedup=5, port_offset=port_offset):
         await client.recv("HEARTBEAT")
         mark = client.mark()
@@ -289,7 +294,7 @@ async def test_request_message_capabilities_and_timesync(port_offset, mav_client
 
 async def test_bad_setpoints_never_move_the_vehicle(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=10, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=10, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         assert v.command(400, 1.0).ok and v.command(22).ok
@@ -332,7 +337,7 @@ async def _fly_offboard(client, v, seconds_sim: float, speedup: float, rate_hz: 
 async def test_offboard_loss_failsafe_fires_within_timeout(port_offset, mav_client, loss_s, action, mode, wire):
     speedup = 5.0  # the 10 Hz stream leaves 200 ms of wall time before a loss, even on a busy machine
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=speedup, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=speedup, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         assert v.set_param("COM_OF_LOSS_T", loss_s) and v.set_param("COM_OBL_RC_ACT", action)
@@ -353,7 +358,7 @@ async def test_offboard_loss_failsafe_fires_within_timeout(port_offset, mav_clie
 
 async def test_battery_status_reports_propulsion_energy(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    small = [replace(c, param_defaults={"BAT1_CAPACITY": 500.0}) for c in configs_from_scenario(None, count=1)]
+    small = [replace(c, param_defaults={"BAT1_CAPACITY": 500.0}) for c in default_configs(1)]
     async with Fleet(small, speedup=20, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
@@ -373,7 +378,7 @@ async def test_battery_status_reports_propulsion_energy(port_offset, mav_client)
 async def test_signing_signed_command_accepted_unsigned_ignored(port_offset, mav_client):
     key = bytes(range(100, 132))
     signed = await mav_client(14540 + port_offset, signing_key=key)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=5, port_offset=port_offset,
+    async with Fleet(default_configs(1), speedup=5, port_offset=port_offset,
                      signing_key=key) as fleet:
         v = fleet.vehicles[0]
         await signed.recv("HEARTBEAT")
@@ -405,7 +410,7 @@ async def test_signing_signed_command_accepted_unsigned_ignored(port_offset, mav
 
 async def test_ardupilot_personality(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1, personality="ardupilot"), speedup=10,
+    async with Fleet(default_configs(1, "ardupilot"), speedup=10,
                      port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         hb = await client.recv("HEARTBEAT")
@@ -443,7 +448,7 @@ async def test_setpoints_fly_a_moving_reference(port_offset, mav_client):
     """A 20 Hz stream of a 30 m/s straight line is tracked closely (speed-up 10)."""
     speedup = 10.0
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), speedup=speedup, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), speedup=speedup, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 10.0 + v.config.home_alt_m).ok
@@ -479,7 +484,7 @@ async def test_injected_manual_clock_drives_physics_and_time_boot_ms(port_offset
 
     clock = ManualClock()
     client = await mav_client(14540 + port_offset)
-    async with Fleet(configs_from_scenario(None, count=1), port_offset=port_offset, clock=clock) as fleet:
+    async with Fleet(default_configs(1), port_offset=port_offset, clock=clock) as fleet:
         v = fleet.vehicles[0]
         await clock.advance(1.0)
         hb = await client.recv("HEARTBEAT", timeout=2)
@@ -497,7 +502,7 @@ async def test_injected_manual_clock_drives_physics_and_time_boot_ms(port_offset
 
 async def test_rtl_over_mavlink_returns_and_lands(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
-    cfg = [replace(c, param_defaults={"RTL_RETURN_ALT": 15.0}) for c in configs_from_scenario(None, count=1)]
+    cfg = [replace(c, param_defaults={"RTL_RETURN_ALT": 15.0}) for c in default_configs(1)]
     async with Fleet(cfg, speedup=20, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")

@@ -67,3 +67,22 @@ def test_fly_help_lists_the_options():
     for flag in ("--connect", "--speedup", "--out", "--backend", "--method", "--seed"):
         assert flag in proc.stdout
     assert np.all([s in proc.stdout for s in ("SCENARIO", "PLAN.json")])
+
+
+@pytest.mark.parametrize("argv", [
+    ["--connect", "udpin://127.0.0.1:14540", "udpin://127.0.0.1:14541"],
+    ["--connect", "udpin://127.0.0.1:14540", "--connect", "udpin://127.0.0.1:14541"],
+])
+def test_connect_takes_urls_in_one_flag_or_repeated(argv):
+    from mecflight.cli import build_parser
+
+    args = build_parser().parse_args(["fly", "plan.json", *argv])
+    assert args.connect == ["udpin://127.0.0.1:14540", "udpin://127.0.0.1:14541"]
+
+
+def test_repeated_connect_reaches_the_url_count_check(plan_file, tmp_path, capsys):
+    """Three URLs over repeated flags are all counted (before, only the last survived: "has 2 UAVs" for 1)."""
+    urls = [f"udpin://127.0.0.1:{14540 + i}" for i in range(3)]
+    assert main(["fly", str(plan_file), "--out", str(tmp_path / "o"), "--connect", urls[0], "--connect", urls[1],
+                 "--connect", urls[2]]) == 2
+    assert _err_line(capsys).startswith("--connect: " + " ".join(urls) + ": the plan has 2 UAVs")

@@ -1,20 +1,25 @@
-"""Scenario reading, configs, parameters, public API and CLI bad input of ``sitl``."""
+"""Vehicle configs (the planner's scenario reader), parameters, public API and CLI bad input of ``sitl``."""
 
 from __future__ import annotations
 
-import io
+import argparse
 
+import numpy as np
 import pymap3d
 import pytest
 
 import sitl
-from sitl import Personality, ScenarioError, VehicleConfig, configs_from_scenario
-from sitl.cli import main
+from planner.scenario import Scenario, load_scenario
+from sitl import Personality, VehicleConfig, default_configs
 from sitl.params import default_values, param_table
 
+from mecflight.cli import main
+from mecflight.cli_sitl import fleet_from_args
+from mecflight.vehicles import vehicle_configs
+
 EXPECTED_ALL = {
-    "Fleet", "FleetStats", "Vehicle", "VehicleConfig", "Personality", "Propulsion", "configs_from_scenario",
-    "ScenarioError", "ports_of", "VehicleState", "Setpoint", "FlightParams", "StepInputs", "Mode", "Result",
+    "Fleet", "FleetStats", "Vehicle", "VehicleConfig", "Personality", "Propulsion", "default_configs",
+    "ports_of", "VehicleState", "Setpoint", "FlightParams", "StepInputs", "Mode", "Result",
     "Outcome", "step", "DropCounters", "ScaledClock", "ManualClock",
 }
 
@@ -34,57 +39,61 @@ def test_sitl_imports_neither_planner_nor_mecflight():
         assert "import mecflight" not in text and "from mecflight" not in text, path
 
 
-def test_defaults_without_scenario():
-    configs = configs_from_scenario(None)
-    assert [c.instance for c in configs] == [0, 1]
-    assert [c.sysid for c in configs] == [1, 2]
-    lat, lon, alt = pymap3d.enu2geodetic(800.0, 1200.0, 0.0, 47.397742, 8.545594, 488.0)
-    assert configs[0].home_lat_deg == pytest.approx(float(lat))
-    assert configs[0].home_lon_deg == pytest.approx(float(lon))
-    assert configs[0].home_alt_m == pytest.approx(float(alt))
-    assert configs[0].speed_max_m_s == 60.0 and configs[0].jerk_max_m_s3 == 20.0
+def test_default_configs_are_distinct_vehicles():
+    configs = default_configs(3, "ardupilot")
+    assert [c.instance for c in configs] == [0, 1, 2] and [c.sysid for c in configs] == [1, 2, 3]
+    assert all(c.personality is Personality.ARDUPILOT for c in configs)
+    east, north, _ = pymap3d.geodetic2enu(configs[2].home_lat_deg, configs[2].home_lon_deg, configs[2].home_alt_m,
+                                          *sitl.config.DEFAULT_ORIGIN)
+    assert float(east) == pytest.approx(100.0, abs=1e-6) and float(north) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="count"):
+        default_configs(0)
 
 
-def test_scenario_keys_and_extra_instances(tmp_path):
+def _homes_in_area_m(configs: list[VehicleConfig], scenario: Scenario) -> np.ndarray:
+    o = scenario.origin
+    enu = [pymap3d.geodetic2enu(c.home_lat_deg, c.home_lon_deg, c.home_alt_m, o.lat_deg, o.lon_deg, o.alt_m)
+           for c in configs]
+    return np.array([[float(e), float(n)] for e, n, _u in enu])
+
+
+def test_vehicle_configs_take_the_scenarios_keys(tmp_path):
     path = tmp_path / "s.toml"
-    path.write_text(
-        "[origin]\nlat_deg = 10.0\nlon_deg = 20.0\nalt_m = 5.0\n"
-        "[uav]\ncount = 2\nstart_pos_m = [[0.0, 0.0]]\naccel_max_m_s2 = 3.0\n"
-        "[propulsion]\ninduced_power_w = 100.0\n"
-        "[users]\nunrelated = 1\n"
-    )
-    configs = configs_from_scenario(path, count=3, personality="ardupilot")
-    assert len(configs) == 3
-    assert configs[0].home_lat_deg == pytest.approx(10.0)
+    path.write_text("[origin]\nlat_deg = 10.0\nlon_deg = 20.0\nalt_m = 5.0\n"
+                    "[uav]\naccel_max_m_s2 = 3.0\n[propulsion]\ninduced_power_w = 100.0\n")
+    scenario = load_scenario(path)
+    configs = vehicle_configs(scenario, "ardupilot")
+    assert len(configs) == 2 and all(c.personality is Personality.ARDUPILOT for c in configs)
     assert configs[0].accel_max_m_s2 == 3.0 and configs[0].speed_max_m_s == 60.0
     assert configs[0].propulsion.induced_power_w == 100.0
     assert configs[0].propulsion.blade_profile_power_w == 79.86
-    assert all(c.personality is Personality.ARDUPILOT for c in configs)
-    e1, n1, _ = pymap3d.geodetic2enu(configs[1].home_lat_deg, configs[1].home_lon_deg, configs[1].home_alt_m,
-                                     10.0, 20.0, 5.0)
-    e2, _n2, _ = pymap3d.geodetic2enu(configs[2].home_lat_deg, configs[2].home_lon_deg, configs[2].home_alt_m,
-                                      10.0, 20.0, 5.0)
-    assert float(e1) == pytest.approx(50.0, abs=1e-6) and float(n1) == pytest.approx(0.0, abs=1e-6)
-    assert float(e2) == pytest.approx(100.0, abs=1e-6)
+    np.testing.assert_allclose(_homes_in_area_m(configs, scenario), scenario.uav.start_pos_m, atol=1e-6)
 
 
-@pytest.mark.parametrize(
-    "text,fragment",
-    [
-        ("[origin]\nlat_deg = 'north'\n", "origin.lat_deg"),
-        ("[uav]\ncount = 0\n", "uav.count"),
-        ("[uav]\nstart_pos_m = [[1.0]]\n", "start_pos_m[0]"),
-        ("[uav]\nspeed_max_m_s = -1.0\n", "speed_max_m_s"),
-        ("not toml [", "invalid TOML"),
-        ("uav = 3\n", "[uav] must be a table"),
-    ],
-)
-def test_bad_scenarios_raise_one_line(tmp_path, text, fragment):
-    path = tmp_path / "bad.toml"
-    path.write_text(text)
-    with pytest.raises(ScenarioError) as info:
-        configs_from_scenario(path)
-    assert fragment in str(info.value) and "\n" not in str(info.value)
+def _sitl_args(argv: list[str]) -> argparse.Namespace:
+    from mecflight.cli import build_parser
+
+    return build_parser().parse_args(["sitl", *argv])
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 4, 6])
+def test_sitl_homes_are_the_plans_start_points(tmp_path, count):
+    """Issue: with 4 UAVs and no start_pos_m the SITL put homes 50 m apart; now they are the plan's."""
+    from mecflight.app import make_plan
+
+    path = tmp_path / "s.toml"
+    path.write_text(f"[uav]\ncount = {count}\n")
+    plan = make_plan(str(path), "local", 0)
+    fleet = fleet_from_args(_sitl_args(["--scenario", str(path)]))
+    homes = _homes_in_area_m([v.config for v in fleet.vehicles], plan.scenario)
+    np.testing.assert_allclose(homes, plan.decisions.pos_m[:, 0, :], atol=1e-6)
+    # --count M on the default scenario gives the homes of a scenario with uav.count = M
+    fleet = fleet_from_args(_sitl_args(["--count", str(count)]))
+    np.testing.assert_allclose(_homes_in_area_m([v.config for v in fleet.vehicles], plan.scenario), homes, atol=1e-6)
+    # --instance I is vehicle I of that fleet
+    last = fleet_from_args(_sitl_args(["--scenario", str(path), "--instance", str(count - 1)]))
+    assert [v.config.instance for v in last.vehicles] == [count - 1]
+    np.testing.assert_allclose(_homes_in_area_m([last.vehicles[0].config], plan.scenario), homes[-1:], atol=1e-6)
 
 
 def test_param_defaults_derive_limits_and_accept_overrides():
@@ -124,31 +133,46 @@ def test_vehicle_config_validates():
         (["--speedup", "nan"], "--speedup"),
         (["--personality", "inav"], "--personality"),
         (["--bind", "localhost"], "bind address"),
-        (["--scenario", "/no/such/file.toml"], "no such file"),
+        (["--scenario", "/no/such/file.toml"], "/no/such/file.toml: no such file"),
         (["--port-offset", "60000"], "--port-offset"),
         (["--physics-hz", "10"], "physics_hz"),
         (["--bogus"], "unrecognized"),
     ],
 )
-def test_cli_bad_input_is_one_line_and_exit_2(argv, fragment):
-    out, err = io.StringIO(), io.StringIO()
-    assert main(argv, stdout=out, stderr=err) == 2
-    lines = err.getvalue().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("sitl: ") and fragment in lines[0], lines
-    assert "Traceback" not in err.getvalue()
+def test_cli_bad_input_is_one_line_and_exit_2(capsys, argv, fragment):
+    with pytest.raises(SystemExit) as info:
+        raise SystemExit(main(["sitl", *argv]))
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert len(lines) == 1 and fragment in lines[0], lines
+    assert "Traceback" not in err
 
 
-def test_cli_bad_signing_key_file(tmp_path):
+@pytest.mark.parametrize("text", ["[uav]\ncount = 0\n", "[uav]\nstart_pos_m = [[1.0]]\n", "not toml [",
+                                  "[users]\nunrelated = 1\n", "[uav]\nspeed_max_m_s = -1.0\n"])
+def test_bad_scenario_gets_the_same_line_from_sitl_as_from_plan(tmp_path, capsys, text):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["plan", str(path), "-o", str(tmp_path / "p.json")]) == 2
+    from_plan = capsys.readouterr().err
+    assert main(["sitl", "--scenario", str(path)]) == 2
+    from_sitl = capsys.readouterr().err
+    assert from_sitl == from_plan and len(from_plan.splitlines()) == 1 and str(path) in from_plan
+
+
+def test_cli_bad_signing_key_file(tmp_path, capsys):
     key = tmp_path / "key"
     key.write_text("ab" * 31)
-    err = io.StringIO()
-    assert main(["--signing-key-file", str(key)], stdout=io.StringIO(), stderr=err) == 2
-    assert "64 hex characters" in err.getvalue()
-    err = io.StringIO()
-    assert main(["--signing-key-file", str(tmp_path / "missing")], stdout=io.StringIO(), stderr=err) == 2
-    assert err.getvalue().startswith("sitl: signing key file")
+    assert main(["sitl", "--signing-key-file", str(key)]) == 2
+    assert "64 hex characters" in capsys.readouterr().err
+    assert main(["sitl", "--signing-key-file", str(tmp_path / "missing")]) == 2
+    assert capsys.readouterr().err.startswith("sitl: signing key file")
 
 
-def test_cli_help_exits_zero(capsys):
-    assert main(["--help"]) == 0
-    assert "--signing-key-file" in capsys.readouterr().out
+def test_python_m_sitl_points_at_mecflight_sitl():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "sitl", "--count", "2"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "mecflight sitl" in proc.stderr and "Traceback" not in proc.stderr

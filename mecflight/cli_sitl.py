@@ -1,8 +1,12 @@
-"""``mecflight sitl`` / ``python -m sitl``: run SITL vehicles until interrupted.
+"""``mecflight sitl``: run built-in SITL vehicles until interrupted.
 
-Parses, builds the configs, runs a :class:`~sitl.fleet.Fleet` and prints one
-line per vehicle. Bad input is one line ``sitl: <what is wrong>`` on stderr
-and exit status 2; a port that cannot be bound is exit status 1.
+The vehicles come from the scenario through :mod:`mecflight.vehicles`, the
+reader ``mecflight plan`` uses, so a vehicle's home is its UAV's start point
+for any number of UAVs, and a bad scenario file gets the same one-line
+``PATH: key: what is wrong`` and exit status 2 as from ``plan``. Other bad
+input (a signing key file, a port layout) is one line ``sitl: …`` and exit 2;
+a port that cannot be bound is exit status 1. One line per vehicle is printed
+once its sockets are up.
 """
 
 from __future__ import annotations
@@ -14,21 +18,17 @@ import math
 import signal
 import sys
 from pathlib import Path
-from typing import Optional, Sequence
 
-from .config import Personality, ScenarioError, configs_from_scenario
-from .fleet import Fleet, ports_of
+from planner.errors import InputError
+from planner.scenario import load_scenario
+from sitl import Fleet, Personality, ports_of
 
-__all__ = ["main", "build_parser", "read_signing_key"]
+from mecflight.vehicles import scenario_with_count, vehicle_configs
 
+__all__ = ["add_parsers", "cmd_sitl", "read_signing_key"]
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise _UsageError(message)
+# uav.count's upper bound in the scenario; a fleet on PX4's port layout serves fewer (see sitl.Fleet).
+_MAX_VEHICLES = 64
 
 
 def _positive_float(text: str) -> float:
@@ -54,17 +54,18 @@ def _int_in(lo: int, hi: int):
     return parse
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
-        prog="sitl",
+def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "sitl", help="run the built-in MAVLink 2 SITL autopilots (PX4 SITL ports)",
         description="Kinematic multirotor SITL speaking MAVLink 2 on PX4 SITL ports "
-        "(instance i: sysid i+1, API 14580+i -> 14540+i, GCS 18570+i -> 14550).",
-    )
+                    "(instance i: sysid i+1, API 14580+i -> 14540+i, GCS 18570+i -> 14550). "
+                    "Homes are the scenario's UAV start points, as `mecflight plan` has them.")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--count", type=_int_in(1, 100), metavar="M",
-                       help="run instances 0..M-1 (default: the scenario's [uav].count, 2)")
-    which.add_argument("--instance", type=_int_in(0, 254), metavar="I", help="run only instance I")
-    p.add_argument("--scenario", type=Path, metavar="S", help="scenario TOML (origin, start positions, limits)")
+    which.add_argument("--count", type=_int_in(1, _MAX_VEHICLES), metavar="M",
+                       help="run instances 0..M-1 (default: the scenario's uav.count, 2)")
+    which.add_argument("--instance", type=_int_in(0, _MAX_VEHICLES - 1), metavar="I",
+                       help="run only instance I (one process per vehicle)")
+    p.add_argument("--scenario", metavar="S", help="scenario TOML (origin, start positions, limits; default: the paper's)")
     p.add_argument("--speedup", type=_positive_float, default=1.0, metavar="K",
                    help="sim seconds per wall second (default 1)")
     p.add_argument("--personality", choices=[x.value for x in Personality], default="px4")
@@ -73,8 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bind", default="127.0.0.1", metavar="ADDR", help="local IPv4 address (default 127.0.0.1)")
     p.add_argument("--port-offset", type=_int_in(-14000, 40000), default=0, metavar="N",
                    help="add N to every port (default 0)")
+    p.add_argument("--learn-partner", action="store_true",
+                   help="start each link without a partner and keep the first valid sender (with signing: the "
+                        "first signed one), as PX4 without -o; default: send to the fixed PX4 SITL ports")
     p.add_argument("--physics-hz", type=_positive_float, default=50.0, metavar="HZ",
                    help="physics rate in sim Hz, >= 50 (default 50)")
+    p.set_defaults(func=cmd_sitl)
     return p
 
 
@@ -96,6 +101,21 @@ def read_signing_key(path: Path) -> bytes:
     return key
 
 
+def fleet_from_args(args: argparse.Namespace) -> Fleet:
+    """The fleet the arguments describe; InputError for the scenario, ValueError for the rest."""
+    scenario = load_scenario(args.scenario)
+    personality = Personality(args.personality)
+    if args.instance is not None:
+        count = max(scenario.uav.count, args.instance + 1)
+        configs = vehicle_configs(scenario_with_count(scenario, count), personality)[args.instance:args.instance + 1]
+    else:
+        count = scenario.uav.count if args.count is None else args.count
+        configs = vehicle_configs(scenario_with_count(scenario, count), personality)
+    key = read_signing_key(args.signing_key_file) if args.signing_key_file is not None else None
+    return Fleet(configs, speedup=args.speedup, bind=args.bind, port_offset=args.port_offset,
+                 signing_key=key, physics_hz=args.physics_hz, learn_partner=args.learn_partner)
+
+
 async def _serve(fleet: Fleet, out) -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -107,10 +127,12 @@ async def _serve(fleet: Fleet, out) -> None:
         for v in fleet.vehicles:
             ports = ports_of(v.config.instance, fleet.port_offset)
             c = v.config
+            api_to = "first sender" if fleet.learn_partner else f"127.0.0.1:{ports['api_remote']}"
+            gcs_to = "first sender" if fleet.learn_partner else f"127.0.0.1:{ports['gcs_remote']}"
             print(
                 f"sitl: sysid {v.sysid} {c.personality.value} "
-                f"api {fleet.bind}:{ports['api_local']} -> 127.0.0.1:{ports['api_remote']} "
-                f"gcs {fleet.bind}:{ports['gcs_local']} -> 127.0.0.1:{ports['gcs_remote']} "
+                f"api {fleet.bind}:{ports['api_local']} -> {api_to} "
+                f"gcs {fleet.bind}:{ports['gcs_local']} -> {gcs_to} "
                 f"home {c.home_lat_deg:.7f},{c.home_lon_deg:.7f},{c.home_alt_m:.2f}",
                 file=out,
                 flush=True,
@@ -130,36 +152,20 @@ async def _serve(fleet: Fleet, out) -> None:
                 loop.remove_signal_handler(sig)
 
 
-def main(argv: Optional[Sequence[str]] = None, *, stdout=None, stderr=None) -> int:
-    """Run the SITL; returns the exit status (0 after SIGINT/SIGTERM)."""
+def cmd_sitl(args: argparse.Namespace, *, stdout=None) -> int:
+    """Run the fleet until SIGINT/SIGTERM (exit 0); InputError propagates to the CLI's one-line handler."""
     out = stdout if stdout is not None else sys.stdout
-    err = stderr if stderr is not None else sys.stderr
-    argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-    except _UsageError as exc:
-        print(f"sitl: {exc}", file=err)
-        return 2
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
-    try:
-        personality = Personality(args.personality)
-        if args.instance is not None:
-            configs = configs_from_scenario(args.scenario, count=args.instance + 1, personality=personality)
-            configs = configs[args.instance:]
-        else:
-            configs = configs_from_scenario(args.scenario, count=args.count, personality=personality)
-        key = read_signing_key(args.signing_key_file) if args.signing_key_file is not None else None
-        fleet = Fleet(configs, speedup=args.speedup, bind=args.bind, port_offset=args.port_offset,
-                      signing_key=key, physics_hz=args.physics_hz)
-    except (ScenarioError, ValueError) as exc:
-        print(f"sitl: {exc}", file=err)
+        fleet = fleet_from_args(args)
+    except InputError:
+        raise
+    except ValueError as exc:
+        sys.stderr.write(f"sitl: {exc}\n")
         return 2
     try:
         asyncio.run(_serve(fleet, out))
     except OSError as exc:
-        print(f"sitl: {exc.strerror or exc}", file=err)
+        sys.stderr.write(f"sitl: {exc.strerror or exc}\n")
         return 1
     except KeyboardInterrupt:
         return 0

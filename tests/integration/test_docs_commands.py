@@ -1,0 +1,262 @@
+"""Every shell command shown in README.md and docs/*.md runs, as written or scaled down.
+
+The commands are read from the ```sh / ```bash / ```console blocks (``$ `` lines
+in console blocks). ``RUNS`` says how each one is run: as written, or scaled
+down (fewer seeds, a short scenario) with the change spelled out. A documented
+command missing from ``RUNS`` fails :func:`test_every_documented_command_is_covered`,
+so new docs cannot go untested; a ``RUNS`` entry no document shows fails too.
+
+The commands run in a temporary directory holding ``scenario.toml`` (a 10-slot
+scenario), ``plan.json`` (its JTORATC plan), ``docs/figures/`` and a link to the
+repository's ``tools/``, with the installed ``mecflight`` on PATH.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[2]
+DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+SHORT_SCENARIO = "[time]\nhorizon_s = 40.0\nn_slots = 10\n"
+
+# The README's setup halves: CI (.ci/run) has just run `pip install '.[test]'` in this environment.
+_README_INSTALL = re.compile(r"^pip install (\.|'\.\[test\]') && ")
+
+
+def documented_commands(text: str) -> list[str]:
+    """Shell commands of the sh/bash/console blocks of a markdown text; ``for … done`` loops are one command."""
+    commands: list[str] = []
+    in_block = console = False
+    loop: list[str] = []
+    for line in text.splitlines():
+        fence = re.match(r"^```(\w*)", line)
+        if fence:
+            if in_block:
+                in_block = False
+            else:
+                in_block = fence.group(1) in ("sh", "bash", "shell", "console")
+                console = fence.group(1) == "console"
+            continue
+        if not in_block:
+            continue
+        if console:
+            if not line.startswith("$ "):
+                continue  # output shown in the block
+            line = line[2:]
+        code = _strip_comment(line).strip()
+        if not code:
+            continue
+        if loop or code.startswith("for "):
+            loop.append(code)
+            if code == "done":
+                commands.append("; ".join(loop).replace("do;", "do"))
+                loop = []
+            continue
+        commands.append(" ".join(code.split()))
+    return commands
+
+
+def _strip_comment(line: str) -> str:
+    """The line without a trailing ``# comment`` (no documented command quotes a ``#``)."""
+    m = re.search(r"(^|\s)#", line)
+    return line[: m.start()] if m else line
+
+
+@dataclass(frozen=True)
+class Run:
+    """How a documented command is run: ``script`` (bash), expected exit codes, files it must write."""
+
+    script: str
+    ok_codes: tuple[int, ...] = (0,)
+    writes: tuple[str, ...] = ()
+    timeout_s: float = 240.0
+    until_line: str | None = None  # a long-running server: SIGINT once this appears on stdout/stderr
+
+
+def _with_background_sitl(fly: str) -> str:
+    # `mecflight sitl --speedup 10 &` then the fly line, as docs/flying.md shows them; the SITL is stopped after.
+    return ("mecflight sitl --speedup 10 & sitl=$!; trap 'kill -INT $sitl; wait $sitl' EXIT; sleep 1; " + fly)
+
+
+_SMALL_SWEEPS = ("small() { case $1 in uavs) echo 2;; cpu) echo 1000;; intensity) echo 100;; "
+                 "task-size) echo 1;; users) echo 4;; esac; }; ")
+
+RUNS: dict[str, Run | str] = {
+    # README: the main job and the tests (the second is what CI runs: not again from inside the suite).
+    "pip install . && mecflight fly --speedup 10 --out out":
+        Run("mecflight fly --speedup 10 --out out", writes=("out/report.json", "out/jobs.csv", "out/uav0.tlog")),
+    "pip install '.[test]' && python -m pytest": "run by .ci/run (test_ci_runs_the_readme_test_command)",
+    # docs/flying.md
+    "mecflight fly":
+        Run("mecflight fly --speedup 20", writes=("flight/report.json",)),  # scaled: x20 instead of real time
+    "mecflight fly scenario.toml --method jtoratc":
+        Run("mecflight fly scenario.toml --method jtoratc --speedup 20", writes=("flight/report.json",)),
+    "mecflight fly plan.json --speedup 10 --out run1": Run("mecflight fly plan.json --speedup 10 --out run1",
+                                                          writes=("run1/report.json",)),
+    "mecflight fly plan.json --backend mavsdk":
+        Run("mecflight fly plan.json --backend mavsdk --speedup 10", writes=("flight/report.json",)),
+    "mecflight fly plan.json --personality ardupilot":
+        Run("mecflight fly plan.json --personality ardupilot --speedup 20", writes=("flight/report.json",)),
+    "mecflight sitl --speedup 10 &": "run with the --connect line after it",
+    "mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:14540 udpin://127.0.0.1:14541":
+        Run(_with_background_sitl("mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:14540 "
+                                  "udpin://127.0.0.1:14541"), writes=("flight/report.json",)),
+    "python tools/bench_bridge.py": "the same program as the --duration line (a 60 s benchmark)",
+    "python tools/bench_bridge.py --duration 10":
+        Run("python tools/bench_bridge.py --duration 2 --vehicles 2"),  # scaled: 2 s, 2 vehicles
+    # docs/results.md (scaled: one seed; each sweep at one small value)
+    "mecflight compare --seeds 10 --out results":
+        Run("mecflight compare scenario.toml --seeds 1 --out results", writes=("results/compare.csv",)),
+    "for s in uavs cpu intensity task-size users; do mecflight sweep $s --seeds 10 --out results; done":
+        Run(_SMALL_SWEEPS + "for s in uavs cpu intensity task-size users; do "
+            "mecflight sweep $s scenario.toml --seeds 1 --values $(small $s) --out results || exit 1; done",
+            writes=tuple(f"results/{s}.{ext}" for s in ("uavs", "cpu", "intensity", "task-size", "users")
+                         for ext in ("csv", "png", "svg")), timeout_s=400.0),
+    "cp results/*.png docs/figures/":
+        Run("mkdir -p results && mecflight compare scenario.toml --seeds 1 --out results >/dev/null && "
+            "mecflight sweep users scenario.toml --seeds 1 --values 4 --out results >/dev/null && "
+            "cp results/*.png docs/figures/", writes=("docs/figures/users.png",)),
+    # docs/visualisation.md
+    "mecflight plan -o plan.json": Run("mecflight plan -o plan.json", writes=("plan.json",)),
+    # Without a display the native viewer is refused with the documented one-line error (exit 2).
+    "mecflight view plan.json": Run("mecflight view plan.json", ok_codes=(0, 2)),
+    "mecflight view plan.json --rerun serve": Run("mecflight view plan.json --rerun serve", until_line="serving"),
+    "mecflight view plan.json --rerun save:plan.rrd": Run("mecflight view plan.json --rerun save:plan.rrd",
+                                                          writes=("plan.rrd",)),
+}
+
+
+def _all_documented() -> list[str]:
+    seen: list[str] = []
+    for path in DOCS:
+        for command in documented_commands(path.read_text(encoding="utf-8")):
+            if command not in seen:
+                seen.append(command)
+    return seen
+
+
+def test_extraction_reads_blocks_comments_and_loops():
+    text = ("```sh\nmecflight fly   --out x   # a comment\n\n# only a comment\nfor s in a b; do\n"
+            "    mecflight sweep $s --out r   # each\ndone\n```\n```python\nnot_shell()\n```\n"
+            "```console\n$ mecflight plan -o p.json\nsome output\n```\n")
+    assert documented_commands(text) == ["mecflight fly --out x", "for s in a b; do mecflight sweep $s --out r; done",
+                                         "mecflight plan -o p.json"]
+
+
+def test_every_documented_command_is_covered():
+    documented = _all_documented()
+    assert documented, "no commands found in the docs"
+    missing = [c for c in documented if c not in RUNS]
+    stale = [c for c in RUNS if c not in documented]
+    assert not missing, f"documented but not run by this test: {missing}"
+    assert not stale, f"run by this test but no longer documented: {stale}"
+
+
+def test_ci_runs_the_readme_test_command():
+    ci = (REPO / ".ci" / "run").read_text(encoding="utf-8")
+    assert "\npip install '.[test]' && python -m pytest\n" in ci
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory) -> Path:
+    from planner.plan import write_plan
+    from planner.scenario import load_scenario
+
+    from mecflight.app import make_plan
+
+    work = tmp_path_factory.mktemp("docs")
+    (work / "scenario.toml").write_text(SHORT_SCENARIO)
+    write_plan(make_plan(load_scenario(work / "scenario.toml"), "jtoratc", 0), work / "plan.json")
+    (work / "docs" / "figures").mkdir(parents=True)
+    (work / "tools").symlink_to(REPO / "tools")
+    return work
+
+
+def _bin_dir() -> str:
+    return str(Path(sys.executable).parent)
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize("command", [c for c, r in RUNS.items() if isinstance(r, Run)])
+def test_documented_command_runs(workdir, command):
+    run = RUNS[command]
+    assert isinstance(run, Run)
+    env = {**os.environ, "PATH": _bin_dir() + os.pathsep + os.environ.get("PATH", ""), "MPLBACKEND": "Agg",
+           "COLUMNS": "120"}
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    for rel in run.writes:
+        (workdir / rel).unlink(missing_ok=True)
+    if run.until_line is not None:
+        rc, output = _run_until(run, workdir, env)
+    else:
+        proc = subprocess.run(["bash", "-c", run.script], cwd=workdir, env=env, capture_output=True, text=True,
+                              timeout=run.timeout_s, stdin=subprocess.DEVNULL)
+        rc, output = proc.returncode, proc.stdout + proc.stderr
+    assert rc in run.ok_codes, f"{run.script!r} exited {rc}:\n{output[-3000:]}"
+    assert "Traceback" not in output, output[-3000:]
+    for rel in run.writes:
+        assert (workdir / rel).exists(), f"{run.script!r} did not write {rel}"
+
+
+def _run_until(run: Run, cwd: Path, env: dict) -> tuple[int, str]:
+    proc = subprocess.Popen(["bash", "-c", "exec " + run.script], cwd=cwd, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
+    seen = ""
+    try:
+        deadline = time.monotonic() + run.timeout_s
+        while run.until_line not in seen:
+            assert time.monotonic() < deadline, seen[-2000:]
+            line = proc.stdout.readline()
+            assert line, f"exited before {run.until_line!r}: {seen[-2000:]}"
+            seen += line
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=30)
+        return proc.returncode, seen + rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+
+
+def test_every_subcommand_help_shows_its_own_options():
+    """`mecflight <cmd> --help` exits 0 and lists that subcommand's flags (not the top-level help)."""
+    from mecflight.cli import build_parser
+
+    parser = build_parser()
+    checked = []
+    for path, sub in _subparsers(parser, []):
+        flags = [s for a in sub._actions for s in a.option_strings if s.startswith("--") and s != "--help"]
+        proc = subprocess.run([sys.executable, "-m", "mecflight", *path, "--help"], capture_output=True, text=True,
+                              timeout=120, env={**os.environ, "COLUMNS": "200"})
+        assert proc.returncode == 0, (path, proc.stderr)
+        assert proc.stdout.startswith(f"usage: mecflight {' '.join(path)}"), (path, proc.stdout[:200])
+        for flag in flags:
+            assert flag in proc.stdout, (path, flag)
+        checked.append(" ".join(path))
+    assert {"sitl", "fly", "plan", "evaluate", "view", "compare", "sweep", "scenario init"} <= set(checked)
+
+
+def _subparsers(parser, prefix):
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                path = [*prefix, name]
+                nested = [a for a in sub._actions if isinstance(a, argparse._SubParsersAction)]
+                if nested:
+                    yield from _subparsers(sub, path)
+                else:
+                    yield path, sub
