@@ -17,6 +17,7 @@ from rich.table import Table
 
 from planner.errors import InputError
 from planner.methods import METHODS
+from planner.model import overload_warning
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
@@ -55,8 +56,10 @@ def cmd_scenario_init(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if path.exists() and not args.force:
         raise InputError(str(path), "", "already exists (use --force to overwrite)")
-    path.write_text(Scenario().to_toml(), encoding="utf-8")
-    out.print(f"wrote the default scenario to {path}")
+    scenario = Scenario.paper() if args.paper else Scenario()
+    path.write_text(scenario.to_toml(), encoding="utf-8")
+    which = "the paper's exact scenario (per-slot compute)" if args.paper else "the default scenario (queued compute)"
+    out.print(f"wrote {which} to {path}")
     return 0
 
 
@@ -82,6 +85,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         _error_line(f"no plan: {exc}")
         return 1
     write_plan(plan, args.output)
+    warning = overload_warning(plan.metrics)
+    if warning is not None:
+        _error_line(f"warning: {warning}")
     timings = plan.history["timings"]
     out.print(_metrics_table(f"{plan.method} plan, seed {plan.instance.seed} ({plan.status.value})",
                              {"value": plan.metrics.to_dict()}))
@@ -141,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     init = scen_sub.add_parser("init", help="write the paper's default scenario as TOML")
     init.add_argument("path", nargs="?", default="scenario.toml")
     init.add_argument("--force", action="store_true", help="overwrite an existing file")
+    init.add_argument("--paper", action="store_true",
+                      help="the paper's exact setting: compute.occupancy = \"per-slot\" (eq. 4: every slot a fresh "
+                           "f_max per server) instead of the default \"queued\"")
     init.set_defaults(func=cmd_scenario_init)
 
     plan = sub.add_parser("plan", help="plan a mission and write PLAN.json")

@@ -16,6 +16,7 @@ from rich.table import Table
 
 from planner.errors import InputError
 from planner.methods import METHODS
+from planner.model import overload_warning
 
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.bridge.link import read_signing_key
@@ -135,6 +136,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
                   f"{plan.scenario.time.n_slots} slots of {plan.scenario.time.slot_s:g} s; setpoints: {speed.describe()}")
         if not speed.ok:
             err.print(f"[yellow]warning:[/yellow] {speed.describe()}")
+        overload = overload_warning(plan.metrics)
+        if overload is not None:
+            err.print(f"[yellow]warning:[/yellow] {overload}")
 
     def plan_progress(iteration: int, objective: float) -> None:
         err.print(f"planning: outer iteration {iteration}: objective {objective:.6f}")

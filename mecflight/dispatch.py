@@ -5,13 +5,18 @@ plan says: the user's device, or UAV m's edge server with the planned CPU
 share. Executors are pluggable (``submit(task, route) -> awaitable result``);
 the default emulates:
 
-* device: ``D·C / f_u`` — devices run each task on its own, as in the paper;
+* device: ``D·C / f_u``, one task at a time: a device's tasks queue;
 * UAV server: upload at the rate of the *sampled* channel (Nakagami fading,
   shadowing, LoS probability) at the UAV's *flown* position at release, then
   compute ``D·C / f`` with the planned share f. A server has f_max in all;
-  a task starts computing only when its share is free (FIFO), so tasks that
-  outlast their slot make later ones queue — the paper's model ignores this,
-  so the realised delay shows what the plan did not see.
+  a task starts computing only when its share is free, so tasks that outlast
+  their slot make later ones queue.
+
+Both book through :func:`planner.queueing.admit`, the implementation the
+planner evaluates ``compute.occupancy = "queued"`` plans with, so with the
+average channel and perfect tracking the flight realises what such a plan
+promised. A ``"per-slot"`` plan (the paper's eq. 4) did not see the queues:
+its realised delay shows what it missed.
 
 Every task ends in exactly one terminal state — ``done_local``, ``done_uav``
 (deadline met) or ``missed_deadline`` — and ``rerouted`` tags tasks whose UAV
@@ -35,6 +40,7 @@ from planner.jtoratc import feasible_allocation
 from planner.model import channel_gain, evaluate, objective_weights, rate_bps, uav_user_distance_m
 from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
 from planner.plan import Plan
+from planner.queueing import QueueState, admit
 
 __all__ = [
     "DaskExecutor",
@@ -45,7 +51,6 @@ __all__ = [
     "Ledger",
     "Task",
     "TaskResult",
-    "server_admit",
     "tasks_from_plan",
 ]
 
@@ -130,24 +135,6 @@ def tasks_from_plan(plan: Plan) -> list[Task]:
     return tasks
 
 
-def server_admit(running: tuple[tuple[float, float], ...], capacity_hz: float, share_hz: float,
-                 ready_s: float) -> tuple[float, tuple[tuple[float, float], ...]]:
-    """Pure FIFO admission: when can a task needing ``share_hz`` start, given jobs (finish_s, share_hz)?
-
-    Returns the start time and the jobs still running at that time (the new
-    one not yet added). Shares above capacity are clipped to capacity.
-    """
-    share = min(share_hz, capacity_hz)
-    jobs = sorted(j for j in running if j[0] > ready_s)
-    start = ready_s
-    used = sum(s for _, s in jobs)
-    while used + share > capacity_hz * (1 + 1e-12) and jobs:
-        finish, s = jobs.pop(0)
-        start = max(start, finish)
-        used -= s
-    return start, tuple(jobs)
-
-
 class Executor(Protocol):
     """Where tasks run. ``submit`` returns when the task has finished (on the mission clock)."""
 
@@ -175,7 +162,8 @@ class EmulatedExecutor:
         self.clock = clock
         self.fading, self.shadowing = fading, shadowing
         self._seed = seed
-        self._running: dict[int, tuple[tuple[float, float], ...]] = {}
+        self._servers: dict[int, QueueState] = {}
+        self._devices: dict[int, QueueState] = {}
         self._pending: dict[int, dict[int, tuple[Task, float]]] = {}  # uav -> task_id -> (task, finish)
         self._cancelled: set[int] = set()
 
@@ -187,8 +175,10 @@ class EmulatedExecutor:
         """Compute where/when the task finishes, and book it on the server."""
         s = self.scenario
         if route.uav is None:
-            finish = now_s + task.work_cycles / s.users.cpu_hz
-            return TaskResult(task, "local", now_s, finish, rerouted=route.rerouted)
+            f_user = s.users.cpu_hz
+            start, finish, self._devices[task.user] = admit(self._devices.get(task.user, QueueState()), f_user, now_s,
+                                                            f_user, task.work_cycles)
+            return TaskResult(task, "local", now_s, finish, queue_wait_s=start - now_s, rerouted=route.rerouted)
         m = route.uav
         pos = self.positions(m, now_s)
         if pos is None:
@@ -200,9 +190,8 @@ class EmulatedExecutor:
         rate = float(rate_bps(gain, s).reshape(()))
         uploaded = now_s + task.bits / rate
         share = min(route.cpu_hz, s.uav.cpu_max_hz)
-        start, still = server_admit(self._running.get(m, ()), s.uav.cpu_max_hz, share, uploaded)
-        finish = start + task.work_cycles / share
-        self._running[m] = still + ((finish, share),)
+        start, finish, self._servers[m] = admit(self._servers.get(m, QueueState()), s.uav.cpu_max_hz, uploaded, share,
+                                                task.work_cycles)
         energy = s.uav.switched_capacitance * share**2 * task.work_cycles
         self._pending.setdefault(m, {})[task.task_id] = (task, finish)
         return TaskResult(task, f"uav{m}", now_s, finish, rate, start - uploaded, energy, route.rerouted)
@@ -223,7 +212,7 @@ class EmulatedExecutor:
     def cancel_uav(self, uav: int, now_s: float) -> list[Task]:
         lost = [task for task, finish in self._pending.pop(uav, {}).values() if finish > now_s]
         self._cancelled.update(t.task_id for t in lost)
-        self._running[uav] = ()
+        self._servers[uav] = QueueState()
         return lost
 
 

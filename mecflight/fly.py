@@ -9,7 +9,8 @@ Outputs in ``out_dir``: ``report.json`` (schema ``mecflight.flight/1``),
 ``uav<ID>.tlog`` per vehicle and ``jobs.csv`` (one row per task, see
 :mod:`mecflight.dispatch`). ``jobs`` counts the tasks' terminal states and
 ``realized`` puts the flown mission's delay, UAV energy (compute + flown),
-offloaded bits and deadline misses next to ``planned``. Report fields per UAV:
+offloaded bits, deadline misses and their ρ with the plan's weights
+(``objective``) next to ``planned``. Report fields per UAV:
 
 ``tracking_rms_m`` / ``tracking_max_m``  horizontal distance between the flown
     position (LOCAL_POSITION_NED, mapped to the area frame through the

@@ -21,6 +21,7 @@ from mecflight.bridge.flight import FlightObserver, VehicleRun
 from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor, Ledger, TaskResult
 from mecflight.setpoints import Setpoints
 from planner.errors import InputError
+from planner.model import objective_weights
 from planner.plan import Plan
 
 __all__ = ["MissionObserver", "OffsetClock", "parse_edge_executor"]
@@ -157,6 +158,12 @@ def jobs_report(ledger: Ledger | None, plan: Plan, uavs: list[dict[str, Any]]) -
     realized = ledger.realized(flown_j)
     if flown_j is None:
         realized["uav_energy_j"] = None
+        realized["objective"] = None
+    else:
+        # ρ of what happened, with the plan's own weights: methods compare by outcome, not by promise.
+        w = objective_weights(plan.scenario, plan.instance)
+        realized["objective"] = (w.delay_per_s * realized["delay_s"] + w.energy_per_j * realized["uav_energy_j"]
+                                 - w.bits_per_bit * realized["offloaded_bits"])
     return {"jobs": ledger.summary(), "realized": realized}
 
 
@@ -164,7 +171,7 @@ def planned_vs_realized(report: dict[str, Any]) -> list[tuple[str, float | None,
     """Rows (metric, planned, realised, realised/planned) for the printed table."""
     planned, realized = report.get("planned") or {}, report.get("realized") or {}
     rows = []
-    for key in ("delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses"):
+    for key in ("objective", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses"):
         p, r = planned.get(key), realized.get(key)
         ratio = r / p if (p not in (None, 0) and r is not None and math.isfinite(p)) else None
         rows.append((key, p, r, ratio))

@@ -121,7 +121,10 @@ def check_constraints(scenario: Scenario, instance: Instance, d: Decisions) -> C
     worst["single_uav"] = _worst("single_uav", off.sum(axis=2) - 1.0, at_task)
     worst["capacity"] = _worst("capacity", off.sum(axis=1) - float(uav.tasks_per_slot_max), lambda n, m: f"uav {m}, slot {n}")
     cpu = np.where(off, d.cpu_hz, 0.0)
-    worst["cpu_sum"] = _worst("cpu_sum", cpu.sum(axis=1) - uav.cpu_max_hz, lambda n, m: f"uav {m}, slot {n}")
+    # Under the queued model a server's capacity holds over time by construction (planner/queueing.py):
+    # a slot's shares may sum above f_max because its tasks run one after another.
+    slot_sum = cpu.sum(axis=1) - uav.cpu_max_hz if scenario.compute.occupancy == "per-slot" else np.zeros_like(cpu[:, 0])
+    worst["cpu_sum"] = _worst("cpu_sum", slot_sum, lambda n, m: f"uav {m}, slot {n}")
     # An offloaded task must get a positive share no larger than the server.
     share_bad = np.where(off & has_task[:, :, None], np.maximum(-d.cpu_hz, d.cpu_hz - uav.cpu_max_hz), 0.0)
     share_bad = np.where(off & has_task[:, :, None] & ~(d.cpu_hz > 0), uav.cpu_max_hz, share_bad)

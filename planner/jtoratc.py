@@ -24,6 +24,7 @@ from planner.allocation import allocate_cpu
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
+from planner.queued import queued_offloading
 from planner.reference import Infeasible, reference_loop
 from planner.result import PlanResult, Status, Timings
 from planner.scenario import Scenario
@@ -59,6 +60,8 @@ class Blocks:
     # ... and, with this set too, on every outer iteration, so a rule that depends on Q (nearest,
     # matching) follows the trajectory. Such a loop is not monotone; JTORATC never sets it.
     offload_given_always: bool = False
+    # Under compute.occupancy = "queued", also propose the backlog-aware A/F of planner.queued.
+    sees_queues: bool = False
 
 
 def deadline_floor_hz(instance: Instance, rate_bps: np.ndarray) -> np.ndarray:
@@ -198,6 +201,12 @@ def run_bcd(
             ev_c = evaluate(scenario, instance, candidate)
             if ev_c.metrics.objective <= rho:
                 current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+        if blocks.sees_queues and scenario.compute.occupancy == "queued":
+            offload, cpu = queued_offloading(scenario, instance, ev.rate_bps, w)
+            candidate = replace(current, offload=offload, cpu_hz=cpu)
+            ev_c = evaluate(scenario, instance, candidate)
+            if ev_c.metrics.objective < rho:
+                current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         # P1.3
         if blocks.optimise_trajectory:
             sca = optimise_trajectory(scenario, instance, current)
@@ -231,5 +240,5 @@ def plan_jtoratc(
 ) -> PlanResult:
     """The paper's method; ``offloading`` is ``assignment`` (exact) or ``rounding`` (the paper's)."""
     strategy = Strategy(offloading)
-    result = run_bcd(scenario, instance, Blocks("jtoratc", optimal_offload(strategy), _kkt), progress)
+    result = run_bcd(scenario, instance, Blocks("jtoratc", optimal_offload(strategy), _kkt, sees_queues=True), progress)
     return replace(result, details={**result.details, "offloading": strategy.value})

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.instance import Instance
+from planner.queueing import QueueState, admit
 from planner.scenario import Channel, Propulsion, Scenario
 
 __all__ = [
@@ -28,9 +29,12 @@ __all__ = [
     "channel_gain",
     "dbm_to_w",
     "evaluate",
+    "load_factor",
     "los_probability",
     "objective_weights",
+    "overload_warning",
     "pathloss_linear",
+    "queued_finish_s",
     "propulsion_power_w",
     "rate_bps",
     "uav_user_distance_m",
@@ -154,6 +158,7 @@ class Metrics:
     flight_energy_j: float
     compute_energy_j: float
     tasks: int
+    load_factor: float  # offered task cycles / the fleet's compute over the horizon; > 1: overloaded
 
     def to_dict(self) -> dict[str, float | int]:
         return dict(self.__dict__)
@@ -177,8 +182,54 @@ class Evaluation:
     missed: np.ndarray
 
 
+def load_factor(scenario: Scenario, instance: Instance) -> float:
+    """Offered work over the fleet's compute: Σ D·C / (T · (U·f_u + M·f_max)); above 1 no plan keeps up."""
+    work = float(np.sum(instance.task_bits * instance.cycles_per_bit[None, :]))
+    capacity = scenario.users.count * scenario.users.cpu_hz + scenario.uav.count * scenario.uav.cpu_max_hz
+    return work / (scenario.time.horizon_s * capacity)
+
+
+def overload_warning(metrics: "Metrics") -> str | None:
+    """One line for a mission whose offered work exceeds the fleet's compute, else None."""
+    if metrics.load_factor <= 1.0:
+        return None
+    return (f"offered load {100 * metrics.load_factor:.0f} % of the fleet's compute: "
+            "queues grow through the mission")
+
+
+def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.ndarray, cpu_hz: np.ndarray,
+                    trans_s: np.ndarray) -> np.ndarray:
+    """Finish time of every task under the queued model, (n_slot, n_user); NaN where there is no task.
+
+    work_cycles: (n_slot, n_user), 0 where no task; offload, cpu_hz, trans_s: (n_slot, n_user, n_uav).
+    Tasks are booked in release order (slot, then user) through :func:`planner.queueing.admit` — the
+    dispatcher's emulated executor books flown tasks through the same function.
+    """
+    n_slot, n_user = work_cycles.shape
+    dt = scenario.time.slot_s
+    f_user, f_max = scenario.users.cpu_hz, scenario.uav.cpu_max_hz
+    servers = [QueueState()] * offload.shape[2]
+    devices = [QueueState()] * n_user
+    finish = np.full((n_slot, n_user), np.nan)
+    uav_of = np.where(offload.any(axis=2), offload.argmax(axis=2), -1)
+    # A Python loop: each booking depends on the ones before it on the same processor.
+    for n, u in zip(*np.nonzero(work_cycles > 0)):
+        m = uav_of[n, u]
+        if m < 0:
+            _, finish[n, u], devices[u] = admit(devices[u], f_user, n * dt, f_user, work_cycles[n, u])
+        else:
+            _, finish[n, u], servers[m] = admit(servers[m], f_max, n * dt + trans_s[n, u, m], cpu_hz[n, u, m],
+                                                work_cycles[n, u])
+    return finish
+
+
 def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, rate_bps_override: np.ndarray | None = None) -> Evaluation:
-    """Totals and the normalised objective of eq. 14, each task counted once."""
+    """Totals and the normalised objective of eq. 14, each task counted once.
+
+    Under ``compute.occupancy = "queued"`` a task's delay runs from its release
+    to its finish on a shared processor (waiting included, past the horizon if
+    need be); under ``"per-slot"`` it is the paper's own service time.
+    """
     bits = instance.task_bits  # (N, U)
     work = bits * instance.cycles_per_bit[None, :]
     has_task = bits > 0
@@ -194,7 +245,11 @@ def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, ra
         offload_delay = np.where(offload, comp_s + trans_s, 0.0)
     local_delay = work / scenario.users.cpu_hz
     is_off = offload.any(axis=2)
-    delay = np.where(is_off, offload_delay.sum(axis=2), np.where(has_task, local_delay, 0.0))
+    if scenario.compute.occupancy == "queued":
+        release_s = np.arange(bits.shape[0])[:, None] * scenario.time.slot_s
+        delay = np.where(has_task, queued_finish_s(scenario, work, offload, decisions.cpu_hz, trans_s) - release_s, 0.0)
+    else:
+        delay = np.where(is_off, offload_delay.sum(axis=2), np.where(has_task, local_delay, 0.0))
     missed = has_task & (delay > instance.deadline_s[None, :] * (1 + 1e-9))
 
     speed = np.linalg.norm(decisions.vel_m_s, axis=2)  # (M, N)
@@ -214,5 +269,6 @@ def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, ra
         flight_energy_j=flight_j,
         compute_energy_j=compute_j,
         tasks=int(has_task.sum()),
+        load_factor=load_factor(scenario, instance),
     )
     return Evaluation(metrics, rate, delay, local_delay, offload_delay, missed)

@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.instance import Instance
-from planner.model import Decisions, Metrics
+from planner.model import Decisions, Metrics, load_factor
 from planner.result import PlanResult, Status
 from planner.scenario import Scenario, scenario_from_dict
 
@@ -26,7 +26,7 @@ __all__ = ["SCHEMA", "Plan", "plan_from_dict", "read_plan", "write_plan"]
 
 SCHEMA = "mecflight.plan/1"
 _METRIC_KEYS = ("objective", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses",
-                "flight_energy_j", "compute_energy_j", "tasks")
+                "flight_energy_j", "compute_energy_j", "tasks", "load_factor")
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,6 +177,9 @@ def plan_from_dict(data: Any, source: str = "<plan>") -> Plan:
 
     raw_metrics = _get(data, "metrics", source)
     values = {}
+    if isinstance(raw_metrics, dict) and "load_factor" not in raw_metrics:
+        # Plans written before the load factor was stored: it is a function of scenario and instance.
+        raw_metrics = {**raw_metrics, "load_factor": load_factor(scenario, instance)}
     for k in _METRIC_KEYS:
         v = _get(raw_metrics, k, source, "metrics")
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):

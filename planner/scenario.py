@@ -23,6 +23,7 @@ from planner.errors import InputError
 __all__ = [
     "Area",
     "Channel",
+    "Compute",
     "Flight",
     "Objective",
     "Origin",
@@ -32,6 +33,7 @@ __all__ = [
     "Time",
     "Uav",
     "Users",
+    "OCCUPANCIES",
     "default_start_positions",
     "load_scenario",
     "scenario_from_dict",
@@ -149,6 +151,19 @@ class Channel:
 
 
 @dataclass(frozen=True)
+class Compute:
+    """How processors are shared over time (docs/model.md, planner/queueing.py).
+
+    ``occupancy = "per-slot"`` is the paper's eq. (4): every slot gets a fresh
+    f_max per server and each task runs on its device on its own.
+    ``"queued"``: a task holds its share from start to finish and later tasks
+    wait (FIFO with planned shares), on servers and on devices.
+    """
+
+    occupancy: str = "queued"
+
+
+@dataclass(frozen=True)
 class Objective:
     weight_delay: float = _bound(1.0, ge=0)
     weight_energy: float = _bound(1.0, ge=0)
@@ -182,13 +197,17 @@ _SECTIONS = {
     "uav": Uav,
     "propulsion": Propulsion,
     "users": Users,
+    "compute": Compute,
     "channel": Channel,
     "objective": Objective,
     "solver": Solver,
     "flight": Flight,
 }
 
+OCCUPANCIES = ("per-slot", "queued")
+
 _CHOICES = {
+    ("compute", "occupancy"): OCCUPANCIES,
     ("solver", "backend"): ("clarabel", "osqp", "scs", "ecos"),
     ("flight", "end_action"): ("land", "rtl"),
 }
@@ -204,10 +223,16 @@ class Scenario:
     uav: Uav = Uav()
     propulsion: Propulsion = Propulsion()
     users: Users = Users()
+    compute: Compute = Compute()
     channel: Channel = Channel()
     objective: Objective = Objective()
     solver: Solver = Solver()
     flight: Flight = Flight()
+
+    @classmethod
+    def paper(cls) -> "Scenario":
+        """The paper's exact setting: the defaults with its per-slot compute model (eq. 4)."""
+        return cls(compute=Compute(occupancy="per-slot"))
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}

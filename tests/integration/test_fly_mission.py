@@ -57,3 +57,18 @@ def test_recording_holds_plan_flight_links_and_metrics(flown):
         assert np.allclose(strip[:, :2], plan.decisions.pos_m[uav])
     offloading_users = {int(u) for u in np.nonzero(plan.decisions.offload.any(axis=(0, 2)))[0]}
     assert {f"world/links/{u}" for u in offloading_users} <= set(entities)
+
+
+def test_a_queued_plan_holds_when_flown(flown):
+    """The default (queued) plan: fading, shadowing and tracking error move the realised delay by a few %."""
+    _, report = flown
+    plan = report.result.plan
+    assert plan.scenario.compute.occupancy == "queued"
+    realized, planned = report.data["realized"], report.data["planned"]
+    assert 0.9 <= realized["delay_s"] / planned["delay_s"] <= 1.1
+    assert abs(realized["deadline_misses"] - planned["deadline_misses"]) <= 0.02 * report.data["jobs"]["total"]
+    from planner.model import objective_weights
+
+    w = objective_weights(plan.scenario, plan.instance)
+    assert realized["objective"] == pytest.approx(w.delay_per_s * realized["delay_s"] + w.energy_per_j
+                                                  * realized["uav_energy_j"] - w.bits_per_bit * realized["offloaded_bits"])

@@ -13,7 +13,7 @@ from planner.scenario import Scenario
 
 @pytest.fixture(scope="module")
 def base():
-    s = Scenario()
+    s = Scenario.paper()  # the per-slot CPU sum is a constraint of the paper's model only
     inst = generate_instance(s, 5)
     return s, inst, plan_local(s, inst).decisions
 
@@ -98,3 +98,16 @@ def test_violation_names_where(base):
     s, inst, d = base
     report = check_constraints(s, inst, _mutations(s, inst, d)["speed_max"])
     assert report.first().where == "uav 0, slot 5"
+
+
+def test_queued_model_lets_a_slots_shares_exceed_f_max_but_not_a_task_share(base):
+    """Under the queued model the tasks of a slot run one after another: the slot sum is no constraint."""
+    s, inst, d = base
+    queued = s.replace(compute={"occupancy": "queued"})
+    off, cpu = _offload_one(s, inst, d, n=3, u=0, m=0, cpu=s.uav.cpu_max_hz)
+    off, cpu = _offload_one(s, inst, _with(d, offload=off, cpu_hz=cpu), n=3, u=1, m=0, cpu=s.uav.cpu_max_hz)
+    both = _with(d, offload=off, cpu_hz=cpu)
+    assert "cpu_sum" in {v.family for v in check_constraints(s, inst, both).violations}
+    assert "cpu_sum" not in {v.family for v in check_constraints(queued, inst, both).violations}
+    cpu[3, 1, 0] = 2 * s.uav.cpu_max_hz
+    assert "cpu_share" in {v.family for v in check_constraints(queued, inst, _with(d, offload=off, cpu_hz=cpu)).violations}

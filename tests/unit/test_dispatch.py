@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mecflight.app import make_plan
-from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState, server_admit
+from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from planner.model import Decisions
 from planner.scenario import Scenario
 
@@ -76,25 +76,34 @@ def test_every_task_once_and_summary_adds_up(small_plan):
     assert summary["done_local"] + summary["done_uav"] + summary["missed_deadline"] == summary["total"]
 
 
-def _fast_compute(plan):
-    """The same plan with servers fast enough that no task outlasts its slot."""
-    s = plan.scenario.replace(uav={"cpu_max_hz": plan.scenario.uav.cpu_max_hz * 1000, "start_pos_m": [list(p) for p in plan.scenario.uav.start_pos_m]})
-    d = plan.decisions
-    return dataclasses.replace(plan, scenario=s, decisions=Decisions(d.pos_m, d.vel_m_s, d.acc_m_s2, d.offload, d.cpu_hz * 1000))
-
-
-def test_no_fading_perfect_tracking_matches_plan(small_plan):
-    plan = _fast_compute(small_plan)
+@pytest.mark.parametrize("n_uav", [2, 3])
+def test_a_queued_plan_is_realised_as_planned(n_uav):
+    """Average channel, planned positions: every task finishes exactly when the queued plan said."""
+    s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0}, uav={"count": n_uav},
+                           compute={"occupancy": "queued"})
+    plan = make_plan(s, "jtoratc", 1)
     _, ledger = _dispatch(plan, fading=False)
+    assert any(r.queue_wait_s > 0 for r in ledger.results.values())  # the plan's queues are real ones
     for task in ledger.tasks:
-        r = ledger.results[task.task_id]
-        assert r.queue_wait_s == 0
-        assert abs(r.delay_s - task.planned_delay_s) <= 0.01 * task.planned_delay_s
+        assert ledger.results[task.task_id].delay_s == pytest.approx(task.planned_delay_s, rel=1e-9)
+    assert ledger.realized()["delay_s"] == pytest.approx(plan.metrics.delay_s, rel=1e-9)
 
 
-def test_queueing_appears_when_compute_outlasts_the_slot(small_plan):
-    # Default shares: ~5 s of compute per task, slots of 2 s, so later tasks wait.
+def test_a_device_runs_one_task_at_a_time(small_plan):
     _, ledger = _dispatch(small_plan, fading=False)
+    f_user = small_plan.scenario.users.cpu_hz
+    for user in range(small_plan.scenario.users.count):
+        runs = sorted((r.finish_s - r.task.work_cycles / f_user, r.finish_s) for r in ledger.results.values()
+                      if r.where == "local" and r.task.user == user)
+        for (_, end), (start, _) in zip(runs, runs[1:]):
+            assert start >= end - 1e-9
+
+
+def test_a_per_slot_plan_does_not_see_the_queues():
+    # The paper's eq. (4): ~5 s of compute per task on 2 s slots, planned as if every slot had fresh CPUs.
+    s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0},
+                           compute={"occupancy": "per-slot"})
+    _, ledger = _dispatch(make_plan(s, "jtoratc", 1), fading=False)
     waits = [r.queue_wait_s for r in ledger.results.values() if r.where != "local"]
     assert max(waits) > 0
     assert sum(r.delay_s for r in ledger.results.values()) > sum(t.planned_delay_s for t in ledger.tasks)
@@ -133,11 +142,3 @@ def test_conservation_on_random_plans(seed, n_user, lose):
     summary = ledger.summary()
     assert summary["lost"] == 0
     assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]
-
-
-def test_server_admit_is_fifo_within_capacity():
-    running = ((5.0, 0.6e9), (8.0, 0.6e9))
-    start, still = server_admit(running, 1.2e9, 0.5e9, 1.0)
-    assert start == 5.0 and still == ((8.0, 0.6e9),)
-    start, _ = server_admit((), 1.2e9, 0.5e9, 1.0)
-    assert start == 1.0

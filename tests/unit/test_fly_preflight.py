@@ -13,7 +13,7 @@ from planner.plan import write_plan
 @pytest.mark.parametrize("family, mutate", [
     ("area", lambda d: d["trajectory"]["pos_m"][0][5].__setitem__(0, -400.0)),
     ("speed_max", lambda d: d["trajectory"]["vel_m_s"][1][3].__setitem__(0, 90.0)),
-    ("cpu_sum", lambda d: [r.__setitem__("cpu_hz", 5e9) for r in d["offload"][:1]]),
+    ("cpu_share", lambda d: [r.__setitem__("cpu_hz", 5e9) for r in d["offload"][:1]]),
 ])
 def test_fly_refuses_a_violating_plan(tmp_path, family, mutate):
     plan_path = tmp_path / "p.json"

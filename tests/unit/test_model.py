@@ -67,7 +67,7 @@ def test_sampled_channel_averages_to_the_mean_channel():
 
 
 def test_local_plan_delay_is_sum_of_local_delays():
-    s = Scenario()
+    s = Scenario.paper()  # each task on its device on its own (eq. 4); the queued model adds the waits
     inst = generate_instance(s, 3)
     r = plan_local(s, inst)
     expected = float((inst.task_bits * inst.cycles_per_bit).sum() / s.users.cpu_hz)
@@ -119,8 +119,8 @@ def _scalar_reference(s, inst, d):
     n_slot=st.integers(3, 8),
 )
 def test_vectorised_evaluator_matches_scalar_reference(seed, n_uav, n_user, n_slot):
-    s = Scenario().replace(uav={"count": n_uav}, users={"count": n_user, "task_probability": 0.7},
-                           time={"n_slots": n_slot, "horizon_s": 2.0 * n_slot})
+    s = Scenario.paper().replace(uav={"count": n_uav}, users={"count": n_user, "task_probability": 0.7},
+                                 time={"n_slots": n_slot, "horizon_s": 2.0 * n_slot})
     inst = generate_instance(s, seed)
     rng = np.random.default_rng(seed)
     pos = rng.uniform(0, 2500, size=(n_uav, n_slot, 2))

@@ -1,0 +1,77 @@
+"""Offloading and CPU shares that see the backlog: JTORATC's A/F step under the queued model.
+
+Under ``compute.occupancy = "queued"`` a slot's decisions cannot be judged on
+their own: tasks from earlier slots still hold the servers and the devices.
+This step goes forward in time in the order the queues book tasks (slot, then
+user) and puts each task where its weighted cost is least given everything
+booked before it — its own device, or a UAV server with room in that slot
+(``uav.tasks_per_slot_max``) whose own service time meets the deadline:
+
+    cost = w_T · (finish − release) + w_E · κ f² D C − w_K · D      (offloaded)
+    cost = w_T · (finish − release)                                   (local)
+
+with ``finish`` from :func:`planner.queueing.admit`, the discipline the
+evaluation and the dispatcher use, so the step's delays are the plan's. A
+server task gets the whole f_max: with FIFO service, one task at full speed
+after another finishes each no later than sharing would (shares only pay off
+in energy, whose weight κ f² makes tiny next to the delay it costs). This is
+earliest-finish list scheduling: greedy, not an optimum over the horizon, but
+it keeps every processor busy, which is what bounds the queues of an
+overloaded mission. The outer loop keeps it only where it lowers ρ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.instance import Instance
+from planner.model import Weights
+from planner.queueing import QueueState, admit
+from planner.scenario import Scenario
+
+__all__ = ["queued_offloading"]
+
+
+def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
+                      w: Weights) -> tuple[np.ndarray, np.ndarray]:
+    """``(offload, cpu_hz)``, both (n_slot, n_user, n_uav), chosen task by task against the backlog.
+
+    rate_bps: (n_slot, n_user, n_uav) at the current trajectory.
+    """
+    n_slot, n_user, n_uav = rate_bps.shape
+    bits = instance.task_bits
+    work = bits * instance.cycles_per_bit[None, :]
+    dt = scenario.time.slot_s
+    f_user, f_max = scenario.users.cpu_hz, scenario.uav.cpu_max_hz
+    kappa, cap = scenario.uav.switched_capacitance, scenario.uav.tasks_per_slot_max
+    with np.errstate(divide="ignore"):
+        trans_s = bits[:, :, None] / rate_bps
+    own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
+    energy_cost = w.energy_per_j * kappa * f_max**2 * work  # (N, U)
+    bits_gain = w.bits_per_bit * bits
+    offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
+    cpu_hz = np.zeros((n_slot, n_user, n_uav))
+    servers = [QueueState()] * n_uav
+    devices = [QueueState()] * n_user
+    # Each choice depends on every booking before it, so this walks the tasks in booking order.
+    for n in range(n_slot):
+        release = n * dt
+        used = np.zeros(n_uav, dtype=int)
+        for u in np.nonzero(bits[n] > 0)[0]:
+            _, finish, device_after = admit(devices[u], f_user, release, f_user, work[n, u])
+            best_cost, best_m, best_state = w.delay_per_s * (finish - release), -1, device_after
+            for m in range(n_uav):
+                if used[m] >= cap or not own_ok[n, u, m]:
+                    continue
+                _, finish, server_after = admit(servers[m], f_max, release + trans_s[n, u, m], f_max, work[n, u])
+                cost = w.delay_per_s * (finish - release) + energy_cost[n, u] - bits_gain[n, u]
+                if cost < best_cost:
+                    best_cost, best_m, best_state = cost, m, server_after
+            if best_m < 0:
+                devices[u] = best_state
+            else:
+                servers[best_m] = best_state
+                used[best_m] += 1
+                offload[n, u, best_m] = True
+                cpu_hz[n, u, best_m] = f_max
+    return offload, cpu_hz
