@@ -1,4 +1,4 @@
-"""Edge-compute job dispatch that follows the offload plan (DESIGN §6).
+"""Edge-compute job dispatch that follows the offload plan (docs/design.md §9).
 
 On the mission clock, at each slot every generated task is routed where the
 plan says: the user's device, or UAV m's edge server with the planned CPU

@@ -1,4 +1,4 @@
-"""Area frame ↔ each vehicle's MAVLink LOCAL_NED (DESIGN §5 "Frames").
+"""Area frame ↔ each vehicle's MAVLink LOCAL_NED (docs/design.md §7).
 
 The area frame is the plan's: x east, y north, z up, metres, with (0, 0, 0)
 at the scenario's geodetic origin (``origin.lat_deg/lon_deg/alt_m``) — i.e.

@@ -1,4 +1,4 @@
-"""Jerk-limited setpoints from a plan (DESIGN §5 "Setpoints"), on ruckig.
+"""Jerk-limited setpoints from a plan (docs/design.md §6), on ruckig.
 
 Per UAV the timeline is a chain of ruckig state-to-state segments, each
 continuous in position, velocity and acceleration with the next:

@@ -1,4 +1,4 @@
-"""rerun visualisation of plans and flights (DESIGN §7).
+"""rerun visualisation of plans and flights (docs/design.md §10).
 
 One recorder per run. Build it from the ``--rerun`` sink spec and hand it to
 whatever produces data::

@@ -1,4 +1,4 @@
-"""System model of DESIGN §3, vectorised over slots × users × UAVs.
+"""System model of docs/design.md §4, vectorised over slots × users × UAVs.
 
 Array conventions (0-based everywhere):
   pos_m, vel_m_s, acc_m_s2: (n_uav, n_slot, 2), area frame, x east, y north;

@@ -1,4 +1,4 @@
-"""Plan files (DESIGN §8): JSON ``"schema": "mecflight.plan/1"``.
+"""Plan files (docs/design.md §11): JSON ``"schema": "mecflight.plan/1"``.
 
 A plan holds the scenario it was made from, the drawn instance, the method,
 the decisions (trajectory and the offload list), the metrics and the history,

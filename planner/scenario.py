@@ -1,7 +1,7 @@
 """The scenario: one frozen dataclass tree, loaded from and written to TOML.
 
 Every key carries its unit in its name. The paper's defaults (Table 4, and the
-values DESIGN §3 marks *assumed*) live here and nowhere else. Unknown keys,
+values docs/design.md §4 marks *assumed*) live here and nowhere else. Unknown keys,
 wrong types and out-of-range values raise :class:`InputError` naming the file
 and the dotted key.
 """

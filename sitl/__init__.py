@@ -1,4 +1,4 @@
-"""Built-in kinematic multirotor SITL speaking MAVLink 2 over UDP (DESIGN §5).
+"""Built-in kinematic multirotor SITL speaking MAVLink 2 over UDP (docs/design.md §8).
 
 In-process use::
 

@@ -3,7 +3,7 @@
 The scenario file belongs to ``mecflight``; the SITL reads only the keys it
 needs with :mod:`tomllib` (so ``sitl`` never imports ``planner`` or
 ``mecflight``) and defaults every missing key to the paper's value
-(DESIGN §3). Homes are placed with pymap3d: instance ``i`` sits at
+(docs/design.md §4). Homes are placed with pymap3d: instance ``i`` sits at
 ``origin + (east=start_pos_m[i][0], north=start_pos_m[i][1], up=0)``.
 """
 
@@ -55,7 +55,7 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Propulsion:
-    """Rotary-wing propulsion model of Zeng et al. 2019 (DESIGN §3).
+    """Rotary-wing propulsion model of Zeng et al. 2019 (docs/design.md §4 E15).
 
     ``power_w(V) = P0 (1 + 3V²/U²) + Pi (sqrt(1 + V⁴/(4 v0⁴)) − V²/(2 v0²))^½
     + ½ d0 ρ s A V³`` with V the horizontal speed in m/s.

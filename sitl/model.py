@@ -30,7 +30,7 @@ several times faster than numpy on length-3 arrays (numpy pays ~1 µs per
 operation), and the fleet loop stays well inside the benchmark targets.
 
 Battery: while airborne and armed, energy grows by ``P(V)·dt`` with the
-DESIGN §3 propulsion power at horizontal speed V; current is ``P / U`` at
+docs/design.md §4 propulsion power at horizontal speed V; current is ``P / U`` at
 the pack voltage ``U = cells · (4.2 − 0.7·used_fraction)`` V.
 """
 

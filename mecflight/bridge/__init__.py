@@ -1,4 +1,4 @@
-"""The MAVLink bridge (DESIGN §5): one asyncio task per vehicle, pymavlink codec over UDP.
+"""The MAVLink bridge (docs/design.md §8): one asyncio task per vehicle, pymavlink codec over UDP.
 
 The only place in ``mecflight`` that imports pymavlink (and MAVSDK).
 

@@ -1,6 +1,6 @@
 """What every bridge backend shares: errors, autopilot dialects, the telemetry record, the interface.
 
-A backend drives one vehicle through the steps of DESIGN §5 (heartbeat →
+A backend drives one vehicle through the steps of docs/design.md §8 (heartbeat →
 stream rates → home → arm → takeoff → setpoints → OFFBOARD/GUIDED → follow →
 RTL or land). :mod:`mecflight.bridge.flight` runs one backend per vehicle and
 owns the sequence, the barriers between vehicles and the mission clock; the

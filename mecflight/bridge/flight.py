@@ -1,6 +1,6 @@
 """Fly a plan on a fleet: one asyncio task per vehicle, on one mission clock.
 
-Each vehicle task runs DESIGN §5's sequence; two rendezvous tie them together:
+Each vehicle task runs docs/design.md §8's sequence; two rendezvous tie them together:
 
 1. heartbeat → stream rates → clock check (the vehicle's time_boot_ms must run
    at ``speedup`` × wall, or the run is refused) → home;
