@@ -3,7 +3,7 @@
 The SITL reads no scenario file: ``mecflight.vehicles`` makes the configs
 from the planner's validated scenario (homes at the UAVs' start points), so
 there is one scenario reader and ``sitl`` imports neither ``planner`` nor
-``mecflight``. :func:`default_configs` is for using the SITL on its own.
+``mecflight`` (docs/design.md §2). :func:`default_configs` is for using the SITL on its own.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Personality(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class Propulsion:
-    """Rotary-wing propulsion model of Zeng et al. 2019 (DESIGN §3).
+    """Rotary-wing propulsion model of Zeng et al. 2019 (docs/design.md §4 E15).
 
     ``power_w(V) = P0 (1 + 3V²/U²) + Pi (sqrt(1 + V⁴/(4 v0⁴)) − V²/(2 v0²))^½
     + ½ d0 ρ s A V³`` with V the horizontal speed in m/s.
