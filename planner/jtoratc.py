@@ -81,11 +81,17 @@ def feasible_allocation(
 
     Returns (offload, cpu_hz). Where a server's floors exceed f_max, the task
     with the largest floor goes back to its device, until all groups fit.
+    Under the queued model (docs/design.md §4.4 E41) a slot's tasks need not
+    share a server at once: without a ``share`` rule each gets the whole
+    f_max and they run one after another, which finishes each no later than
+    sharing would.
     """
     offload = offload & (instance.task_bits[:, :, None] > 0)
     floor = deadline_floor_hz(instance, rate_bps)
     offload = offload & np.isfinite(floor) & (floor <= scenario.uav.cpu_max_hz)
     work = instance.task_bits * instance.cycles_per_bit[None, :]
+    if share is None and scenario.compute.occupancy == "queued":
+        return offload, np.where(offload, scenario.uav.cpu_max_hz, 0.0)
     for _ in range(scenario.users.count + 1):
         floor_sum = np.where(offload, floor, 0.0).sum(axis=1)  # (N, M)
         over = floor_sum > scenario.uav.cpu_max_hz
@@ -202,7 +208,8 @@ def run_bcd(
             if ev_c.metrics.objective <= rho:
                 current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         if blocks.sees_queues and scenario.compute.occupancy == "queued":
-            offload, cpu = queued_offloading(scenario, instance, ev.rate_bps, w)
+            offload, _ = queued_offloading(scenario, instance, ev.rate_bps, w)
+            offload, cpu = blocks.allocate(scenario, instance, offload, ev.rate_bps, w)  # a method's own share rule
             candidate = replace(current, offload=offload, cpu_hz=cpu)
             ev_c = evaluate(scenario, instance, candidate)
             if ev_c.metrics.objective < rho:

@@ -39,6 +39,13 @@ The rules are in :mod:`planner.baselines.rules`, the fixed routes in
 
 In every case the allocation drops any offloaded task that cannot meet its
 deadline, so every plan passes :func:`planner.constraints.check_constraints`.
+
+Under the queued compute model (docs/design.md §4.4 E41) every method sees
+the backlog: "KKT" becomes the whole f_max per task, run one after another
+(:func:`planner.jtoratc.feasible_allocation`), and the methods that use
+JTORATC's offloading (erjotc, joract, jorapt) also get its backlog-aware A/F
+proposal (:mod:`planner.queued`), with their own share rule applied to it.
+The rules themselves (random, nearest, matching, equal shares) stay.
 """
 
 from __future__ import annotations
@@ -186,7 +193,7 @@ def plan_mojratc(scenario: Scenario, instance: Instance, offloading: str | None 
 def plan_erjotc(scenario: Scenario, instance: Instance, offloading: str | None = None,
                 progress: Progress = None) -> PlanResult:
     strategy = _strategy(offloading)
-    blocks = Blocks("erjotc", optimal_offload(strategy), equal_allocate)
+    blocks = Blocks("erjotc", optimal_offload(strategy), equal_allocate, sees_queues=True)
     return _run(scenario, instance, blocks, progress, offloading=strategy.value)
 
 
@@ -200,7 +207,8 @@ def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None =
         route.update(route="circle", radius_m=float(circle.radius_m), speed_m_s=float(circle.speed_m_s))
         return decisions_from(circle)
 
-    blocks = Blocks("joract", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start)
+    blocks = Blocks("joract", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
+                    sees_queues=True)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 
@@ -214,7 +222,8 @@ def plan_jorapt(scenario: Scenario, instance: Instance, offloading: str | None =
         route.update(track.details)
         return decisions_from(track)
 
-    blocks = Blocks("jorapt", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start)
+    blocks = Blocks("jorapt", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
+                    sees_queues=True)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 
