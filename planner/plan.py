@@ -116,7 +116,11 @@ def plan_from_dict(data: Any, source: str = "<plan>") -> Plan:
     schema = _get(data, "schema", source)
     if schema != SCHEMA:
         raise InputError(source, "schema", f"expected {SCHEMA!r}, got {schema!r}")
-    scenario = scenario_from_dict(_get(data, "scenario", source), source=f"{source}: scenario")
+    raw_scenario = _get(data, "scenario", source)
+    if isinstance(raw_scenario, dict) and "compute" not in raw_scenario:
+        # Plans written before the compute model was a key were made under the paper's per-slot model.
+        raw_scenario = {**raw_scenario, "compute": {"occupancy": "per-slot"}}
+    scenario = scenario_from_dict(raw_scenario, source=f"{source}: scenario")
     n_uav, n_slot, n_user = scenario.uav.count, scenario.time.n_slots, scenario.users.count
     method = _get(data, "method", source)
     if not isinstance(method, str) or not method:

@@ -86,7 +86,10 @@ def test_a_queued_plan_is_realised_as_planned(n_uav):
     assert any(r.queue_wait_s > 0 for r in ledger.results.values())  # the plan's queues are real ones
     for task in ledger.tasks:
         assert ledger.results[task.task_id].delay_s == pytest.approx(task.planned_delay_s, rel=1e-9)
-    assert ledger.realized()["delay_s"] == pytest.approx(plan.metrics.delay_s, rel=1e-9)
+    realized = ledger.realized(flown_energy_j=plan.metrics.flight_energy_j)  # perfect tracking flies the plan
+    for key in ("delay_s", "compute_energy_j", "uav_energy_j", "offloaded_bits"):
+        assert realized[key] == pytest.approx(getattr(plan.metrics, key), rel=1e-9), key
+    assert realized["deadline_misses"] == plan.metrics.deadline_misses
 
 
 def test_a_device_runs_one_task_at_a_time(small_plan):

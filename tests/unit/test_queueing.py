@@ -133,3 +133,21 @@ def test_planning_for_the_queues_beats_a_per_slot_plan_run_in_them(seed):
     from planner.constraints import check_constraints
 
     assert check_constraints(queued, plan_q.instance, plan_q.decisions).ok
+
+
+def test_a_plan_written_before_the_compute_key_still_evaluates_as_made(tmp_path):
+    """Old plan files have no [compute] and no load_factor: they were per-slot plans, and read as such."""
+    import json
+
+    from mecflight.app import check_plan
+    from planner.plan import read_plan, write_plan
+
+    path = tmp_path / "old.json"
+    write_plan(make_plan(Scenario.paper().replace(time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 0), path)
+    data = json.loads(path.read_text())
+    del data["scenario"]["compute"], data["metrics"]["load_factor"]
+    path.write_text(json.dumps(data))
+    plan = read_plan(path)
+    assert plan.scenario.compute.occupancy == "per-slot" and plan.metrics.load_factor > 0
+    check = check_plan(path)
+    assert check.metrics_match and check.constraints.ok
