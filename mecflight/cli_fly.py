@@ -38,8 +38,9 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--connect", nargs="+", default=None, metavar="URL",
                    help="one MAVLink URL per UAV, in plan order: udpin://HOST:PORT or udpout://HOST:PORT "
                         "(default: start the built-in SITL)")
-    p.add_argument("--speedup", type=float, default=1.0,
-                   help="mission seconds per wall second; must match the vehicles' clocks (default 1)")
+    p.add_argument("--speedup", type=speedup_arg, default=1.0, metavar="K|max",
+                   help="mission seconds per wall second; must match the vehicles' clocks (default 1). max: virtual "
+                        "time, as fast as the CPU allows and independent of load (built-in SITL, pymavlink only)")
     p.add_argument("--out", default="flight", metavar="DIR", help="where report.json and uav<ID>.tlog go (default ./flight)")
     p.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink client (default pymavlink)")
     p.add_argument("--method", default=None, choices=sorted(METHODS),
@@ -67,6 +68,20 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def speedup_arg(text: str) -> float | str:
+    """``--speedup``: a number, or ``max`` for virtual time."""
+    if text.strip().lower() == "max":
+        return "max"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or max, got {text!r}") from None
+
+
+def _speed(speedup) -> str:
+    return "virtual time" if speedup == "max" else f"x{speedup:g}"
+
+
 add_parsers = add_fly_parser  # the CLI's module registry calls add_parsers(subparsers)
 
 
@@ -88,8 +103,9 @@ def _fmt(x, digits: int = 2) -> str:
 
 def report_table(report: FlyReport) -> Table:
     d = report.data
-    table = Table(title=f"flight: {d['method']} plan, seed {d['seed']}, {d['backend']}, x{d['speedup']:g}",
-                  caption="tracking at slot boundaries; energy over the horizon; jitter of setpoint sends")
+    timing = (d.get("clock") or {}).get("setpoint_timing", "wall")
+    table = Table(title=f"flight: {d['method']} plan, seed {d['seed']}, {d['backend']}, {_speed(d['speedup'])}",
+                  caption=f"tracking at slot boundaries; energy over the horizon; jitter of setpoint sends ({timing} ms)")
     # Short headers so the table fits 80 columns: autopilot, tracking RMS/max (m), energy planned/flown (kJ),
     # achieved setpoint rate (mission Hz), inter-send jitter p99 (wall ms).
     for col in ("uav", "ap", "rms m", "max m", "plan kJ", "flown kJ", "sp Hz", "p99 ms", "landed", "lost"):
@@ -140,7 +156,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         err.print(f"planning: outer iteration {iteration}: objective {objective:.6f}")
 
     where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
-    err.print(f"flying on {where} at x{args.speedup:g}{', MAVLink 2 signed' if signing else ''}; Ctrl-C lands the vehicles")
+    err.print(f"flying on {where} {'in' if args.speedup == 'max' else 'at'} {_speed(args.speedup)}{', MAVLink 2 signed' if signing else ''}; Ctrl-C lands the vehicles")
     report = fly(args.source, connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
                  method=args.method, seed=args.seed, personality=args.personality,
                  sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,

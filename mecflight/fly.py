@@ -51,6 +51,7 @@ import asyncio
 import dataclasses
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -66,6 +67,7 @@ from planner.scenario import Scenario, load_scenario
 
 from mecflight.app import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
+from mecflight.bridge.virtual import VIRTUAL_INSTANCES, LoopTimer, VirtualMissionClock, VirtualNetwork, clock_block, virtual_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun
 from mecflight.bridge.link import parse_url, udp_factory
@@ -117,17 +119,20 @@ def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | 
     return make_plan(scenario, method, seed, progress=progress if method != "local" else None)
 
 
-def sitl_configs(plan: Plan, personality: str = "px4"):
-    """Built-in SITL vehicles for the plan: homes at the start points, the plan's limits and propulsion."""
+def sitl_configs(plan: Plan, personality: str = "px4", instances: Sequence[int] | None = None):
+    """Built-in SITL vehicles for the plan: homes at the start points, the plan's limits and propulsion.
+
+    ``instances`` (default 0 … n−1) are the vehicles' PX4 instance numbers (ports, sysid = instance + 1)."""
     from sitl import Personality, Propulsion, VehicleConfig
 
     s = plan.scenario
     origin = Geodetic.from_origin(s.origin)
     prop = Propulsion(**{name: getattr(s.propulsion, name) for name in Propulsion.__dataclass_fields__})
     configs = []
+    instances = list(range(s.uav.count)) if instances is None else list(instances)
     for i, (x, y) in enumerate(s.uav.start_pos_m):
         lat, lon, alt = geodetic_from_area(origin, np.array([x, y, 0.0]))
-        configs.append(VehicleConfig(instance=i, personality=Personality.parse(personality), home_lat_deg=float(lat),
+        configs.append(VehicleConfig(instance=instances[i], personality=Personality.parse(personality), home_lat_deg=float(lat),
                                      home_lon_deg=float(lon), home_alt_m=float(alt), speed_max_m_s=s.uav.speed_max_m_s,
                                      accel_max_m_s2=s.uav.accel_max_m_s2, jerk_max_m_s3=s.uav.jerk_max_m_s3,
                                      propulsion=prop))
@@ -138,7 +143,7 @@ def fly(
     source: str | Path | Plan | Scenario | None = None,
     *,
     connect: Sequence[str] | None = None,
-    speedup: float = 1.0,
+    speedup: float | str = 1.0,
     out_dir: str | Path = "flight",
     backend: str = "pymavlink",
     method: str | None = None,
@@ -172,13 +177,23 @@ def fly(
     ``link_loss_s``/``give_up_s`` override the link-loss policy's
     :class:`Timeouts` (mission seconds). ``signing_key`` (32 bytes) signs the
     bridge's MAVLink 2 and gives the built-in SITL the same key (pymavlink backend only).
+
+    ``speedup="max"`` flies in virtual time (:mod:`mecflight.bridge.virtual`): the built-in SITL, the
+    bridge, the dispatcher and the recorder share one virtual mission clock that jumps ahead whenever all
+    of them wait, over an in-process network; the result does not depend on the machine's load and two
+    runs give the same report. Only with the built-in SITL, the pymavlink backend and the emulated
+    edge executor.
     """
     if backend not in BACKENDS:
         raise InputError("--backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
     if personality not in PERSONALITIES:
         raise InputError("--personality", personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
-    if not (isinstance(speedup, (int, float)) and math.isfinite(speedup) and 0 < speedup <= 1000):
-        raise InputError("--speedup", str(speedup), "must be a number in (0, 1000]")
+    virtual = speedup == "max"
+    if virtual:
+        _check_virtual(backend, connect, edge_executor)
+    elif isinstance(speedup, bool) or not (isinstance(speedup, (int, float)) and math.isfinite(speedup)
+                                           and 0 < speedup <= 1000):
+        raise InputError("--speedup", str(speedup), "must be a number in (0, 1000] or max")
     faults = _link_faults(link_faults, connect)
     if signing_key is not None:
         if not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32:
@@ -189,7 +204,10 @@ def fly(
     timeouts = _policy_timeouts(timeouts or Timeouts(), link_loss_s, give_up_s)
     plan = load_plan_source(source, method, seed, plan_progress)
     n_uav = plan.scenario.uav.count
-    if not connect and n_uav > 10:
+    if virtual and n_uav > len(VIRTUAL_INSTANCES):
+        raise InputError("uav.count", str(n_uav), f"the built-in SITL flies at most {len(VIRTUAL_INSTANCES)} UAVs in "
+                         "virtual time (PX4's port layout: instances 0-39, without 10)")
+    if not connect and not virtual and n_uav > 10:
         raise InputError("uav.count", str(n_uav), "the built-in SITL flies at most 10 UAVs here: on PX4's port layout "
                          "instance 10's API port (14540+10) is every instance's GCS port (14550); start vehicles "
                          "with `mecflight sitl --instance I` for I != 10 and pass --connect")
@@ -208,26 +226,42 @@ def fly(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
-    config = FlightConfig(speedup=float(speedup), end_action=plan.scenario.flight.end_action,
+    config = FlightConfig(speedup=1.0 if virtual else float(speedup), end_action=plan.scenario.flight.end_action,
                           timeouts=timeouts, clock_check_wall_s=clock_check_wall_s)
     scheduler = parse_edge_executor(edge_executor)
     from mecflight.viz import make_recorder
 
-    recorder = make_recorder(rerun, layout="flight", announce=say)  # a bad sink fails before any vehicle is touched
+    loop_timer = LoopTimer()  # the recorder batches on the flight's loop time: virtual in virtual time
+    recorder = make_recorder(rerun, layout="flight", announce=say,  # a bad sink fails before any vehicle is touched
+                             **({"clock": loop_timer} if virtual else {}))
     client = None
     try:
         if scheduler is not None:
             client = _dask_client(scheduler)
         if recorder.enabled:
             recorder.log_plan(plan, planned_links=False)
-        with asyncio.Runner(loop_factory=precise_loop) as runner:  # Ctrl-C cancels the flight, which lands the vehicles
+        # Ctrl-C cancels the flight, which lands the vehicles
+        with asyncio.Runner(loop_factory=virtual_loop if virtual else precise_loop) as runner:
             return runner.run(_fly(plan, list(connect) if connect else None, config, out, backend, personality,
-                                   sitl_port_offset, factory or udp_factory, progress, recorder, client, say, faults,
-                                   signing_key))
+                                   sitl_port_offset, factory, progress, recorder, client, say, faults,
+                                   signing_key, loop_timer if virtual else None))
     finally:
         recorder.close()
         if client is not None:
             client.close()
+
+
+def _check_virtual(backend: str, connect, edge_executor: str | None) -> None:
+    """``--speedup max`` needs every party on the one virtual clock: refuse what has its own wall clock."""
+    if backend == "mavsdk":
+        raise InputError("--speedup", "max", "virtual time needs --backend pymavlink (MAVSDK's C++ core runs its "
+                         "own wall-clock timers); pass a number")
+    if connect:
+        raise InputError("--speedup", "max", "virtual time needs the built-in SITL (vehicles behind --connect run "
+                         "on the wall clock); pass the vehicles' speed-up")
+    if parse_edge_executor(edge_executor) is not None:
+        raise InputError("--speedup", "max", "virtual time needs --edge-executor emulated (a Dask cluster runs "
+                         "on the wall clock); pass a number")
 
 
 def _link_faults(spec: str | LinkFaults | None, connect) -> LinkFaults | None:
@@ -277,10 +311,21 @@ def _dask_client(address: str):
 
 async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out: Path, backend: str, personality: str,
                port_offset: int, factory: ConnectionFactory, progress, recorder=None, dask_client=None,
-               say=None, faults: LinkFaults | None = None, signing_key: bytes | None = None) -> FlyReport:
+               say=None, faults: LinkFaults | None = None, signing_key: bytes | None = None,
+               loop_timer: LoopTimer | None = None) -> FlyReport:
     from mecflight.viz import NullRecorder
 
-    clock = MissionClock(config.speedup)
+    wall_t0 = time.perf_counter()
+    net: VirtualNetwork | None = None
+    if loop_timer is not None:  # virtual time: one loop clock, an in-process network instead of sockets
+        loop_timer.bind(asyncio.get_running_loop())
+        net = VirtualNetwork()
+        clock: MissionClock = VirtualMissionClock()
+        if factory is None:
+            factory = net.connection_factory()
+    else:
+        clock = MissionClock(config.speedup)
+    factory = factory or udp_factory
     observer = MissionObserver(plan, clock, recorder or NullRecorder(), dask_client=dask_client, say=say)
     fleet = None
     proxies: list[FaultProxy] = []
@@ -298,12 +343,16 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
 
         n_uav = plan.scenario.uav.count
         shift = PROXY_PORT_SHIFT if faults is not None else 0
-        fleet = Fleet(sitl_configs(plan, personality), speedup=config.speedup, port_offset=port_offset + shift,
-                      signing_key=signing_key)
+        instances = VIRTUAL_INSTANCES[:n_uav] if net is not None else list(range(n_uav))
+        fleet = Fleet(sitl_configs(plan, personality, instances), port_offset=port_offset + shift, signing_key=signing_key,
+                      **_fleet_clock(net, config))
+        endpoint = {"create_endpoint": net.create_datagram_endpoint} if net is not None else {}
         try:
             for i in range(n_uav if faults is not None else 0):
-                proxy = FaultProxy(("127.0.0.1", 14540 + i + port_offset + shift), ("127.0.0.1", 14540 + i + port_offset),
-                                   faults if faults.applies_to(i) else LinkFaults(), mission_now, speedup=config.speedup)
+                inst = instances[i]
+                proxy = FaultProxy(("127.0.0.1", 14540 + inst + port_offset + shift),
+                                   ("127.0.0.1", 14540 + inst + port_offset), faults if faults.applies_to(i) else LinkFaults(),
+                                   mission_now, speedup=config.speedup, **endpoint)
                 proxies.append(proxy)
                 await proxy.start()
             await fleet.start()
@@ -311,7 +360,7 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
             for proxy in proxies:
                 await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
-        connect = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in range(n_uav)]
+        connect = [f"udpin://127.0.0.1:{14540 + inst + port_offset}" for inst in instances]
     backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog", signing_key)
                 for i, url in enumerate(connect)]
     flight = Flight(plan, backends, clock, config, progress, observer=observer)
@@ -322,6 +371,7 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
     except BaseException:
         await observer.cancel()
         data = build_report(flight.result, backend, connect, interrupted=True)
+        data.update(clock_block(clock, net, time.perf_counter() - wall_t0))
         data.update(jobs_report(observer.dispatcher.ledger if observer.dispatcher else None, plan, data["uavs"]))
         if link is not None:
             data["link"] = _link_block(faults, config, proxies)
@@ -335,6 +385,7 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
         for proxy in proxies:
             await proxy.stop()
     data = build_report(result, backend, connect)
+    data.update(clock_block(clock, net, time.perf_counter() - wall_t0))
     data.update(jobs_report(ledger, plan, data["uavs"]))
     if link is not None:
         data["link"] = _link_block(faults, config, proxies)
@@ -342,6 +393,16 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
         ledger.write_csv(out / "jobs.csv")
         data["dispatch_events"] = list(observer.dispatcher.events)
     return FlyReport(data, _write(out, data), result)
+
+
+def _fleet_clock(net: VirtualNetwork | None, config: FlightConfig) -> dict[str, Any]:
+    """The built-in SITL's clock and datagram layer: the loop's (virtual) time on the in-process network, or
+    wall time × speed-up on UDP sockets."""
+    if net is None:
+        return {"speedup": config.speedup}
+    from sitl.clock import LoopClock
+
+    return {"clock": LoopClock(), "create_endpoint": net.create_datagram_endpoint}
 
 
 def _link_block(faults: LinkFaults, config: FlightConfig, proxies: list[FaultProxy]) -> dict[str, Any]:

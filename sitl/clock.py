@@ -12,8 +12,9 @@ import heapq
 import itertools
 import math
 import time
+from collections.abc import Callable
 
-__all__ = ["ScaledClock", "ManualClock"]
+__all__ = ["ScaledClock", "ManualClock", "LoopClock"]
 
 
 class ScaledClock:
@@ -37,6 +38,33 @@ class ScaledClock:
 
     async def sleep(self, sim_s: float) -> None:
         await asyncio.sleep(max(sim_s, 0.0) / self.speedup)
+
+
+class LoopClock:
+    """Sim time = the running event loop's ``time()`` since :meth:`start`, one sim second per loop second.
+
+    On asyncio's own loop that is real time (speed-up 1); on a virtual-time loop (one whose ``time()``
+    jumps to the next timer when nothing can run, as ``mecflight fly --speedup max`` uses) the fleet
+    runs in lockstep with everything else on that loop, as fast as the CPU allows.
+    """
+
+    speedup = 1.0
+    min_tick_s = 0.0
+
+    def __init__(self) -> None:
+        self._time: Callable[[], float] | None = None
+        self._t0 = 0.0
+
+    def start(self) -> None:
+        if self._time is None:
+            self._time = asyncio.get_running_loop().time
+            self._t0 = self._time()
+
+    def now(self) -> float:
+        return 0.0 if self._time is None else self._time() - self._t0
+
+    async def sleep(self, sim_s: float) -> None:
+        await asyncio.sleep(max(sim_s, 0.0))
 
 
 class ManualClock:

@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import ipaddress
 import math
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from typing import Optional, Protocol
 
@@ -71,6 +71,9 @@ class Fleet:
     ``min_tick_s`` (default :class:`~sitl.clock.ScaledClock` (``speedup``)).
     ``signing_key``: 32-byte MAVLink 2 signing key, or None for no signing.
     ``physics_hz``: physics rate in sim Hz (≥ 50).
+    ``create_endpoint``: opens the links' datagram endpoints, with the signature of
+    ``loop.create_datagram_endpoint`` (default: that, i.e. UDP sockets); an in-process
+    network can be passed instead (``mecflight fly --speedup max`` does).
     """
 
     def __init__(
@@ -83,6 +86,7 @@ class Fleet:
         signing_key: Optional[bytes] = None,
         *,
         physics_hz: float = 50.0,
+        create_endpoint: Optional[Callable[..., Awaitable[tuple]]] = None,
     ) -> None:
         configs = list(configs)
         if not configs:
@@ -113,6 +117,7 @@ class Fleet:
         if not (math.isfinite(physics_hz) and 50.0 <= physics_hz <= 2000.0):
             raise ValueError(f"physics_hz must be in [50, 2000] (got {physics_hz})")
         self.clock: Clock = clock if clock is not None else ScaledClock(speedup)
+        self.create_endpoint = create_endpoint
         self.speedup = float(getattr(self.clock, "speedup", speedup))
         self.bind = bind
         self.port_offset = port_offset
@@ -143,13 +148,12 @@ class Fleet:
         """Bind every socket and start the loop; OSError names a port that cannot be bound."""
         if self._task is not None:
             raise RuntimeError("fleet already started")
-        loop = asyncio.get_running_loop()
+        create = self.create_endpoint or asyncio.get_running_loop().create_datagram_endpoint
         try:
             for v in self.vehicles:
                 for link in v.make_links(self.bind, self.port_offset):
                     try:
-                        transport, _ = await loop.create_datagram_endpoint(lambda link=link: link,
-                                                                           local_addr=link.local)
+                        transport, _ = await create(lambda link=link: link, local_addr=link.local)
                     except OSError as exc:
                         raise OSError(exc.errno, f"cannot bind UDP {link.local[0]}:{link.local[1]} "
                                                  f"({exc.strerror or exc})") from None

@@ -9,36 +9,49 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Callable
 
 __all__ = ["MissionClock", "precise_loop"]
 
 
 class MissionClock:
-    """now() = speedup × (perf_counter − epoch); also maps mission time to Unix time for logs."""
+    """now() = speedup × (timer − epoch); also maps mission time to Unix time for logs.
 
-    def __init__(self, speedup: float = 1.0) -> None:
+    ``timer`` is ``time.perf_counter`` (``kind`` "wall"); a virtual-time flight passes its loop's
+    ``time`` (:class:`~mecflight.bridge.virtual.VirtualMissionClock`, ``kind`` "virtual").
+    """
+
+    kind = "wall"
+
+    def __init__(self, speedup: float = 1.0, timer: Callable[[], float] = time.perf_counter) -> None:
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.speedup = float(speedup)
-        self._epoch = time.perf_counter()
+        self._timer = timer
+        self._epoch = timer()
         self._unix_epoch = time.time()
+
+    @property
+    def unix_epoch_s(self) -> float:
+        """The Unix time mission time 0 maps to (tlog stamps are this + mission time)."""
+        return self._unix_epoch
 
     def now(self) -> float:
         """Mission seconds since the clock was made."""
-        return (time.perf_counter() - self._epoch) * self.speedup
+        return (self._timer() - self._epoch) * self.speedup
 
     def wall_s(self, mission_s: float) -> float:
         """A mission duration in wall seconds."""
         return mission_s / self.speedup
 
     def wall_now(self) -> float:
-        """perf_counter seconds (for jitter measurements)."""
-        return time.perf_counter()
+        """Timer seconds (perf_counter on the wall clock; loop time, i.e. mission time, when virtual) for jitter."""
+        return self._timer()
 
     def unix_us(self, mission_s: float | None = None) -> int:
         """Unix microseconds for a mission time: logs replay in mission time."""
         t = self.now() if mission_s is None else mission_s
-        return int((self._unix_epoch + t) * 1e6)
+        return int(self._unix_epoch * 1e6) + int(round(t * 1e6))  # epoch + mission µs: same mission stamps, any epoch
 
     async def sleep_until(self, mission_s: float) -> None:
         delay = (mission_s - self.now()) / self.speedup

@@ -41,7 +41,7 @@ from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
 __all__ = ["MavlinkCodec", "MavlinkLink", "SigningDrops", "mavlink", "parse_url", "read_signing_key",
-           "signing_timestamp", "udp_factory"]
+           "signing_timestamp", "udp_factory", "udp_factory_on"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
 SIGNING_KEY_BYTES = 32
@@ -146,14 +146,27 @@ class _UdpPipe(asyncio.DatagramProtocol):
 
 async def udp_factory(url: str, on_datagram: Callable[[bytes], None]) -> Datagrams:
     """Open a UDP pipe for ``url``."""
+    return await _open_pipe(asyncio.get_running_loop().create_datagram_endpoint, url, on_datagram)
+
+
+def udp_factory_on(create_endpoint: Callable[..., Any]) -> ConnectionFactory:
+    """A :data:`ConnectionFactory` like :func:`udp_factory` on another datagram layer: ``create_endpoint`` has
+    the signature of ``loop.create_datagram_endpoint`` (e.g. :class:`~mecflight.bridge.virtual.VirtualNetwork`)."""
+
+    async def factory(url: str, on_datagram: Callable[[bytes], None]) -> Datagrams:
+        return await _open_pipe(create_endpoint, url, on_datagram)
+
+    return factory
+
+
+async def _open_pipe(create_endpoint: Callable[..., Any], url: str, on_datagram: Callable[[bytes], None]) -> Datagrams:
     mode, host, port = parse_url(url)
-    loop = asyncio.get_running_loop()
     try:
         if mode == "in":
-            _, proto = await loop.create_datagram_endpoint(lambda: _UdpPipe(on_datagram, None), local_addr=(host, port))
+            _, proto = await create_endpoint(lambda: _UdpPipe(on_datagram, None), local_addr=(host, port))
         else:
-            _, proto = await loop.create_datagram_endpoint(lambda: _UdpPipe(on_datagram, (host, port)),
-                                                           local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+            _, proto = await create_endpoint(lambda: _UdpPipe(on_datagram, (host, port)),
+                                             local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
     except OSError as exc:
         raise InputError("--connect", url, f"cannot open: {exc.strerror or exc}") from None
     return proto

@@ -17,7 +17,7 @@ import asyncio
 import math
 import random
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 from planner.errors import InputError
 
@@ -113,7 +113,8 @@ class FaultProxy:
     """``up`` is vehicle → bridge, ``down`` is bridge → vehicle."""
 
     def __init__(self, listen: tuple[str, int], target: tuple[str, int], faults: LinkFaults,
-                 clock_now: Callable[[], float], down_faults: LinkFaults | None = None, speedup: float = 1.0) -> None:
+                 clock_now: Callable[[], float], down_faults: LinkFaults | None = None, speedup: float = 1.0,
+                 create_endpoint: Callable[..., Any] | None = None) -> None:
         for host, _ in (listen, target):
             if not host.startswith("127."):
                 raise ValueError(f"the fault proxy is loopback-only, got {host}")
@@ -121,6 +122,7 @@ class FaultProxy:
         self.faults = {"up": faults, "down": down_faults or faults}
         self.now = clock_now  # mission seconds; delays and blackouts are in mission time
         self.speedup = speedup
+        self.create_endpoint = create_endpoint  # loop.create_datagram_endpoint's signature; default: UDP sockets
         self.stats = ProxyStats()
         self._rng = {"up": random.Random(faults.seed * 2 + 1), "down": random.Random(faults.seed * 2 + 2)}
         self._peer: tuple | None = None
@@ -129,10 +131,10 @@ class FaultProxy:
         self._timers: set[asyncio.TimerHandle] = set()
 
     async def start(self) -> "FaultProxy":
-        loop = asyncio.get_running_loop()
-        self._listen_tr, _ = await loop.create_datagram_endpoint(lambda: _Side(self._from_vehicle), local_addr=self.listen)
-        self._up_tr, _ = await loop.create_datagram_endpoint(lambda: _Side(self._from_bridge), local_addr=("127.0.0.1", 0),
-                                                             remote_addr=self.target)
+        create = self.create_endpoint or asyncio.get_running_loop().create_datagram_endpoint
+        self._listen_tr, _ = await create(lambda: _Side(self._from_vehicle), local_addr=self.listen)
+        self._up_tr, _ = await create(lambda: _Side(self._from_bridge), local_addr=("127.0.0.1", 0),
+                                      remote_addr=self.target)
         return self
 
     async def stop(self) -> None:

@@ -1,0 +1,272 @@
+"""Virtual time for a whole flight: one event loop, one clock, an in-process network.
+
+``mecflight fly --speedup max`` runs the built-in SITL fleet, the bridge, the
+dispatcher and the recorder in one asyncio loop whose clock is *virtual*:
+
+* :class:`VirtualTimeLoop` — ``loop.time()`` starts at 0 and moves only when
+  nothing can run: no ready callback (a datagram in transit is a ready
+  callback, see below), no pending I/O or executor job. Then it jumps straight
+  to the earliest timer, as trio's ``MockClock(autojump_threshold=0)`` does, and
+  as PX4's lockstep SITL advances the simulator only when the autopilot has
+  caught up. Every ``asyncio.sleep``, ``wait_for`` timeout and ``call_later``
+  therefore runs on mission time, and a flight takes as long as its CPU work.
+* :class:`VirtualNetwork` — datagram endpoints addressed like UDP sockets
+  (``(host, port)``), delivered by ``loop.call_soon`` in send order. Frames are
+  the same encoded MAVLink 2 bytes a socket would carry; ``in_transit`` counts
+  those sent and not yet delivered, and while it is non-zero the loop has a
+  ready callback, so the clock cannot move past a frame in flight. Delivery
+  order is the send order, so two runs with the same inputs are identical.
+* :class:`VirtualMissionClock` — the bridge's mission clock on the loop's time
+  (``speedup`` 1: one mission second per loop second); its "wall" readings,
+  used for jitter figures, are loop time too, i.e. mission time.
+
+Loopback UDP would also work (a datagram is in the receiver's socket buffer
+when ``sendto`` returns), but the in-process transport makes "nothing in
+transit" a counter rather than an assumption about the kernel, cannot drop a
+datagram on a full socket buffer under load, needs no ports (so virtual
+flights never collide with other processes) and skips two syscalls per
+datagram. See docs/flying.md.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import selectors
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from mecflight.bridge.clock import MissionClock
+from mecflight.bridge.common import ConnectionFactory
+
+__all__ = ["VIRTUAL_INSTANCES", "LoopTimer", "NetworkStats", "VirtualMissionClock", "VirtualNetwork", "VirtualTimeLoop",
+           "clock_block", "virtual_loop"]
+
+# Built-in SITL instances a virtual-time flight uses, in UAV order: PX4's port layout without instance 10, whose
+# API port 14540+10 is every vehicle's GCS port 14550 (and instances from 40 on send to instance 0's own port).
+VIRTUAL_INSTANCES: tuple[int, ...] = tuple(i for i in range(40) if i != 10)
+
+
+class _JumpSelector(selectors.DefaultSelector):
+    """A selector that, instead of sleeping until the next timer, moves its loop's clock there."""
+
+    loop: "VirtualTimeLoop"
+
+    def select(self, timeout: float | None = None):  # type: ignore[override]
+        events = super().select(0)
+        if events or timeout == 0:
+            return events
+        loop = self.loop
+        if timeout is None or loop.executor_jobs:
+            # No timer at all, or a thread is still working for us: wait for real (the thread's result, a
+            # signal or a call_soon_threadsafe wakes us); virtual time stands still meanwhile.
+            return super().select(None)
+        loop.advance_to(loop._scheduled[0]._when)  # noqa: SLF001 - the head timer is live (_run_once drops cancelled)
+        return []
+
+
+class VirtualTimeLoop(asyncio.SelectorEventLoop):
+    """An event loop on virtual time: ``time()`` jumps to the next timer when nothing else can run.
+
+    ``jumps`` counts the jumps; ``executor_jobs`` the executor jobs in progress (time stands still while
+    one runs, so a thread's work takes no mission time but is never skipped over).
+    """
+
+    def __init__(self) -> None:
+        selector = _JumpSelector()
+        super().__init__(selector)
+        selector.loop = self
+        self._virtual_s = 0.0
+        self.jumps = 0
+        self.executor_jobs = 0
+
+    def time(self) -> float:
+        return self._virtual_s
+
+    def advance_to(self, t_s: float) -> None:
+        if t_s > self._virtual_s:
+            self._virtual_s = t_s
+            self.jumps += 1
+
+    def run_in_executor(self, executor, func, *args):  # type: ignore[override]
+        fut = super().run_in_executor(executor, func, *args)
+        self.executor_jobs += 1
+
+        def done(_f) -> None:
+            self.executor_jobs -= 1
+
+        fut.add_done_callback(done)
+        return fut
+
+
+def virtual_loop() -> VirtualTimeLoop:
+    """Loop factory for ``asyncio.Runner(loop_factory=virtual_loop)``."""
+    return VirtualTimeLoop()
+
+
+class VirtualMissionClock(MissionClock):
+    """Mission seconds = the running loop's seconds since construction (virtual on a :class:`VirtualTimeLoop`).
+
+    ``unix_epoch_s`` is the Unix time that mission time 0 maps to in tlogs (default: now, wall clock).
+    """
+
+    kind = "virtual"
+
+    def __init__(self, loop: asyncio.AbstractEventLoop | None = None, unix_epoch_s: float | None = None) -> None:
+        self._loop = loop or asyncio.get_running_loop()
+        super().__init__(1.0, timer=self._loop.time)
+        if unix_epoch_s is not None:
+            self._unix_epoch = float(unix_epoch_s)
+
+
+class LoopTimer:
+    """``time()`` of the loop it is bound to (0 before): a clock for objects made before the loop exists."""
+
+    def __init__(self) -> None:
+        self._time: Callable[[], float] | None = None
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._time = loop.time
+
+    def __call__(self) -> float:
+        return 0.0 if self._time is None else self._time()
+
+
+def clock_block(clock: MissionClock, net: "VirtualNetwork | None", wall_s: float) -> dict[str, Any]:
+    """The report's ``clock`` block (and ``speedup: "max"`` when virtual).
+
+    ``kind`` "virtual" or "wall"; ``setpoint_timing`` says which clock ``setpoint_rate_hz`` and
+    ``setpoint_jitter_*_ms`` are measured on ("mission" in virtual time, where jitter is the scheduling error in
+    mission time, "wall" otherwise); ``unix_epoch_s`` what mission time 0 is in the tlogs' Unix stamps;
+    ``wall_s`` how long the flight took on the wall clock. Virtual runs add the loop's ``jumps`` and the
+    in-process network's datagram counts.
+    """
+    virtual = clock.kind == "virtual"
+    block: dict[str, Any] = {"kind": clock.kind, "setpoint_timing": "mission" if virtual else "wall",
+                             "unix_epoch_s": round(clock.unix_epoch_s, 6), "wall_s": round(wall_s, 3)}
+    out: dict[str, Any] = {"clock": block}
+    if virtual:
+        loop = asyncio.get_running_loop()
+        block["jumps"] = getattr(loop, "jumps", None)
+        if net is not None:
+            block["datagrams"] = net.stats.as_dict()
+        out["speedup"] = "max"
+    return out
+
+
+@dataclass(slots=True)
+class NetworkStats:
+    """Datagrams the network carried: sent, delivered, and dropped for want of an endpoint at the address."""
+
+    sent: int = 0
+    delivered: int = 0
+    no_endpoint: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {"sent": self.sent, "delivered": self.delivered, "no_endpoint": self.no_endpoint}
+
+
+class _Transport(asyncio.DatagramTransport):
+    def __init__(self, net: "VirtualNetwork", local: tuple[str, int], protocol: asyncio.DatagramProtocol,
+                 remote: tuple[str, int] | None) -> None:
+        super().__init__()
+        self._net, self._local, self._protocol, self._remote = net, local, protocol, remote
+        self._closing = False
+
+    def sendto(self, data, addr=None) -> None:  # type: ignore[override]
+        if self._closing:
+            return
+        target = addr if addr is not None else self._remote
+        if target is None:
+            raise OSError("sendto on an unconnected virtual endpoint needs an address")
+        self._net._send(self._local, (str(target[0]), int(target[1])), bytes(data))  # noqa: SLF001
+
+    def is_closing(self) -> bool:
+        return self._closing
+
+    def close(self) -> None:
+        if not self._closing:
+            self._closing = True
+            self._net._unbind(self._local, self)  # noqa: SLF001
+            self._net.loop.call_soon(self._protocol.connection_lost, None)
+
+    abort = close
+
+    def get_extra_info(self, name: str, default: Any = None) -> Any:
+        if name == "sockname":
+            return self._local
+        if name == "peername":
+            return self._remote
+        return default
+
+    def get_protocol(self):
+        return self._protocol
+
+    def set_protocol(self, protocol) -> None:
+        self._protocol = protocol
+
+    def get_write_buffer_size(self) -> int:
+        return 0
+
+
+class VirtualNetwork:
+    """In-process datagram endpoints on one loop; ``create_datagram_endpoint`` mirrors the loop's method.
+
+    Addresses are ``(host, port)`` like UDP; an endpoint bound to ``0.0.0.0`` receives for any host; port 0
+    allocates the next free port from 40000 (deterministically). A datagram to an address nobody holds is
+    counted in ``stats.no_endpoint`` and dropped, as UDP would.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        self.loop = loop or asyncio.get_running_loop()
+        self.stats = NetworkStats()
+        self.in_transit = 0
+        self._endpoints: dict[tuple[str, int], _Transport] = {}
+        self._ephemeral = itertools.count(40000)
+
+    async def create_datagram_endpoint(self, protocol_factory: Callable[[], asyncio.DatagramProtocol],
+                                       local_addr: tuple[str, int] | None = None,
+                                       remote_addr: tuple[str, int] | None = None, **_ignored):
+        host, port = local_addr if local_addr is not None else ("127.0.0.1", 0)
+        host, port = str(host), int(port)
+        if port == 0:
+            port = next(p for p in self._ephemeral if (host, p) not in self._endpoints)
+        local = (host, port)
+        if local in self._endpoints or (host == "0.0.0.0" and any(p == port for _h, p in self._endpoints)):
+            raise OSError(98, f"virtual address {host}:{port} already in use")
+        protocol = protocol_factory()
+        transport = _Transport(self, local, protocol, remote_addr)
+        self._endpoints[local] = transport
+        protocol.connection_made(transport)
+        return transport, protocol
+
+    def _unbind(self, local: tuple[str, int], transport: _Transport) -> None:
+        if self._endpoints.get(local) is transport:
+            del self._endpoints[local]
+
+    def _send(self, src: tuple[str, int], dst: tuple[str, int], data: bytes) -> None:
+        self.stats.sent += 1
+        target = self._endpoints.get(dst) or self._endpoints.get(("0.0.0.0", dst[1]))
+        if target is None:
+            self.stats.no_endpoint += 1
+            return
+        if src[0] == "0.0.0.0":
+            src = ("127.0.0.1", src[1])
+        self.in_transit += 1
+        self.loop.call_soon(self._deliver, target, data, src)
+
+    def _deliver(self, target: _Transport, data: bytes, src: tuple[str, int]) -> None:
+        self.in_transit -= 1
+        if target.is_closing():
+            self.stats.no_endpoint += 1
+            return
+        self.stats.delivered += 1
+        target.get_protocol().datagram_received(data, src)
+
+    def connection_factory(self) -> ConnectionFactory:
+        """The bridge's :data:`ConnectionFactory` (``udpin://`` / ``udpout://`` URLs) on this network."""
+        from mecflight.bridge.link import udp_factory_on
+
+        return udp_factory_on(self.create_datagram_endpoint)
+
