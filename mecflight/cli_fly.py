@@ -19,7 +19,7 @@ from planner.methods import METHODS
 
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.bridge.link import read_signing_key
-from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, fly
+from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, check_virtual, fly
 from mecflight.mission import planned_vs_realized
 
 __all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]
@@ -145,6 +145,8 @@ def signing_kwargs(args: argparse.Namespace) -> dict:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     signing = signing_kwargs(args)  # a bad key file fails before anything is planned or flown
+    if args.speedup == "max":
+        check_virtual(args.backend, args.connect, args.edge_executor)
 
     def on_plan(plan, speed) -> None:
         err.print(f"plan: {plan.method}, seed {plan.instance.seed}, {plan.scenario.uav.count} UAVs, "

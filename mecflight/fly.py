@@ -76,7 +76,7 @@ from mecflight.mission import MissionObserver, jobs_report, parse_edge_executor
 from mecflight.setpoints import SpeedCheck, generate_setpoints
 from mecflight.testing.faults import FaultProxy, LinkFaults, parse_link_faults
 
-__all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "fly", "load_plan_source", "sitl_configs"]
+__all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "check_virtual", "fly", "load_plan_source", "sitl_configs"]
 
 REPORT_SCHEMA = "mecflight.flight/1"
 # With link faults the built-in SITL sends to its API port + this, where the fault proxy listens and forwards to the
@@ -190,7 +190,7 @@ def fly(
         raise InputError("--personality", personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
     virtual = speedup == "max"
     if virtual:
-        _check_virtual(backend, connect, edge_executor)
+        check_virtual(backend, connect, edge_executor)
     elif isinstance(speedup, bool) or not (isinstance(speedup, (int, float)) and math.isfinite(speedup)
                                            and 0 < speedup <= 1000):
         raise InputError("--speedup", str(speedup), "must be a number in (0, 1000] or max")
@@ -251,7 +251,7 @@ def fly(
             client.close()
 
 
-def _check_virtual(backend: str, connect, edge_executor: str | None) -> None:
+def check_virtual(backend: str, connect, edge_executor: str | None) -> None:
     """``--speedup max`` needs every party on the one virtual clock: refuse what has its own wall clock."""
     if backend == "mavsdk":
         raise InputError("--speedup", "max", "virtual time needs --backend pymavlink (MAVSDK's C++ core runs its "

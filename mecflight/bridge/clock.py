@@ -31,11 +31,6 @@ class MissionClock:
         self._epoch = timer()
         self._unix_epoch = time.time()
 
-    @property
-    def unix_epoch_s(self) -> float:
-        """The Unix time mission time 0 maps to (tlog stamps are this + mission time)."""
-        return self._unix_epoch
-
     def now(self) -> float:
         """Mission seconds since the clock was made."""
         return (self._timer() - self._epoch) * self.speedup

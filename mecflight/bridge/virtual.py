@@ -138,13 +138,13 @@ def clock_block(clock: MissionClock, net: "VirtualNetwork | None", wall_s: float
 
     ``kind`` "virtual" or "wall"; ``setpoint_timing`` says which clock ``setpoint_rate_hz`` and
     ``setpoint_jitter_*_ms`` are measured on ("mission" in virtual time, where jitter is the scheduling error in
-    mission time, "wall" otherwise); ``unix_epoch_s`` what mission time 0 is in the tlogs' Unix stamps;
+    mission time, "wall" otherwise); ``unix_epoch_us`` what mission time 0 is in the tlogs' Unix stamps (µs);
     ``wall_s`` how long the flight took on the wall clock. Virtual runs add the loop's ``jumps`` and the
     in-process network's datagram counts.
     """
     virtual = clock.kind == "virtual"
     block: dict[str, Any] = {"kind": clock.kind, "setpoint_timing": "mission" if virtual else "wall",
-                             "unix_epoch_s": round(clock.unix_epoch_s, 6), "wall_s": round(wall_s, 3)}
+                             "unix_epoch_us": clock.unix_us(0.0), "wall_s": round(wall_s, 3)}
     out: dict[str, Any] = {"clock": block}
     if virtual:
         loop = asyncio.get_running_loop()
@@ -233,7 +233,8 @@ class VirtualNetwork:
         if port == 0:
             port = next(p for p in self._ephemeral if (host, p) not in self._endpoints)
         local = (host, port)
-        if local in self._endpoints or (host == "0.0.0.0" and any(p == port for _h, p in self._endpoints)):
+        if local in self._endpoints or ("0.0.0.0", port) in self._endpoints or (
+                host == "0.0.0.0" and any(p == port for _h, p in self._endpoints)):
             raise OSError(98, f"virtual address {host}:{port} already in use")
         protocol = protocol_factory()
         transport = _Transport(self, local, protocol, remote_addr)

@@ -1,6 +1,9 @@
-"""End to end on loopback: the default scenario flown on the built-in SITL, both personalities, both backends.
+"""End to end: the default scenario flown on the built-in SITL, both personalities, both backends.
 
-Port offsets 200-299 belong to these tests (the SITL's own tests use 4000+).
+The flights that check behaviour run in virtual time (``--speedup max``): deterministic and independent of the
+machine's load, so their limits are tight. A real-time x10 flight per personality and one MAVSDK flight check
+real timing on loopback, with limits measured with two busy-loop processes beside them on 2 cores
+(docs/flying.md). Port offsets 200-299 belong to these tests (the SITL's own tests use 4000+).
 Every wait is bounded: fly() bounds each step, subprocesses run under a timeout.
 """
 
@@ -25,7 +28,35 @@ from mecflight.fly import fly
 
 pytestmark = pytest.mark.integration
 
-SPEEDUP = 20.0
+SPEEDUP = 10.0  # the real-time flights (built-in SITL in-process, or in its own process behind --connect)
+# Real-time limits that hold on a loaded machine. Measured with two busy-loop processes beside the flight on 2 cores
+# already shared with other work (load average 4-6): x10 pymavlink tracked at 0.4-8.4 m RMS (35 m max), MAVSDK at
+# x5 at 2.8-3.1 m (at x10 16 m: its C++ threads share the GIL with the in-process SITL). Tracking accuracy itself is
+# checked in virtual time (0.5 m); these flights check real timing: the clock check, rates, landing.
+REALTIME_RMS_M = 20.0
+MAVSDK_SPEEDUP = 5.0
+
+
+def without_wall_clock(report: dict) -> dict:
+    """A report without its wall-clock fields (how long it took, when it was flown) and paths."""
+    out = json.loads(json.dumps(report))
+    for key in ("wall_s", "unix_epoch_us"):
+        out["clock"].pop(key)
+    for u in out["uavs"]:
+        u.pop("tlog")
+    return out
+
+
+def tlog_records(path: Path, unix_epoch_us: int) -> list[tuple[int, bytes]]:
+    """(mission µs, frame) of every record: a tlog stamp is the clock's Unix epoch + mission time."""
+    data, out, i = path.read_bytes(), [], 0
+    while i < len(data):
+        stamp, head = int.from_bytes(data[i:i + 8], "big"), data[i + 8:i + 11]
+        assert head[0] == 0xFD  # MAVLink 2 only
+        n = 12 + head[1] + (13 if head[2] & 1 else 0)
+        out.append((stamp - unix_epoch_us, data[i + 8:i + 8 + n]))
+        i += 8 + n
+    return out
 
 
 def _tlog_counts(path: Path) -> dict[str, int]:
@@ -36,14 +67,20 @@ def _tlog_counts(path: Path) -> dict[str, int]:
     return counts
 
 
-def _check_flight(data: dict, out: Path, backend: str) -> None:
+def _check_flight(data: dict, out: Path, backend: str, rms_m: float = REALTIME_RMS_M) -> None:
+    virtual = data["speedup"] == "max"
     assert data["error"] is None and not data["interrupted"]
     assert data["schema"] == "mecflight.flight/1" and data["planned"]["objective"] is not None
+    assert data["clock"]["kind"] == ("virtual" if virtual else "wall")
+    assert data["clock"]["setpoint_timing"] == ("mission" if virtual else "wall")
     for u in data["uavs"]:
         assert u["landed"] and not u["lost"], u
         assert u["slots_tracked"] == 50
-        assert u["tracking_rms_m"] <= 3.0 and u["tracking_max_m"] is not None
-        assert u["setpoint_rate_hz"] == pytest.approx(20.0, rel=0.01)
+        assert u["tracking_rms_m"] <= rms_m and u["tracking_max_m"] is not None, u
+        # Virtual time: every setpoint goes out on its mission-time tick.
+        assert u["setpoint_rate_hz"] == pytest.approx(20.0, rel=1e-6 if virtual else 0.05)
+        if virtual:
+            assert u["setpoint_jitter_p99_ms"] < 1e-3 and u["clock_rate"] == pytest.approx(1.0, abs=1e-3)
         assert u["flown_energy_j"] == pytest.approx(u["planned_energy_j"], rel=0.05)
         counts = _tlog_counts(out / u["tlog"])
         assert u["timeline_setpoints"] == data["setpoints"]["samples"]
@@ -55,12 +92,14 @@ def _check_flight(data: dict, out: Path, backend: str) -> None:
 
 
 @pytest.mark.parametrize("personality, backend, speedup, port_offset", [
-    ("px4", "pymavlink", SPEEDUP, 200),
-    ("ardupilot", "pymavlink", SPEEDUP, 210),
+    ("px4", "pymavlink", "max", 200),
+    ("ardupilot", "pymavlink", "max", 210),
+    # The checks of real timing, on loopback UDP:
+    ("px4", "pymavlink", SPEEDUP, 220),
+    ("ardupilot", "pymavlink", SPEEDUP, 230),
     # MAVSDK's calls go through a thread pool and its own threads share the GIL with the in-process SITL, whose
-    # physics then lags in bursts on a loaded machine; at x10 those bursts stay well inside the 3 m budget.
-    ("px4", "mavsdk", 10.0, 220),
-    ("ardupilot", "mavsdk", 10.0, 230),
+    # physics then lags in bursts on a loaded machine.
+    ("px4", "mavsdk", MAVSDK_SPEEDUP, 235),
 ])
 def test_default_scenario_on_builtin_sitl(tmp_path, personality, backend, speedup, port_offset):
     report = fly(None, method="local", speedup=speedup, out_dir=tmp_path, backend=backend, personality=personality,
@@ -68,20 +107,30 @@ def test_default_scenario_on_builtin_sitl(tmp_path, personality, backend, speedu
     assert report.ok
     assert json.loads((tmp_path / "report.json").read_text()) == report.data
     assert all(u["autopilot"] == personality for u in report.data["uavs"])
-    _check_flight(report.data, tmp_path, backend)
+    _check_flight(report.data, tmp_path, backend, rms_m=0.5 if speedup == "max" else REALTIME_RMS_M)
 
 
 def _run(args: list[str], timeout: float, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mecflight", *args], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-def test_cli_fly_default_scenario(tmp_path):
-    out = tmp_path / "flight"
-    proc = _run(["fly", "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out), "--sitl-port-offset", "240"], 180)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "landed" in proc.stderr and "rms m" in proc.stdout
-    data = json.loads((out / "report.json").read_text())
-    _check_flight(data, out, "pymavlink")
+def test_cli_fly_in_virtual_time_twice_gives_the_same_flight(tmp_path):
+    """Two processes (different hash seeds), same inputs: same report, jobs.csv and tlogs (mission-time stamps)."""
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        proc = _run(["fly", "--speedup", "max", "--out", str(out)], 180)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "in virtual time" in proc.stderr and "landed" in proc.stderr and "rms m" in proc.stdout
+        assert "mission ms" in proc.stdout
+        runs.append(out)
+    a, b = (json.loads((out / "report.json").read_text()) for out in runs)
+    _check_flight(a, runs[0], "pymavlink", rms_m=0.5)
+    assert without_wall_clock(a) == without_wall_clock(b)
+    assert (runs[0] / "jobs.csv").read_bytes() == (runs[1] / "jobs.csv").read_bytes()
+    for u in a["uavs"]:
+        ta, tb = (tlog_records(out / u["tlog"], d["clock"]["unix_epoch_us"]) for out, d in zip(runs, (a, b)))
+        assert len(ta) > 10_000 and ta == tb
 
 
 def _start_sitl(args: list[str]) -> subprocess.Popen:
@@ -104,12 +153,12 @@ def test_external_sitl_with_displaced_homes(tmp_path):
     write_plan(plan, tmp_path / "plan.json")
     displaced = Scenario().replace(uav={"start_pos_m": [[825.0, 1185.0], [1980.0, 1030.0]]})
     (tmp_path / "field.toml").write_text(displaced.to_toml())
-    sitl = _start_sitl(["--scenario", str(tmp_path / "field.toml"), "--speedup", "20", "--port-offset", "260"])
+    sitl = _start_sitl(["--scenario", str(tmp_path / "field.toml"), "--speedup", str(SPEEDUP), "--port-offset", "260"])
     try:
         time.sleep(0.5)  # let it bind (the bridge waits for heartbeats anyway, bounded)
         urls = [f"udpin://127.0.0.1:{14540 + i + 260}" for i in range(2)]
         out = tmp_path / "flight"
-        proc = _run(["fly", str(tmp_path / "plan.json"), "--connect", *urls, "--speedup", "20", "--out", str(out)], 180)
+        proc = _run(["fly", str(tmp_path / "plan.json"), "--connect", *urls, "--speedup", str(SPEEDUP), "--out", str(out)], 180)
         assert proc.returncode == 0, proc.stderr[-2000:]
     finally:
         _stop(sitl)

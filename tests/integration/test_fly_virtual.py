@@ -1,0 +1,61 @@
+"""Virtual time (``--speedup max``) does not care how busy the machine is, and is not held to 10 vehicles."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from planner.scenario import Scenario
+
+from mecflight.app import make_plan
+from mecflight.fly import fly
+
+from .test_fly import tlog_records, without_wall_clock
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+
+def _quiet(line: str) -> None:
+    pass
+
+
+def test_both_cores_busy_gives_the_same_flight(tmp_path):
+    """The default mission with lossy, jittery links, flown once as the machine is, once with both cores held by
+    two spinning processes for the whole flight: the same report, jobs and tlogs."""
+    faults = "loss=0.05,jitter_ms=20,seed=7"
+    quiet = fly(None, method="local", speedup="max", out_dir=tmp_path / "quiet", link_faults=faults, say=_quiet)
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        busy = fly(None, method="local", speedup="max", out_dir=tmp_path / "busy", link_faults=faults, say=_quiet)
+        assert all(p.poll() is None for p in spinners)  # they spun for the whole flight
+    finally:
+        for p in spinners:  # only the processes this test started, by PID
+            p.kill()
+            p.wait(10)
+    assert quiet.ok and max(u["tracking_rms_m"] for u in quiet.data["uavs"]) <= 0.5
+    assert sum(p["dropped"]["up"] for p in quiet.data["link"]["proxies"]) > 0
+    assert without_wall_clock(busy.data) == without_wall_clock(quiet.data)
+    assert (tmp_path / "quiet" / "jobs.csv").read_bytes() == (tmp_path / "busy" / "jobs.csv").read_bytes()
+    for u in quiet.data["uavs"]:
+        assert tlog_records(tmp_path / "quiet" / u["tlog"], quiet.data["clock"]["unix_epoch_us"]) == \
+            tlog_records(tmp_path / "busy" / u["tlog"], busy.data["clock"]["unix_epoch_us"])
+
+
+def test_more_than_ten_vehicles_in_virtual_time(tmp_path):
+    """12 UAVs: in virtual time the built-in SITL skips instance 10, whose API port is PX4's GCS port."""
+    plan = make_plan(Scenario().replace(uav={"count": 12, "separation_min_m": 0.0, "speed_min_m_s": 5.0},
+                                        time={"horizon_s": 20.0, "n_slots": 10}), "local", 0)
+    report = fly(plan, speedup="max", out_dir=tmp_path, say=_quiet)
+    assert report.ok, report.data["error"]
+    uavs = report.data["uavs"]
+    assert [u["sysid"] for u in uavs] == [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 13]
+    assert all(u["slots_tracked"] == 10 and u["tracking_rms_m"] <= 0.5 for u in uavs)
+
+
+def test_too_many_vehicles_is_one_line(tmp_path):
+    plan = make_plan(Scenario().replace(uav={"count": 40, "separation_min_m": 0.0, "speed_min_m_s": 5.0},
+                                        time={"horizon_s": 20.0, "n_slots": 10}), "local", 0)
+    with pytest.raises(Exception, match="at most 39 UAVs in virtual time"):
+        fly(plan, speedup="max", out_dir=tmp_path, say=_quiet)
