@@ -16,13 +16,13 @@ def test_cli_signed_flight_through_a_lossy_link(tmp_path):
     key = tmp_path / "key.hex"
     key.write_text(secrets.token_hex(32))
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "20",
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "max",
                            "--signing-key-file", str(key), "--link-faults", "loss=0.05,seed=3",
                            "--sitl-port-offset", "560", "--out", str(out)], capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
     assert all(u["landed"] and not u["lost"] for u in report["uavs"])
-    assert all(u["tracking_rms_m"] <= 5 for u in report["uavs"])
+    assert all(u["tracking_rms_m"] <= 1.0 for u in report["uavs"])  # virtual time: load cannot add lag
     assert report["jobs"]["lost"] == 0
     assert report["link"]["faults"]["loss"] == 0.05
 

@@ -15,7 +15,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
     out = tmp_path_factory.mktemp("mission")
-    report = fly(None, method="jtoratc", speedup=20, out_dir=out, sitl_port_offset=300, rerun=f"save:{out / 'run.rrd'}")
+    report = fly(None, method="jtoratc", speedup="max", out_dir=out, sitl_port_offset=300, rerun=f"save:{out / 'run.rrd'}")
     return out, report
 
 

@@ -1,4 +1,5 @@
-"""Link faults on loopback: lossy links, a blackout the autopilot's failsafe rides out, a vehicle process killed.
+"""Link faults: lossy links and a blackout the autopilot's failsafe rides out (in virtual time, through the fault
+proxy on the in-process network), a vehicle process killed (real time, loopback UDP).
 
 Port offsets 400-499 belong to these tests (with link faults the built-in SITL sits 20 ports above the bridge,
 see ``mecflight.fly.PROXY_PORT_SHIFT``). Every wait is bounded: fly() bounds each step, subprocesses run under
@@ -23,7 +24,7 @@ from mecflight.fly import fly
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-SPEEDUP = 10.0
+SPEEDUP = 10.0  # the killed-process test: the vehicles run in their own processes, on the wall clock
 
 
 def _quiet_dispatch(line: str) -> None:
@@ -32,14 +33,14 @@ def _quiet_dispatch(line: str) -> None:
 
 def test_lossy_jittery_links_complete_the_default_mission(tmp_path):
     """10 % loss and 30 ms jitter (mission time) on both links, both directions."""
-    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=400,
+    report = fly(None, method="local", speedup="max", out_dir=tmp_path, sitl_port_offset=400,
                  link_faults="loss=0.1,jitter_ms=30,seed=3", say=_quiet_dispatch)
     data = report.data
     assert data["error"] is None and report.ok
     assert data["jobs"]["lost"] == 0 and data["jobs"]["total"] > 0
     for u, proxy in zip(data["uavs"], data["link"]["proxies"]):
         assert u["landed"] and not u["lost"]
-        assert u["slots_tracked"] == 50 and u["tracking_rms_m"] <= 5.0, u
+        assert u["slots_tracked"] == 50 and u["tracking_rms_m"] <= 1.0, u
         assert not any(g["gave_up"] for g in u["link_gaps"])
         for direction in ("up", "down"):  # about a tenth of each direction's datagrams dropped
             sent = proxy["forwarded"][direction] + proxy["dropped"][direction]
@@ -51,13 +52,13 @@ def test_lossy_jittery_links_complete_the_default_mission(tmp_path):
 def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path, personality, hold, offset):
     """3.5 s of silence both ways to UAV 1 from mission t = 30 s: it holds (COM_OF_LOSS_T / GUID_TIMEOUT 1 s),
     the bridge takes OFFBOARD / GUIDED back; the ArduPilot run is also signed end to end, through the proxy."""
-    report = fly(None, method="local", speedup=SPEEDUP, out_dir=tmp_path, sitl_port_offset=offset, personality=personality,
+    report = fly(None, method="local", speedup="max", out_dir=tmp_path, sitl_port_offset=offset, personality=personality,
                  link_faults="blackout=30s+3.5s,uav=1", say=_quiet_dispatch,
                  signing_key=bytes(range(32)) if personality == "ardupilot" else None)
     data = report.data
     assert data["error"] is None and report.ok and data["jobs"]["lost"] == 0
     steady, hit = data["uavs"]
-    assert steady["link_gaps"] == [] and steady["resumes"] == 0 and steady["tracking_rms_m"] <= 3.0
+    assert steady["link_gaps"] == [] and steady["resumes"] == 0 and steady["tracking_rms_m"] <= 0.5
     assert hit["landed"] and not hit["lost"] and hit["resumes"] == 1
     [gap] = hit["link_gaps"]
     assert gap["start_s"] == pytest.approx(30.0, abs=0.3) and gap["duration_s"] == pytest.approx(3.5, abs=0.4)
