@@ -139,12 +139,14 @@ def clock_block(clock: MissionClock, net: "VirtualNetwork | None", wall_s: float
     ``kind`` "virtual" or "wall"; ``setpoint_timing`` says which clock ``setpoint_rate_hz`` and
     ``setpoint_jitter_*_ms`` are measured on ("mission" in virtual time, where jitter is the scheduling error in
     mission time, "wall" otherwise); ``unix_epoch_us`` what mission time 0 is in the tlogs' Unix stamps (µs);
-    ``wall_s`` how long the flight took on the wall clock. Virtual runs add the loop's ``jumps`` and the
+    ``mission_s`` how long the flight took on the mission clock (take-off to landing and the checks
+    around them), ``wall_s`` on the wall clock. Virtual runs add the loop's ``jumps`` and the
     in-process network's datagram counts.
     """
     virtual = clock.kind == "virtual"
     block: dict[str, Any] = {"kind": clock.kind, "setpoint_timing": "mission" if virtual else "wall",
-                             "unix_epoch_us": clock.unix_us(0.0), "wall_s": round(wall_s, 3)}
+                             "unix_epoch_us": clock.unix_us(0.0), "mission_s": round(clock.now(), 3),
+                             "wall_s": round(wall_s, 3)}
     out: dict[str, Any] = {"clock": block}
     if virtual:
         loop = asyncio.get_running_loop()
