@@ -1,9 +1,12 @@
 """Signed flights, rogue senders and garbage floods on loopback (issue 9, part B).
 
 The built-in SITL with a signing key flies a short plan driven by the signing
-pymavlink backend, on one event loop in this process; a rogue or a flood
-(subprocess, so it does not share the GIL) runs alongside. Ports: offsets
-500-599 belong to these tests. Every wait is bounded.
+pymavlink backend, on one event loop in this process; a rogue (same loop) or a
+flood (subprocess, so it does not share the GIL) runs alongside. The signed and
+rogue flights run in virtual time on the in-process network (the rogue too), so
+their tracking limits hold on a loaded machine; the floods come from another
+process over loopback UDP, in real time. Ports: offsets 500-599 belong to these
+tests. Every wait is bounded.
 """
 
 from __future__ import annotations
@@ -11,7 +14,6 @@ from __future__ import annotations
 import asyncio
 import json
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -23,13 +25,17 @@ from mecflight.app import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.flight import Flight, FlightConfig
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
+from mecflight.bridge.virtual import VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.fly import build_report, sitl_configs
 from sitl import Fleet, ports_of
+from sitl.clock import LoopClock
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 KEY = bytes.fromhex("5f1d0c2a9e7b44e6a3c1f0b8d2e6a7c49b1e3f5a7c9d0e2f4a6b8c0d1e3f5a7b")
 SPEEDUP = 10.0  # x20 lets the in-process SITL lag in bursts on a busy 2-core machine (tracking 3-4 m)
+# The real-time (flood) flights' limit: with two busy loops beside them on 2 cores, x10 tracked at up to 8 m RMS.
+REALTIME_RMS_M = 20.0
 
 
 @pytest.fixture(scope="module")
@@ -39,18 +45,26 @@ def short_plan():
     return make_plan(scenario, "local", 0)
 
 
-async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: bytes | None = KEY):
-    """Fleet with ``key`` + signing backends; ``during(fleet, backends)`` runs as a task while the plan is flown."""
-    fleet = Fleet(sitl_configs(plan), speedup=SPEEDUP, port_offset=port_offset, signing_key=key)
+async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: bytes | None = KEY, virtual=False):
+    """Fleet with ``key`` + signing backends; ``during(fleet, backends)`` runs as a task while the plan is flown.
+
+    ``virtual``: on a virtual-time loop (see :func:`_run`) over an in-process network, as ``fly --speedup max``."""
+    if virtual:
+        net = VirtualNetwork()
+        fleet = Fleet(sitl_configs(plan), clock=LoopClock(), port_offset=port_offset, signing_key=key,
+                      create_endpoint=net.create_datagram_endpoint)
+        clock, speedup, extra = VirtualMissionClock(), 1.0, {"factory": net.connection_factory()}
+    else:
+        fleet = Fleet(sitl_configs(plan), speedup=SPEEDUP, port_offset=port_offset, signing_key=key)
+        clock, speedup, extra = MissionClock(SPEEDUP), SPEEDUP, {}
     await fleet.start()
-    clock = MissionClock(SPEEDUP)
     urls = [f"udpin://127.0.0.1:{ports_of(i, port_offset)['api_remote']}" for i in range(plan.scenario.uav.count)]
     backends = [PymavlinkBackend(f"uav{i}", url, clock, signing_key=key, link_id=i,
-                                 tlog_path=str(tmp_path / f"uav{i}.tlog") if tmp_path else None)
+                                 tlog_path=str(tmp_path / f"uav{i}.tlog") if tmp_path else None, **extra)
                 for i, url in enumerate(urls)]
     side = None
     try:
-        flight = Flight(plan, backends, clock, FlightConfig(speedup=SPEEDUP, end_action="land"))
+        flight = Flight(plan, backends, clock, FlightConfig(speedup=speedup, end_action="land"))
         if during is not None:
             side = asyncio.create_task(during(fleet, backends))
         result = await asyncio.wait_for(flight.run(), 150)
@@ -65,16 +79,16 @@ async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: b
         await fleet.stop()
 
 
-def _run(coro):
-    with asyncio.Runner(loop_factory=precise_loop) as runner:
+def _run(coro, virtual: bool = False):
+    with asyncio.Runner(loop_factory=virtual_loop if virtual else precise_loop) as runner:
         return runner.run(coro)
 
 
-def _check_flown(data: dict) -> None:
+def _check_flown(data: dict, rms_m: float = 0.5) -> None:
     assert data["error"] is None and not data["interrupted"], data["error"]
     for u in data["uavs"]:
         assert u["landed"] and not u["lost"], u
-        assert u["slots_tracked"] == 10 and u["tracking_rms_m"] <= 3.0, u
+        assert u["slots_tracked"] == 10 and u["tracking_rms_m"] <= rms_m, u
 
 
 # ---------------------------------------------------------------------------
@@ -82,7 +96,7 @@ def _check_flown(data: dict) -> None:
 
 
 def test_signed_flight_end_to_end(short_plan, tmp_path):
-    data, fleet, backends, _ = _run(_fly_signed(short_plan, 500, tmp_path=tmp_path))
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, 500, tmp_path=tmp_path, virtual=True), virtual=True)
     _check_flown(data)
     for v, b in zip(fleet.vehicles, backends):
         assert b.signing and b.signing_drops.accepted > 500 and b.signing_drops.refused() == 0
@@ -181,12 +195,13 @@ def test_rogue_during_a_signed_flight_changes_nothing(short_plan):
     spoofed = {"sent": 0}
 
     async def rogue_task(fleet, backends):
-        _, rogue = await asyncio.get_running_loop().create_datagram_endpoint(_Rogue, local_addr=("127.0.0.1", 0))
+        _, rogue = await fleet.create_endpoint(_Rogue, local_addr=("127.0.0.1", 0))  # on the flight's network
+        loop = asyncio.get_running_loop()
         sent = 0
         try:
             while True:
                 for i, v in enumerate(fleet.vehicles):
-                    sent += _rogue_salvo(rogue, _vehicle_ports(530, i), v.sysid, int(time.monotonic() * 1000) & 0xFFFFFFFF)
+                    sent += _rogue_salvo(rogue, _vehicle_ports(530, i), v.sysid, int(loop.time() * 1000) & 0xFFFFFFFF)
                     bridge = ("127.0.0.1", ports_of(i, 530)["api_remote"])
                     spoof = mavlink.MAVLink(None, srcSystem=v.sysid, srcComponent=1)
                     for m in (mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3),  # disarmed, mode 0
@@ -198,7 +213,7 @@ def test_rogue_during_a_signed_flight_changes_nothing(short_plan):
             rogue.transport.close()
             fleet.rogue_sent = sent
 
-    data, fleet, backends, _ = _run(_fly_signed(short_plan, 530, during=rogue_task))
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, 530, during=rogue_task, virtual=True), virtual=True)
     _check_flown(data)
     sent = fleet.rogue_sent
     assert sent > 1000
@@ -274,7 +289,7 @@ def test_garbage_flood_during_a_signed_flight(short_plan, target, port_offset):
         await asyncio.Event().wait()
 
     data, fleet, backends, _ = _run(_fly_signed(short_plan, port_offset, during=flood_then_wait))
-    _check_flown(data)
+    _check_flown(data, rms_m=REALTIME_RMS_M)
     sent, wall_s = fleet.flood
     assert sent >= 0.9 * rate * seconds and sent / wall_s >= 9_000
     v, b = fleet.vehicles[0], backends[0]
