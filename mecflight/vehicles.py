@@ -10,6 +10,8 @@ the scenario's.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from planner.scenario import Scenario
@@ -31,15 +33,17 @@ def scenario_with_count(scenario: Scenario, count: int) -> Scenario:
     return scenario.replace(uav={"count": int(count)})
 
 
-def vehicle_configs(scenario: Scenario, personality: Personality | str = Personality.PX4) -> list[VehicleConfig]:
-    """One :class:`sitl.VehicleConfig` per UAV of ``scenario``, instance i = UAV i."""
+def vehicle_configs(scenario: Scenario, personality: Personality | str = Personality.PX4,
+                    instances: Sequence[int] | None = None) -> list[VehicleConfig]:
+    """One :class:`sitl.VehicleConfig` per UAV of ``scenario``; UAV i is instance ``instances[i]`` (default i)."""
     origin = Geodetic.from_origin(scenario.origin)
     uav = scenario.uav
     prop = Propulsion(**{name: getattr(scenario.propulsion, name) for name in Propulsion.__dataclass_fields__})
+    instances = list(range(uav.count)) if instances is None else list(instances)
     configs = []
     for i, (x_m, y_m) in enumerate(uav.start_pos_m):
         lat, lon, alt = geodetic_from_area(origin, np.array([x_m, y_m, 0.0]))
-        configs.append(VehicleConfig(instance=i, personality=Personality.parse(personality), home_lat_deg=float(lat),
+        configs.append(VehicleConfig(instance=instances[i], personality=Personality.parse(personality), home_lat_deg=float(lat),
                                      home_lon_deg=float(lon), home_alt_m=float(alt), speed_max_m_s=uav.speed_max_m_s,
                                      accel_max_m_s2=uav.accel_max_m_s2, jerk_max_m_s3=uav.jerk_max_m_s3,
                                      propulsion=prop))

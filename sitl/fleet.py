@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import ipaddress
 import math
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from typing import Optional, Protocol
 
@@ -73,6 +73,9 @@ class Fleet:
     ``physics_hz``: physics rate in sim Hz (≥ 50).
     ``learn_partner``: links start without a partner and keep the first valid
     sender (PX4 without ``-o``); default False: the PX4 SITL ports are fixed.
+    ``create_endpoint``: opens the links' datagram endpoints, with the signature of
+    ``loop.create_datagram_endpoint`` (default: that, i.e. UDP sockets); an in-process
+    network can be passed instead (``mecflight fly --speedup max`` does).
     """
 
     def __init__(
@@ -86,6 +89,7 @@ class Fleet:
         *,
         physics_hz: float = 50.0,
         learn_partner: bool = False,
+        create_endpoint: Optional[Callable[..., Awaitable[tuple]]] = None,
     ) -> None:
         configs = list(configs)
         if not configs:
@@ -116,6 +120,7 @@ class Fleet:
         if not (math.isfinite(physics_hz) and 50.0 <= physics_hz <= 2000.0):
             raise ValueError(f"physics_hz must be in [50, 2000] (got {physics_hz})")
         self.clock: Clock = clock if clock is not None else ScaledClock(speedup)
+        self.create_endpoint = create_endpoint
         self.speedup = float(getattr(self.clock, "speedup", speedup))
         self.bind = bind
         self.port_offset = port_offset
@@ -147,13 +152,12 @@ class Fleet:
         """Bind every socket and start the loop; OSError names a port that cannot be bound."""
         if self._task is not None:
             raise RuntimeError("fleet already started")
-        loop = asyncio.get_running_loop()
+        create = self.create_endpoint or asyncio.get_running_loop().create_datagram_endpoint
         try:
             for v in self.vehicles:
                 for link in v.make_links(self.bind, self.port_offset, self.learn_partner):
                     try:
-                        transport, _ = await loop.create_datagram_endpoint(lambda link=link: link,
-                                                                           local_addr=link.local)
+                        transport, _ = await create(lambda link=link: link, local_addr=link.local)
                     except OSError as exc:
                         raise OSError(exc.errno, f"cannot bind UDP {link.local[0]}:{link.local[1]} "
                                                  f"({exc.strerror or exc})") from None
