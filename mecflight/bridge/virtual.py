@@ -74,12 +74,12 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     """
 
     def __init__(self) -> None:
-        selector = _JumpSelector()
-        super().__init__(selector)
-        selector.loop = self
         self._virtual_s = 0.0
         self.jumps = 0
         self.executor_jobs = 0
+        selector = _JumpSelector()
+        selector.loop = self
+        super().__init__(selector)
 
     def time(self) -> float:
         return self._virtual_s
