@@ -1,5 +1,55 @@
-"""mecflight: plan multi-UAV MEC missions with JTORATC and fly them over MAVLink."""
+"""mecflight: plan multi-UAV MEC missions with JTORATC and fly them over MAVLink.
+
+From Python (a notebook or a script) the four jobs are one import away::
+
+    import mecflight
+
+    scenario = mecflight.Scenario.default()                  # or .paper(), or .load("scenario.toml")
+    plan = mecflight.plan(scenario, method="jtoratc", seed=0)
+    plan.metrics.objective, plan.metrics.load_factor
+    plan.save("plan.json")                                   # mecflight.load_plan("plan.json") reads it back
+    check = mecflight.evaluate(plan)                         # recomputed metrics and every constraint
+    table = mecflight.compare(scenario, seeds=3, out="results")
+    report = mecflight.fly(plan, speedup="max", out_dir="flight")
+
+The CLI calls these same functions. The names are bound on first use, so
+``import mecflight`` stays cheap (the CLI imports it for its version).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+# public name -> (module, attribute)
+_API = {
+    "Scenario": ("planner.scenario", "Scenario"),
+    "Plan": ("planner.plan", "Plan"),
+    "InputError": ("planner.errors", "InputError"),
+    "PlanFailed": ("mecflight.app", "PlanFailed"),
+    "plan": ("mecflight.app", "plan"),
+    "evaluate": ("mecflight.app", "check_plan"),
+    "load_plan": ("planner.plan", "read_plan"),
+    "compare": ("mecflight.experiments", "compare"),
+    "sweep": ("mecflight.experiments", "sweep"),
+    "fly": ("mecflight.flying", "fly"),
+    "FlyReport": ("mecflight.flying", "FlyReport"),
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module, attribute = _API[name]
+    except KeyError:
+        raise AttributeError(f"module 'mecflight' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), attribute)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

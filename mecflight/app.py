@@ -15,7 +15,7 @@ from planner.plan import Plan, read_plan
 from planner.result import PlanResult
 from planner.scenario import Scenario, load_scenario
 
-__all__ = ["PlanFailed", "PlanCheck", "check_plan", "make_plan"]
+__all__ = ["PlanFailed", "PlanCheck", "check_plan", "make_plan", "plan"]
 
 
 class PlanFailed(Exception):
@@ -47,6 +47,20 @@ def make_plan(
     if not result.status.has_plan:
         raise PlanFailed(result)
     return Plan.from_result(scenario, instance, result)
+
+
+def plan(
+    scenario: Scenario | str | Path | None = None,
+    method: str = "jtoratc",
+    seed: int = 0,
+    *,
+    progress: Callable[[int, float], None] | None = None,
+    **options: Any,
+) -> Plan:
+    """``mecflight.plan``: :func:`make_plan` with the paper's method by default (``mecflight plan`` calls it)."""
+    if method == "local":
+        progress = None  # the closed-form loop has no iterations to report
+    return make_plan(scenario, method, seed, progress, **options)
 
 
 @dataclass(frozen=True)

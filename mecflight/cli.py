@@ -22,7 +22,8 @@ from planner.plan import write_plan
 from planner.scenario import Scenario
 
 from mecflight import __version__
-from mecflight.app import PlanFailed, check_plan, make_plan
+from mecflight import app
+from mecflight.app import PlanFailed, check_plan
 
 __all__ = ["build_parser", "main"]
 
@@ -80,7 +81,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}", markup=False)
 
     try:
-        plan = make_plan(args.scenario, args.method, args.seed, progress=progress if args.method != "local" else None, **options)
+        plan = app.plan(args.scenario, args.method, args.seed, progress=progress, **options)
     except PlanFailed as exc:
         _error_line(f"no plan: {exc}")
         return 1

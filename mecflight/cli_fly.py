@@ -1,4 +1,4 @@
-"""``mecflight fly``: parse, call :func:`mecflight.fly.fly`, print progress and the report table.
+"""``mecflight fly``: parse, call :func:`mecflight.flying.fly`, print progress and the report table.
 
 Exit codes as the rest of the CLI: 0 every UAV flew and landed; 1 the flight
 ran and something failed (a step timed out, a vehicle was lost or did not
@@ -20,7 +20,7 @@ from planner.model import overload_warning
 
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.bridge.link import read_signing_key
-from mecflight.fly import BACKENDS, PERSONALITIES, FlyReport, check_virtual, fly
+from mecflight.flying import BACKENDS, PERSONALITIES, FlyReport, check_virtual, fly
 from mecflight.mission import planned_vs_realized
 
 __all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]

@@ -52,6 +52,15 @@ class Plan:
         }
         return cls(scenario, instance, result.method, result.status, result.decisions, result.metrics, history)
 
+    def save(self, path: str | Path) -> None:
+        """Write the plan as JSON (:func:`write_plan`, atomic)."""
+        write_plan(self, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Plan":
+        """A validated plan from a JSON file (:func:`read_plan`)."""
+        return read_plan(path)
+
     def offload_records(self) -> list[dict[str, Any]]:
         slot, user, uav = np.nonzero(self.decisions.offload)
         return [

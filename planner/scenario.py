@@ -230,6 +230,16 @@ class Scenario:
     flight: Flight = Flight()
 
     @classmethod
+    def default(cls) -> "Scenario":
+        """The embedded default: the paper's parameters with the queued compute model."""
+        return cls()
+
+    @classmethod
+    def load(cls, path: "str | Path") -> "Scenario":
+        """A validated scenario from a TOML file (:func:`load_scenario`)."""
+        return load_scenario(path)
+
+    @classmethod
     def paper(cls) -> "Scenario":
         """The paper's exact setting: the defaults with its per-slot compute model (eq. 4)."""
         return cls(compute=Compute(occupancy="per-slot"))

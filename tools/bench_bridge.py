@@ -184,7 +184,7 @@ def _wall_window(result) -> tuple[float, float]:
 async def _run(args) -> dict:
     from mecflight.bridge import Flight, FlightConfig, MissionClock, PymavlinkBackend, Timeouts
     from mecflight.bridge.mavsdk_backend import MavsdkBackend
-    from mecflight.fly import build_report
+    from mecflight.flying import build_report
 
     n, rate, k = args.vehicles, args.rate, args.speedup
     base = args.client_base
@@ -225,7 +225,7 @@ def rerun_overhead(speedup: float, repeats: int, port_offset: int) -> int:
     import statistics
     import tempfile
 
-    from mecflight.fly import fly
+    from mecflight.flying import fly
 
     runs: dict[str, list[tuple[float, float]]] = {"without": [], "with": []}
     with tempfile.TemporaryDirectory() as tmp:

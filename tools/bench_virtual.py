@@ -34,7 +34,7 @@ def _quiet(line: str) -> None:
 
 
 def _flight(plan, speedup, port_offset: int = 0) -> dict:
-    from mecflight.fly import fly
+    from mecflight.flying import fly
 
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()

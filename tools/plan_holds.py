@@ -25,7 +25,7 @@ from planner.methods import METHODS
 from planner.scenario import Scenario
 
 from mecflight.app import make_plan
-from mecflight.fly import fly
+from mecflight.flying import fly
 
 COLUMNS = ["model", "method", "seed", "planned_objective", "realized_objective", "planned_delay_s", "realized_delay_s",
            "delay_ratio", "planned_misses", "realized_misses", "tasks", "tracking_rms_m", "wall_s"]

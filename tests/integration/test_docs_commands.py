@@ -98,16 +98,20 @@ RUNS: dict[str, Run | str] = {
         Run("mecflight fly --speedup 10 --out out", writes=("out/report.json", "out/jobs.csv", "out/uav0.tlog")),
     "pip install '.[test]' && python -m pytest": "run by .ci/run (test_ci_runs_the_readme_test_command)",
     # docs/flying.md
-    "mecflight fly":
-        Run("mecflight fly --speedup 20", writes=("flight/report.json",)),  # scaled: x20 instead of real time
+    "mecflight fly":  # scaled: virtual time instead of real time
+        Run("mecflight fly --speedup max", writes=("flight/report.json",)),
     "mecflight fly scenario.toml --method jtoratc":
-        Run("mecflight fly scenario.toml --method jtoratc --speedup 20", writes=("flight/report.json",)),
+        Run("mecflight fly scenario.toml --method jtoratc --speedup max", writes=("flight/report.json",)),
     "mecflight fly plan.json --speedup 10 --out run1": Run("mecflight fly plan.json --speedup 10 --out run1",
                                                           writes=("run1/report.json",)),
     "mecflight fly plan.json --backend mavsdk":
         Run("mecflight fly plan.json --backend mavsdk --speedup 10", writes=("flight/report.json",)),
     "mecflight fly plan.json --personality ardupilot":
-        Run("mecflight fly plan.json --personality ardupilot --speedup 20", writes=("flight/report.json",)),
+        Run("mecflight fly plan.json --personality ardupilot --speedup max", writes=("flight/report.json",)),
+    "mecflight fly plan.json --speedup max --out run2": Run("mecflight fly plan.json --speedup max --out run2",
+                                                           writes=("run2/report.json",)),
+    "python tools/bench_virtual.py":  # scaled: the default mission at max only, 2 UAVs
+        Run("python tools/bench_virtual.py --no-realtime --vehicles 2"),
     "mecflight sitl --speedup 10 &": "run with the --connect line after it",
     "mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:14540 udpin://127.0.0.1:14541":
         Run(_with_background_sitl("mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:14540 "
@@ -260,3 +264,29 @@ def _subparsers(parser, prefix):
                     yield from _subparsers(sub, path)
                 else:
                     yield path, sub
+
+
+def _python_blocks(text: str) -> list[str]:
+    return re.findall(r"^```python\n(.*?)^```", text, flags=re.S | re.M)
+
+
+@pytest.mark.timeout(300)
+def test_readme_python_example_runs(tmp_path):
+    """The README's "From Python" block, as written, in a fresh interpreter."""
+    blocks = _python_blocks((REPO / "README.md").read_text(encoding="utf-8"))
+    assert blocks, "README.md shows no Python"
+    for code in blocks:
+        proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=240,
+                              env={**os.environ, "MPLBACKEND": "Agg"})
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "plan.json").exists() and (tmp_path / "flight" / "report.json").exists()
+
+
+def test_the_python_api_is_held():
+    import mecflight
+
+    assert set(mecflight.__all__) == {"__version__", "Scenario", "Plan", "InputError", "PlanFailed", "plan", "evaluate",
+                                      "load_plan", "compare", "sweep", "fly", "FlyReport"}
+    for name in mecflight.__all__:
+        assert getattr(mecflight, name) is not None
+    assert callable(mecflight.fly) and callable(mecflight.plan)  # functions, not the submodules of those names

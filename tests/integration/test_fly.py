@@ -24,7 +24,7 @@ from planner.plan import write_plan
 from planner.scenario import Scenario
 
 from mecflight.app import make_plan
-from mecflight.fly import fly
+from mecflight.flying import fly
 
 pytestmark = pytest.mark.integration
 

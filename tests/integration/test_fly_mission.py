@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from mecflight.fly import fly
+from mecflight.flying import fly
 from mecflight.viz import read_rrd
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

@@ -10,7 +10,7 @@ import pytest
 from planner.scenario import Scenario
 
 from mecflight.app import make_plan
-from mecflight.fly import fly
+from mecflight.flying import fly
 
 from .test_fly import tlog_records, without_wall_clock
 

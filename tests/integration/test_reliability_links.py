@@ -2,7 +2,7 @@
 proxy on the in-process network), a vehicle process killed (real time, loopback UDP).
 
 Port offsets 400-499 belong to these tests (with link faults the built-in SITL sits 20 ports above the bridge,
-see ``mecflight.fly.PROXY_PORT_SHIFT``). Every wait is bounded: fly() bounds each step, subprocesses run under
+see ``mecflight.flying.PROXY_PORT_SHIFT``). Every wait is bounded: fly() bounds each step, subprocesses run under
 a timeout, each test under pytest-timeout.
 """
 
@@ -20,7 +20,7 @@ import pytest
 from planner.plan import write_plan
 
 from mecflight.app import make_plan
-from mecflight.fly import fly
+from mecflight.flying import fly
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

@@ -26,7 +26,7 @@ from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.flight import Flight, FlightConfig
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
 from mecflight.bridge.virtual import VirtualMissionClock, VirtualNetwork, virtual_loop
-from mecflight.fly import build_report, sitl_configs
+from mecflight.flying import build_report, sitl_configs
 from sitl import Fleet, ports_of
 from sitl.clock import LoopClock
 

@@ -14,7 +14,7 @@ from mecflight.app import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
 from mecflight.bridge.fake import FakeNetwork, FakeVehicle
 from mecflight.bridge.link import mavlink
-from mecflight.fly import build_report
+from mecflight.flying import build_report
 from mecflight.frames import Geodetic, VehicleFrame, geodetic_from_area
 
 SPEEDUP = 25.0

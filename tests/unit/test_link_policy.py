@@ -10,7 +10,7 @@ from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, Pyma
 from mecflight.bridge.common import PX4_MAIN_AUTO, PX4_SUB_LOITER, px4_custom_mode
 from mecflight.bridge.fake import FakeNetwork, FakeVehicle
 from mecflight.bridge.flight import LinkState, LinkWatch, link_step
-from mecflight.fly import build_report
+from mecflight.flying import build_report
 
 from tests.unit.test_bridge import SPEEDUP, TIMEOUTS, _home, plan  # noqa: F401 - the fixture
 
