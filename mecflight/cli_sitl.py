@@ -4,7 +4,7 @@ The vehicles come from the scenario through :mod:`mecflight.vehicles`, the
 reader ``mecflight plan`` uses, so a vehicle's home is its UAV's start point
 for any number of UAVs, and a bad scenario file gets the same one-line
 ``PATH: key: what is wrong`` and exit status 2 as from ``plan``. Other bad
-input (a signing key file, a port layout) is one line ``sitl: …`` and exit 2;
+input (``F: signing key: …`` for a key file, ``sitl: …`` for a port layout) is one line and exit 2;
 a port that cannot be bound is exit status 1. One line per vehicle is printed
 once its sockets are up.
 """
@@ -23,9 +23,10 @@ from planner.errors import InputError
 from planner.scenario import load_scenario
 from sitl import Fleet, Personality, ports_of
 
+from mecflight.bridge.link import read_signing_key
 from mecflight.vehicles import scenario_with_count, vehicle_configs
 
-__all__ = ["add_parsers", "cmd_sitl", "read_signing_key"]
+__all__ = ["add_parsers", "cmd_sitl", "fleet_from_args"]
 
 # uav.count's upper bound in the scenario; a fleet on PX4's port layout serves fewer (see sitl.Fleet).
 _MAX_VEHICLES = 64
@@ -81,24 +82,6 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPars
                    help="physics rate in sim Hz, >= 50 (default 50)")
     p.set_defaults(func=cmd_sitl)
     return p
-
-
-def read_signing_key(path: Path) -> bytes:
-    """A 32-byte key from a file of 64 hex characters (whitespace ignored)."""
-    try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise ValueError(f"signing key file {path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"signing key file {path}: cannot read ({exc})") from None
-    hexdigits = "".join(text.split())
-    try:
-        key = bytes.fromhex(hexdigits)
-    except ValueError:
-        raise ValueError(f"signing key file {path}: not hexadecimal") from None
-    if len(key) != 32:
-        raise ValueError(f"signing key file {path}: expected 64 hex characters (32 bytes), got {len(hexdigits)}")
-    return key
 
 
 def fleet_from_args(args: argparse.Namespace) -> Fleet:

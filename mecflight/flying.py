@@ -65,6 +65,7 @@ from planner.methods import METHODS
 from planner.model import propulsion_power_w
 from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
+from sitl.wire import ports_of
 
 from mecflight.app import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
@@ -339,8 +340,8 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
         try:
             for i in range(n_uav if faults is not None else 0):
                 inst = instances[i]
-                proxy = FaultProxy(("127.0.0.1", 14540 + inst + port_offset + shift),
-                                   ("127.0.0.1", 14540 + inst + port_offset), faults if faults.applies_to(i) else LinkFaults(),
+                proxy = FaultProxy(("127.0.0.1", ports_of(inst, port_offset + shift)["api_remote"]),
+                                   ("127.0.0.1", ports_of(inst, port_offset)["api_remote"]), faults if faults.applies_to(i) else LinkFaults(),
                                    mission_now, speedup=config.speedup, **endpoint)
                 proxies.append(proxy)
                 await proxy.start()
@@ -349,7 +350,7 @@ async def _fly(plan: Plan, connect: list[str] | None, config: FlightConfig, out:
             for proxy in proxies:
                 await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
-        connect = [f"udpin://127.0.0.1:{14540 + inst + port_offset}" for inst in instances]
+        connect = [f"udpin://127.0.0.1:{ports_of(inst, port_offset)['api_remote']}" for inst in instances]
     backends = [_backend(backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog", signing_key)
                 for i, url in enumerate(connect)]
     flight = Flight(plan, backends, clock, config, progress, observer=observer)

@@ -16,12 +16,12 @@ poison a stream.
 
 from __future__ import annotations
 
-import hashlib
-import time
 from dataclasses import dataclass, fields
 from typing import Optional
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from .wire import SignatureCheck, Verdict, signing_timestamp
 
 __all__ = ["DropCounters", "FrameParser", "Encoder", "signing_timestamp", "CRC_EXTRA", "mavlink"]
 
@@ -30,14 +30,7 @@ _X25 = mavlink.x25crc
 _STX_V1, _STX_V2 = 0xFE, 0xFD
 _IFLAG_SIGNED = 0x01
 _SIG_LEN = 13
-_EPOCH_2015_S = 1420070400
 _UNSIGNED_OK = frozenset({0, 109})  # HEARTBEAT, RADIO_STATUS
-_NEW_STREAM_WINDOW = 60 * 100_000  # one minute in 10 µs units
-
-
-def signing_timestamp() -> int:
-    """Now in MAVLink signing units (10 µs since 2015-01-01 00:00 UTC), wall clock."""
-    return int((time.time() - _EPOCH_2015_S) * 100_000)
 
 
 @dataclass(slots=True)
@@ -75,7 +68,7 @@ class FrameParser:
     def __init__(self, drops: DropCounters, signing_key: Optional[bytes] = None) -> None:
         self.drops = drops
         self.key = signing_key
-        self._streams: dict[tuple[int, int, int], int] = {}
+        self._check = SignatureCheck(signing_key) if signing_key is not None else None
         self._mav = mavlink.MAVLink(None)
         self._mav.robust_parsing = True
 
@@ -146,27 +139,13 @@ class FrameParser:
         return out
 
     def _signature_ok(self, frame: bytes, signed: bool, msgid: int) -> bool:
-        if not signed:
-            if msgid in _UNSIGNED_OK:
-                return True
-            self.drops.unsigned += 1
-            return False
-        digest = hashlib.sha256(self.key + frame[:-6]).digest()[:6]
-        if digest != frame[-6:]:
-            self.drops.bad_signature += 1
-            return False
-        stream = (frame[5], frame[6], frame[-13])
-        stamp = int.from_bytes(frame[-12:-6], "little")
-        last = self._streams.get(stream)
-        if last is not None:
-            if stamp <= last:
-                self.drops.replayed += 1
-                return False
-        elif stamp + _NEW_STREAM_WINDOW < signing_timestamp():
-            self.drops.replayed += 1
-            return False
-        self._streams[stream] = stamp
-        return True
+        if not signed and msgid in _UNSIGNED_OK:
+            return True
+        verdict = self._check.verify(frame)
+        if verdict is Verdict.OK:
+            return True
+        setattr(self.drops, verdict.value, getattr(self.drops, verdict.value) + 1)
+        return False
 
 
 class Encoder:

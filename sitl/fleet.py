@@ -24,6 +24,7 @@ import pymap3d
 
 from .clock import ScaledClock
 from .config import VehicleConfig
+from .wire import ports_of
 from .vehicle import Vehicle
 
 __all__ = ["Fleet", "FleetStats", "Clock", "ports_of"]
@@ -49,15 +50,6 @@ class FleetStats:
     max_lag_s: float = 0.0
     catchup_limited: int = 0
 
-
-def ports_of(instance: int, port_offset: int = 0) -> dict[str, int]:
-    """The PX4 SITL ports of one instance (``api_local`` sends to ``api_remote`` …)."""
-    return {
-        "api_local": 14580 + instance + port_offset,
-        "api_remote": 14540 + instance + port_offset,
-        "gcs_local": 18570 + instance + port_offset,
-        "gcs_remote": 14550 + port_offset,
-    }
 
 
 class Fleet:

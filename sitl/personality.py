@@ -1,11 +1,7 @@
-"""Wire numbers of the two autopilot personalities.
+"""How the two autopilot personalities map the SITL's modes onto the wire.
 
-PX4: ``custom_mode = main << 16 | sub << 24`` with main modes MANUAL 1,
-ALTCTL 2, POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6, STABILIZED 7, RATTITUDE 8
-and AUTO sub modes READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6.
-ArduPilot Copter: ``custom_mode`` is the mode number (STABILIZE 0, ACRO 1,
-ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6, CIRCLE 7, LAND 9, POSHOLD 16,
-BRAKE 17, SMART_RTL 21, ...).
+The mode numbers themselves (PX4 ``custom_mode = main << 16 | sub << 24``,
+ArduCopter's mode numbers) are in :mod:`sitl.wire`, shared with the bridge.
 """
 
 from __future__ import annotations
@@ -15,6 +11,7 @@ from typing import Union
 
 from .config import Personality
 from .model import Mode
+from .wire import APM_MODES, PX4_AUTO_SUBMODES, PX4_MAIN_MODES, px4_custom_mode
 
 __all__ = [
     "boot_mode",
@@ -32,10 +29,8 @@ __all__ = [
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 
-PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
-            "STABILIZED": 7, "RATTITUDE": 8}
-PX4_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
-           "RTGS": 7, "FOLLOW_TARGET": 8, "PRECLAND": 9}
+PX4_MAIN = PX4_MAIN_MODES
+PX4_SUB = PX4_AUTO_SUBMODES
 
 _PX4_ENCODE = {
     Mode.MANUAL: (1, 0),
@@ -49,11 +44,7 @@ _PX4_ENCODE = {
 }
 _PX4_AUTO_DECODE = {3: Mode.HOLD, 2: Mode.TAKEOFF, 5: Mode.RTL, 6: Mode.LAND}
 
-COPTER = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5,
-          "RTL": 6, "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14,
-          "AUTOTUNE": 15, "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "AVOID_ADSB": 19,
-          "GUIDED_NOGPS": 20, "SMART_RTL": 21, "FLOWHOLD": 22, "FOLLOW": 23, "ZIGZAG": 24,
-          "SYSTEMID": 25, "AUTOROTATE": 26, "AUTO_RTL": 27}
+COPTER = APM_MODES
 _COPTER_ENCODE = {
     Mode.MANUAL: 0,
     Mode.ALTCTL: 2,
@@ -66,10 +57,6 @@ _COPTER_ENCODE = {
 }
 _COPTER_DECODE = {0: Mode.MANUAL, 2: Mode.ALTCTL, 4: Mode.OFFBOARD, 5: Mode.HOLD, 6: Mode.RTL,
                   9: Mode.LAND, 16: Mode.POSCTL, 17: Mode.HOLD, 21: Mode.RTL}
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
 
 
 def boot_mode(personality: Personality) -> Mode:

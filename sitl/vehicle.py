@@ -28,6 +28,7 @@ import pymap3d
 from . import model
 from .codec import DropCounters, Encoder, FrameParser, mavlink
 from .config import Personality, VehicleConfig
+from .wire import ports_of
 from .model import Mode, Outcome, Result, StepInputs, VehicleState
 from .params import INT32, decode_wire, default_values, encode_wire, param_table
 from .personality import (
@@ -272,11 +273,11 @@ class Vehicle:
     # ------------------------------------------------------------ links
     def make_links(self, bind: str, port_offset: int, learn_partner: bool = False) -> list[Link]:
         """The API and GCS links; ``learn_partner`` starts them without a partner (see :class:`Link`)."""
-        i = self.config.instance
-        api_remote = None if learn_partner else ("127.0.0.1", 14540 + i + port_offset)
-        gcs_remote = None if learn_partner else ("127.0.0.1", 14550 + port_offset)
-        api = Link(self, "api", (bind, 14580 + i + port_offset), api_remote, API_RATES_HZ, self.signing_key, 0)
-        gcs = Link(self, "gcs", (bind, 18570 + i + port_offset), gcs_remote, GCS_RATES_HZ, self.signing_key, 1)
+        ports = ports_of(self.config.instance, port_offset)
+        api_remote = None if learn_partner else ("127.0.0.1", ports["api_remote"])
+        gcs_remote = None if learn_partner else ("127.0.0.1", ports["gcs_remote"])
+        api = Link(self, "api", (bind, ports["api_local"]), api_remote, API_RATES_HZ, self.signing_key, 0)
+        gcs = Link(self, "gcs", (bind, ports["gcs_local"]), gcs_remote, GCS_RATES_HZ, self.signing_key, 1)
         self.links = [api, gcs]
         return self.links
 

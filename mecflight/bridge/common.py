@@ -24,6 +24,9 @@ from typing import Awaitable, Callable, Protocol
 
 import numpy as np
 
+from sitl.wire import (APM_MODES, PX4_AUTO_SUBMODES, PX4_MAIN_MODES, apm_mode_name, px4_custom_mode,  # noqa: F401
+                       px4_mode_name)
+
 from mecflight.frames import Geodetic
 
 __all__ = [
@@ -59,29 +62,16 @@ class Autopilot(enum.Enum):
         return {12: cls.PX4, 3: cls.ARDUPILOT}.get(int(autopilot))
 
 
-# PX4 custom modes: custom_mode = main << 16 | sub << 24.
-PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = 4, 6
-PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_LAND = 2, 3, 5, 6
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
-_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW", 9: "PRECLAND"}
-# ArduCopter modes.
-APM_GUIDED, APM_RTL, APM_LAND = 4, 6, 9
-_APM = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE"}
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = _PX4_MAIN.get(main, f"main{main}")
-    return f"{name}.{_PX4_AUTO.get(sub, sub)}" if main == PX4_MAIN_AUTO else name
+# The mode numbers are sitl.wire's, shared with the built-in SITL.
+PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = PX4_MAIN_MODES["AUTO"], PX4_MAIN_MODES["OFFBOARD"]
+PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_RTL, PX4_SUB_LAND = (PX4_AUTO_SUBMODES[k] for k in ("TAKEOFF", "LOITER", "RTL",
+                                                                                             "LAND"))
+APM_GUIDED, APM_RTL, APM_LAND = APM_MODES["GUIDED"], APM_MODES["RTL"], APM_MODES["LAND"]
 
 
 def mode_name(autopilot: Autopilot | None, custom_mode: int) -> str:
     if autopilot is Autopilot.ARDUPILOT:
-        return _APM.get(custom_mode, f"mode{custom_mode}")
+        return apm_mode_name(custom_mode)
     return px4_mode_name(custom_mode)
 
 

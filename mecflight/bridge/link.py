@@ -26,9 +26,7 @@ one forged frame with a future timestamp would lock out the real vehicle).
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import math
-import time
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
@@ -36,6 +34,8 @@ from typing import Any, Callable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from planner.errors import InputError
+from sitl import wire
+from sitl.wire import SIGNING_KEY_BYTES, SignatureCheck, Verdict, signing_timestamp
 
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
@@ -44,42 +44,17 @@ __all__ = ["MavlinkCodec", "MavlinkLink", "SigningDrops", "mavlink", "parse_url"
            "signing_timestamp", "udp_factory", "udp_factory_on"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
-SIGNING_KEY_BYTES = 32
-_EPOCH_2015_S = 1420070400
-_NEW_STREAM_WINDOW = 60 * 100_000  # a new signed stream may start at most one minute behind our clock (10 µs units)
-_SIG_LEN = 13  # link id, 6-byte timestamp, 6-byte signature
-
-
-def signing_timestamp() -> int:
-    """Now in MAVLink signing units (10 µs since 2015-01-01 00:00 UTC), wall clock."""
-    return int((time.time() - _EPOCH_2015_S) * 100_000)
 
 
 def read_signing_key(path: str | Path) -> bytes:
     """A 32-byte MAVLink 2 signing key from a file of 64 hex characters (whitespace ignored).
 
-    Raises :class:`InputError` ``F: signing key: what is wrong``.
+    Raises :class:`InputError` ``F: signing key: what is wrong`` (:func:`sitl.wire.read_signing_key`).
     """
-    src = str(path)
     try:
-        text = Path(path).read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise InputError(src, "signing key", "no such file") from None
-    except UnicodeDecodeError:
-        raise InputError(src, "signing key", "not ASCII hex text") from None
-    except OSError as exc:
-        raise InputError(src, "signing key", f"cannot read: {exc.strerror or exc}") from None
-    digits = "".join(text.split())
-    if len(digits) != 2 * SIGNING_KEY_BYTES:
-        raise InputError(src, "signing key", f"expected 64 hex characters (32 bytes), got {len(digits)}")
-    try:
-        key = bytes.fromhex(digits)
-    except ValueError:
-        raise InputError(src, "signing key", "not hexadecimal") from None
-    if key == bytes(SIGNING_KEY_BYTES):
-        raise InputError(src, "signing key", "all zeros; generate one, e.g. `python -c \"import secrets; "
-                         "print(secrets.token_hex(32))\"`")
-    return key
+        return wire.read_signing_key(path)
+    except wire.SigningKeyError as exc:
+        raise InputError(str(path), "signing key", str(exc)) from None
 
 
 @dataclass(slots=True)
@@ -192,7 +167,7 @@ class MavlinkCodec:
         self.key = bytes(signing_key) if signing_key is not None else None
         self.signing_drops = SigningDrops()
         self.bad_data = 0
-        self._streams: dict[tuple[int, int, int], int] = {}  # (link id, sysid, compid) -> last timestamp
+        self._check = SignatureCheck(self.key) if self.key is not None else None
         if self.key is not None:
             self._rx = mavlink.MAVLink(None)  # decodes without pymavlink's signature check; ours is in _verify
             self._rx.robust_parsing = True
@@ -221,32 +196,19 @@ class MavlinkCodec:
         for m in msgs:
             if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
                 self.bad_data += 1  # an unknown msgid cannot be CRC-checked: for us it is noise, not a frame
-            elif self.key is None or self._verify(bytes(m.get_msgbuf()), m.get_srcSystem(), m.get_srcComponent()):
+            elif self.key is None or self._verify(bytes(m.get_msgbuf())):
                 good.append(m)
         return good
 
-    def _verify(self, buf: bytes, sysid: int, compid: int) -> bool:
-        """Signature first, then the stream's timestamp (so a forged frame cannot advance it)."""
+    def _verify(self, buf: bytes) -> bool:
+        """sitl.wire's check: signature first, then the stream's timestamp."""
+        verdict = self._check.verify(buf)
         drops = self.signing_drops
-        if len(buf) < 12 + _SIG_LEN or buf[0] != mavlink.PROTOCOL_MARKER_V2 or not buf[2] & mavlink.MAVLINK_IFLAG_SIGNED:
-            drops.unsigned += 1
-            return False
-        if hashlib.sha256(self.key + buf[:-6]).digest()[:6] != buf[-6:]:
-            drops.bad_signature += 1
-            return False
-        stream = (buf[-13], sysid, compid)
-        stamp = int.from_bytes(buf[-12:-6], "little")
-        last = self._streams.get(stream)
-        if last is not None:
-            if stamp <= last:
-                drops.replayed += 1
-                return False
-        elif stamp + _NEW_STREAM_WINDOW < signing_timestamp():
-            drops.replayed += 1
-            return False
-        self._streams[stream] = stamp
-        drops.accepted += 1
-        return True
+        if verdict is Verdict.OK:
+            drops.accepted += 1
+            return True
+        setattr(drops, verdict.value, getattr(drops, verdict.value) + 1)
+        return False
 
     def encode(self, msg: Any) -> bytes:
         sign = self.mav.signing

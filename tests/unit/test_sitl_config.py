@@ -165,9 +165,12 @@ def test_cli_bad_signing_key_file(tmp_path, capsys):
     key = tmp_path / "key"
     key.write_text("ab" * 31)
     assert main(["sitl", "--signing-key-file", str(key)]) == 2
-    assert "64 hex characters" in capsys.readouterr().err
+    assert capsys.readouterr().err == f"{key}: signing key: expected 64 hex characters (32 bytes), got 62\n"
     assert main(["sitl", "--signing-key-file", str(tmp_path / "missing")]) == 2
-    assert capsys.readouterr().err.startswith("sitl: signing key file")
+    assert capsys.readouterr().err == f"{tmp_path / 'missing'}: signing key: no such file\n"
+    key.write_text("00" * 32)  # the same reader as `fly --signing-key-file`: an all-zero key is refused here too
+    assert main(["sitl", "--signing-key-file", str(key)]) == 2
+    assert "all zeros" in capsys.readouterr().err
 
 
 def test_python_m_sitl_points_at_mecflight_sitl():
