@@ -12,7 +12,7 @@ from planner.scenario import Scenario
 
 from mecflight.app import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
-from mecflight.bridge.fake import FakeNetwork, FakeVehicle
+from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.link import mavlink
 from mecflight.flying import build_report
 from mecflight.frames import Geodetic, VehicleFrame, geodetic_from_area

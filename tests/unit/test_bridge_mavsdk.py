@@ -10,7 +10,7 @@ from planner.scenario import Scenario
 
 from mecflight.app import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, Timeouts
-from mecflight.bridge.fake import FakeNetwork, FakeVehicle
+from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.mavsdk_backend import MavsdkBackend
 from mecflight.frames import Geodetic, geodetic_from_area
 

@@ -8,7 +8,7 @@ from hypothesis import given, strategies as st
 
 from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, PymavlinkBackend
 from mecflight.bridge.common import PX4_MAIN_AUTO, PX4_SUB_LOITER, px4_custom_mode
-from mecflight.bridge.fake import FakeNetwork, FakeVehicle
+from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.flight import LinkState, LinkWatch, link_step
 from mecflight.flying import build_report
 

@@ -1,0 +1,1 @@
+"""Test doubles and readers the tests share; never imported by the packages."""
