@@ -75,7 +75,7 @@ from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, Progress
 from mecflight.bridge.link import parse_url, udp_factory
 from mecflight.mission import MissionObserver, jobs_report, parse_edge_executor
 from mecflight.setpoints import SpeedCheck, generate_setpoints
-from mecflight.testing.faults import FaultProxy, LinkFaults, parse_link_faults
+from mecflight.faults import FaultProxy, LinkFaults, parse_link_faults
 
 __all__ = ["BACKENDS", "FlyReport", "REPORT_SCHEMA", "build_report", "check_virtual", "fly", "load_plan_source", "sitl_configs"]
 
@@ -161,7 +161,7 @@ def fly(
     KeyboardInterrupt after landing or returning the vehicles on Ctrl-C;
     a failed step is reported in the result (``report.data["error"]``).
 
-    ``link_faults`` (a :func:`~mecflight.testing.faults.parse_link_faults` spec or a
+    ``link_faults`` (a :func:`~mecflight.faults.parse_link_faults` spec or a
     :class:`LinkFaults`) puts a seeded fault proxy between each built-in SITL vehicle
     and the bridge, both directions, blackouts in mission time (from slot 0).
     ``link_loss_s``/``give_up_s`` override the link-loss policy's

@@ -6,7 +6,7 @@ import socket
 
 import pytest
 
-from mecflight.testing.faults import FaultProxy, LinkFaults, parse_link_faults
+from mecflight.faults import FaultProxy, LinkFaults, parse_link_faults
 from planner.errors import InputError
 
 pytestmark = pytest.mark.timeout(60)
