@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mecflight.flying import fly
-from mecflight.viz import read_rrd
+from tests.support.rrd import read_rrd
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 

@@ -17,7 +17,8 @@ from planner.plan import write_plan
 
 from mecflight import viz
 from mecflight.app import make_plan
-from mecflight.viz import make_recorder, read_rrd
+from mecflight.viz import make_recorder
+from tests.support.rrd import read_rrd
 
 pytestmark = pytest.mark.integration
 

@@ -50,7 +50,7 @@ def test_help_runs():
 
 
 def test_plan_with_rerun_save_writes_a_recording(tmp_path):
-    from mecflight.viz import read_rrd
+    from tests.support.rrd import read_rrd
 
     rrd = tmp_path / "plan.rrd"
     assert main(["plan", "--method", "local", "-o", str(tmp_path / "p.json"), "--rerun", f"save:{rrd}"]) == 0

@@ -13,8 +13,9 @@ from mecflight.app import make_plan
 from mecflight.cli import main
 from mecflight.viz import (
     TRAIL_SEGMENT_POINTS, USER_LOCAL_COLOR, NullRecorder, Recorder, RecorderError, make_recorder, parse_sink,
-    plan_series, read_rrd, uav_color, view_plan,
+    plan_series, uav_color, view_plan,
 )
+from tests.support.rrd import read_rrd
 
 ATOL_M = 1e-3  # rerun stores positions as float32: ~2e-4 m at 2.5 km
 
