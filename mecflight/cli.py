@@ -145,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the embedded paper default)")
     plan.add_argument("--method", default=_default_method(), choices=sorted(METHODS))
     plan.add_argument("--seed", type=int, default=0, help="instance seed (default 0)")
-    plan.add_argument("--offloading", choices=["assignment", "rounding"], default=None)
+    plan.add_argument("--offloading", choices=["auto", "exact", "search", "assignment", "rounding"], default=None,
+                      help="P1.1 solver (default auto: exact where it fits the budget, else search)")
     plan.add_argument("--solver", default=None, choices=["clarabel", "osqp", "scs", "ecos"],
                       help="convex solver: the offloading LP takes any; the trajectory step takes clarabel or scs")
     plan.add_argument("-o", "--output", default="plan.json")

@@ -21,15 +21,19 @@ from typing import Callable
 import numpy as np
 
 from planner.allocation import allocate_cpu
+from planner.exact import OffloadProblem, exact_fits, exact_offloading, offload_problem
+from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
 from planner.reference import Infeasible, reference_loop
+from planner.search import current_cost, local_search
 from planner.result import PlanResult, Status, Timings
 from planner.scenario import Scenario
 from planner.trajectory import optimise_trajectory
 
-__all__ = ["Blocks", "OffloadStep", "deadline_floor_hz", "feasible_allocation", "plan_jtoratc", "run_bcd"]
+__all__ = ["Blocks", "OffloadStep", "deadline_floor_hz", "feasible_allocation", "kkt_problem", "plan_jtoratc",
+           "resolve_strategy", "run_bcd"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,9 @@ class Blocks:
     # ... and, with this set too, on every outer iteration, so a rule that depends on Q (nearest,
     # matching) follows the trajectory. Such a loop is not monotone; JTORATC never sets it.
     offload_given_always: bool = False
+    # Re-run P1.1/P1.2 once at the final trajectory (kept if ρ drops), so the plan's (A, F) is the
+    # offloading step's answer at its own Q, not at the Q before the last SCA step.
+    final_offload: bool = False
 
 
 def deadline_floor_hz(instance: Instance, rate_bps: np.ndarray) -> np.ndarray:
@@ -106,7 +113,44 @@ def _kkt(scenario, instance, offload, rate_bps, w):
     return feasible_allocation(scenario, instance, offload, rate_bps, w)
 
 
+def kkt_problem(scenario: Scenario, instance: Instance, rate_bps: np.ndarray, w: Weights) -> OffloadProblem:
+    """The per-slot (A, F) problem of :mod:`planner.exact` at these rates (n_slot, n_user, n_uav)."""
+    work = instance.task_bits * instance.cycles_per_bit[None, :]
+    return offload_problem(instance.task_bits, work, deadline_floor_hz(instance, rate_bps), rate_bps,
+                           scenario.uav.tasks_per_slot_max, scenario.uav.cpu_max_hz, scenario.users.cpu_hz,
+                           scenario.uav.switched_capacitance, w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+
+
+def resolve_strategy(scenario: Scenario, strategy: Strategy) -> Strategy:
+    """``auto`` -> ``exact`` where it fits the budget of :func:`planner.exact.exact_fits`, else ``search``."""
+    if strategy is not Strategy.AUTO:
+        return strategy
+    s = scenario
+    fits = exact_fits(s.time.n_slots, s.users.count, s.uav.count, s.uav.tasks_per_slot_max)
+    return Strategy.EXACT if fits else Strategy.SEARCH
+
+
+def kkt_offload(strategy: Strategy) -> OffloadFn:
+    """P1.1 priced with exact KKT shares: the exact DP, or local search from the better of the
+    current A and the congestion-priced assignment's proposal."""
+    linear = optimal_offload(Strategy.ASSIGNMENT)
+
+    def step(scenario, instance, d, ev, w, outer):
+        start = time.perf_counter()
+        problem = kkt_problem(scenario, instance, ev.rate_bps, w)
+        if resolve_strategy(scenario, strategy) is Strategy.EXACT:
+            return OffloadStep(exact_offloading(problem).offload, time.perf_counter() - start)
+        proposal = linear(scenario, instance, d, ev, w, outer).offload
+        seed = proposal if current_cost(problem, proposal).sum() < current_cost(problem, d.offload).sum() else d.offload
+        return OffloadStep(local_search(problem, seed).offload, time.perf_counter() - start)
+
+    return step
+
+
 def optimal_offload(strategy: Strategy) -> OffloadFn:
+    if not strategy.linear:
+        return kkt_offload(strategy)
+
     def step(scenario, instance, d, ev, w, outer):
         work = instance.task_bits * instance.cycles_per_bit[None, :]
         estimate = cpu_estimate(d.offload, d.cpu_hz, scenario.uav.cpu_max_hz)
@@ -213,6 +257,16 @@ def run_bcd(
         if abs(rho_start - rho) <= scenario.solver.outer_tolerance * max(abs(rho_start), 1e-12):
             status = Status.CONVERGED
             break
+    if blocks.final_offload and blocks.optimise_trajectory:
+        # The last SCA step moved Q after the last P1.1: re-solve (A, F) at the final Q.
+        step = blocks.offload(scenario, instance, current, ev, w, outer + 1)
+        solver_s += step.solver_s
+        offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
+        candidate = replace(current, offload=offload, cpu_hz=cpu)
+        ev_c = evaluate(scenario, instance, candidate)
+        if ev_c.metrics.objective < rho:
+            current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+            history[-1] = rho
     return PlanResult(
         status, blocks.name, current, ev.metrics,
         objective_history=tuple(history),
@@ -223,13 +277,25 @@ def run_bcd(
     )
 
 
+def parse_strategy(offloading: str | None) -> Strategy:
+    """``--offloading`` value -> Strategy (None: ``auto``); InputError for an unknown name."""
+    try:
+        return Strategy(offloading or Strategy.AUTO.value)
+    except ValueError:
+        known = ", ".join(s.value for s in Strategy)
+        raise InputError("--offloading", str(offloading), f"expected one of {known}") from None
+
+
 def plan_jtoratc(
     scenario: Scenario,
     instance: Instance,
-    offloading: str = "assignment",
+    offloading: str = "auto",
     progress: Callable[[int, float], None] | None = None,
 ) -> PlanResult:
-    """The paper's method; ``offloading`` is ``assignment`` (exact) or ``rounding`` (the paper's)."""
-    strategy = Strategy(offloading)
-    result = run_bcd(scenario, instance, Blocks("jtoratc", optimal_offload(strategy), _kkt), progress)
+    """The paper's method. ``offloading``: ``auto`` (default: ``exact`` where it fits the budget,
+    else ``search``), ``exact``, ``search``, ``assignment`` (linear costs, exact assignment) or
+    ``rounding`` (the paper's LP relaxation and rounding)."""
+    strategy = resolve_strategy(scenario, parse_strategy(offloading))
+    blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear)
+    result = run_bcd(scenario, instance, blocks, progress)
     return replace(result, details={**result.details, "offloading": strategy.value})

@@ -35,8 +35,19 @@ _BIG = 1e18  # stands for +∞ in the assignment matrix (scipy rejects rows of a
 
 
 class Strategy(enum.Enum):
+    """How P1.1 is solved. ``assignment``/``rounding`` work on the linear costs of this module;
+    ``exact``/``search`` price every decision with exact KKT shares (:mod:`planner.exact`,
+    :mod:`planner.search`); ``auto`` is exact where :func:`planner.exact.exact_fits`, else search."""
+
     ASSIGNMENT = "assignment"
     ROUNDING = "rounding"
+    EXACT = "exact"
+    SEARCH = "search"
+    AUTO = "auto"
+
+    @property
+    def linear(self) -> bool:
+        return self in (Strategy.ASSIGNMENT, Strategy.ROUNDING)
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,6 +230,8 @@ def solve_offloading(
     threshold: float = 0.5,
     solver: str = "clarabel",
 ) -> OffloadResult:
+    if not strategy.linear:
+        raise ValueError(f"{strategy.value} offloading needs the KKT problem (planner.exact), not linear costs")
     start = time.perf_counter()
     if strategy is Strategy.ASSIGNMENT:
         offload, cost = _assignment(costs, capacity)

@@ -6,7 +6,7 @@ method     offloading A                                CPU F              trajec
 rojratc    random, seeded from the instance seed        KKT                SCA
 nojratc    nearest UAV with a free slot                 KKT                SCA
 mojratc    deferred-acceptance matching, quotas S_max   KKT                SCA
-erjotc     JTORATC (exact assignment)                   f_max / |S|        SCA
+erjotc     JTORATC's (exact or search, KKT-priced)      f_max / |S|        SCA
 joract     JTORATC                                      KKT                circle
 jorapt     JTORATC                                      KKT                racetrack
 =========  ==========================================  =================  ==========
@@ -50,7 +50,8 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.instance import Instance
-from planner.jtoratc import Blocks, OffloadStep, deadline_floor_hz, feasible_allocation, optimal_offload, run_bcd
+from planner.jtoratc import (Blocks, OffloadStep, deadline_floor_hz, feasible_allocation, optimal_offload,
+                             parse_strategy, resolve_strategy, run_bcd)
 from planner.model import Decisions, Evaluation, Weights, uav_user_distance_m
 from planner.offloading import Strategy, cpu_estimate, offload_costs
 from planner.result import PlanResult
@@ -150,11 +151,9 @@ def _no_offloading_option(method: str, offloading: str | None) -> None:
         raise InputError("--offloading", offloading, f"{method} decides offloading by its own rule")
 
 
-def _strategy(offloading: str | None) -> Strategy:
-    try:
-        return Strategy(offloading or "assignment")
-    except ValueError:
-        raise InputError("--offloading", str(offloading), "expected assignment or rounding") from None
+def _strategy(scenario: Scenario, offloading: str | None) -> Strategy:
+    """JTORATC's offloading step, as JTORATC resolves it (default ``auto``: exact or search)."""
+    return resolve_strategy(scenario, parse_strategy(offloading))
 
 
 def _run(scenario: Scenario, instance: Instance, blocks: Blocks, progress: Progress, **details) -> PlanResult:
@@ -185,14 +184,14 @@ def plan_mojratc(scenario: Scenario, instance: Instance, offloading: str | None 
 
 def plan_erjotc(scenario: Scenario, instance: Instance, offloading: str | None = None,
                 progress: Progress = None) -> PlanResult:
-    strategy = _strategy(offloading)
-    blocks = Blocks("erjotc", optimal_offload(strategy), equal_allocate)
+    strategy = _strategy(scenario, offloading)
+    blocks = Blocks("erjotc", optimal_offload(strategy), equal_allocate, final_offload=not strategy.linear)
     return _run(scenario, instance, blocks, progress, offloading=strategy.value)
 
 
 def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None = None,
                 progress: Progress = None) -> PlanResult:
-    strategy = _strategy(offloading)
+    strategy = _strategy(scenario, offloading)
     route: dict = {}
 
     def start(s: Scenario) -> Decisions:
@@ -206,7 +205,7 @@ def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None =
 
 def plan_jorapt(scenario: Scenario, instance: Instance, offloading: str | None = None,
                 progress: Progress = None) -> PlanResult:
-    strategy = _strategy(offloading)
+    strategy = _strategy(scenario, offloading)
     route: dict = {}
 
     def start(s: Scenario) -> Decisions:
