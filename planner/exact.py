@@ -18,7 +18,8 @@ bit masks of the users:
 
 All slots go at once: the tables are (n_slot, 2^U). Cost, with K = Σ_{k ≤ S_max} C(U, k)
 subsets: N·M·K small KKT solves, N·U·2^U for the last UAV, N·K·2^U for each middle
-UAV, and N·K for the first; memory N·2^U·(8 + 4·(M − 1)) bytes.
+UAV, and N·K for the first; memory N·2^U·8·M bytes (one float table per UAV after the
+first, kept to read the optimal sets back without argmin tables).
 
 Where it stops being practical (2-core machine, S_max = 4, N = 50; measured by
 ``tools/bench_planner.py --exact-scaling``): M = 2 takes ~0.03 s per call at
@@ -137,7 +138,7 @@ def exact_cost_estimate(n_slot: int, n_user: int, n_uav: int, capacity: int) -> 
     ops = n_slot * n_uav * k * min(capacity, n_user) * 40.0  # KKT solves, ~40 ops per member
     if n_uav >= 2:
         ops += n_slot * n_user * masks + n_slot * (n_uav - 2) * k * masks
-    table_bytes = n_slot * masks * (8.0 * 2 + 4.0 * max(n_uav - 1, 0)) if n_uav >= 2 else 0.0
+    table_bytes = n_slot * masks * 8.0 * max(n_uav, 1) if n_uav >= 2 else 0.0
     return ops, table_bytes
 
 
@@ -161,19 +162,33 @@ class ExactResult:
         return float(self.delta.sum())
 
 
-def _subset_min(table: np.ndarray, n_user: int) -> tuple[np.ndarray, np.ndarray]:
-    """G(T) = min_{S ⊆ T} table(S) and its argmin mask, over the last axis (2^U)."""
+def _subset_min(table: np.ndarray, n_user: int) -> np.ndarray:
+    """G(T) = min_{S ⊆ T} table(S) over the last axis (2^U), in place, one bit at a time."""
     n_slot = table.shape[0]
-    best = table.copy()
-    arg = np.broadcast_to(np.arange(2**n_user, dtype=np.int32), best.shape).copy()
     for i in range(n_user):
         lo, step = 2**i, 2 ** (n_user - i - 1)
-        b = best.reshape(n_slot, step, 2, lo)
-        a = arg.reshape(n_slot, step, 2, lo)
-        better = b[:, :, 0, :] < b[:, :, 1, :]
-        b[:, :, 1, :] = np.where(better, b[:, :, 0, :], b[:, :, 1, :])
-        a[:, :, 1, :] = np.where(better, a[:, :, 0, :], a[:, :, 1, :])
-    return best, arg
+        b = table.reshape(n_slot, step, 2, lo)
+        np.minimum(b[:, :, 1, :], b[:, :, 0, :], out=b[:, :, 1, :])
+    return table
+
+
+def _best_subset(delta_m: np.ndarray, masks: np.ndarray, rest: np.ndarray,
+                 after: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Per slot, the small S ⊆ rest (or ∅) minimising Δ_m(S) + after(rest \\ S); after None means 0.
+
+    delta_m: (n_slot, K); rest: (n_slot,) masks; after: (n_slot, 2^U) or None.
+    Returns the chosen masks (n_slot,) and their Δ_m (0 for ∅).
+    """
+    rows = np.arange(len(rest))
+    inside = (masks[None, :] & ~rest[:, None]) == 0  # (n_slot, K)
+    cand = np.where(inside, delta_m, np.inf)
+    empty = np.zeros(len(rest))
+    if after is not None:
+        cand = cand + after[rows[:, None], rest[:, None] ^ np.where(inside, masks[None, :], 0)]
+        empty = after[rows, rest]
+    pick = np.argmin(cand, axis=1)
+    use = cand[rows, pick] < empty
+    return np.where(use, masks[pick], 0), np.where(use, delta_m[rows, pick], 0.0)
 
 
 def exact_offloading(problem: OffloadProblem) -> ExactResult:
@@ -186,44 +201,31 @@ def exact_offloading(problem: OffloadProblem) -> ExactResult:
     slot = np.repeat(np.arange(n_slot), n_uav * k)
     uav = np.tile(np.repeat(np.arange(n_uav), k), n_slot)
     delta = problem.group_cost(slot, uav, np.tile(members, (n_slot * n_uav, 1))).reshape(n_slot, n_uav, k)
-    full = 2**n_user - 1
-    rows = np.arange(n_slot)
+    full = np.full(n_slot, 2**n_user - 1, dtype=np.int64)
+    # tables[m] = F_{m+1} for m = 1 … M−1 (F of the UAVs after m), built from the last UAV back.
+    tables: list[np.ndarray | None] = [None] * n_uav
+    if n_uav >= 2:
+        table = np.full((n_slot, 2**n_user), np.inf)
+        table[:, 0] = 0.0
+        table[:, masks] = delta[:, n_uav - 1]
+        tables[n_uav - 2] = table = _subset_min(table, n_user)
+        all_masks = np.arange(2**n_user, dtype=np.int64)
+        for m in range(n_uav - 2, 0, -1):
+            # F_m(T) = min over small S ⊆ T of Δ_m(S) + F_{m+1}(T \ S); S = ∅ keeps F_{m+1}.
+            new = table.copy()
+            for j in range(k):
+                rest = all_masks[(all_masks & masks[j]) == 0]
+                target = rest | masks[j]
+                new[:, target] = np.minimum(new[:, target], delta[:, m, j, None] + table[:, rest])
+            tables[m - 1] = table = new
     chosen = np.zeros((n_slot, n_uav), dtype=np.int64)
-    if n_uav == 1:
-        first = np.concatenate([np.zeros((n_slot, 1)), delta[:, 0]], axis=1)
-        pick = np.argmin(first, axis=1)
-        chosen[:, 0] = np.where(pick > 0, masks[np.maximum(pick - 1, 0)], 0)
-        return ExactResult(_to_offload(chosen, n_user), first[rows, pick])
-    # Last UAV: subset-minimum transform of its small-set costs.
-    dense = np.full((n_slot, 2**n_user), np.inf)
-    dense[:, 0] = 0.0
-    dense[:, masks] = delta[:, n_uav - 1]
-    table, last_arg = _subset_min(dense, n_user)
-    middle_args: list[np.ndarray] = []
-    all_masks = np.arange(2**n_user, dtype=np.int64)
-    for m in range(n_uav - 2, 0, -1):
-        # F_m(T) = min over small S ⊆ T of Δ_m(S) + F_{m+1}(T \ S); S = ∅ keeps F_{m+1}.
-        new = table.copy()
-        arg = np.zeros(table.shape, dtype=np.int32)
-        for j in range(k):
-            s = masks[j]
-            rest = all_masks[(all_masks & s) == 0]
-            cand = delta[:, m, j, None] + table[:, rest]
-            target = rest | s
-            better = cand < new[:, target]
-            new[:, target] = np.where(better, cand, new[:, target])
-            arg[:, target] = np.where(better, s, arg[:, target])
-        table = new
-        middle_args.append(arg)  # for UAV m
-    first = np.concatenate([table[:, full][:, None], delta[:, 0] + table[:, full ^ masks]], axis=1)
-    pick = np.argmin(first, axis=1)
-    chosen[:, 0] = np.where(pick > 0, masks[np.maximum(pick - 1, 0)], 0)
-    rest = full ^ chosen[:, 0]
-    for m, arg in zip(range(1, n_uav - 1), reversed(middle_args)):
-        chosen[:, m] = arg[rows, rest]
+    total = np.zeros(n_slot)
+    rest = full
+    for m in range(n_uav):
+        chosen[:, m], value = _best_subset(delta[:, m], masks, rest, tables[m])
+        total += value
         rest = rest ^ chosen[:, m]
-    chosen[:, n_uav - 1] = last_arg[rows, rest]
-    return ExactResult(_to_offload(chosen, n_user), first[rows, pick])
+    return ExactResult(_to_offload(chosen, n_user), total)
 
 
 def _to_offload(chosen: np.ndarray, n_user: int) -> np.ndarray:

@@ -51,10 +51,17 @@ class _State:
         off = offload.astype(bool) & problem.ok
         self.assign = np.where(off.any(axis=2), np.argmax(off, axis=2), -1)
         self.members = np.full((n_slot, n_uav, problem.capacity), -1, dtype=np.int64)
-        for n, m in zip(*np.nonzero(np.ones((n_slot, n_uav), dtype=bool))):
-            users = np.nonzero(self.assign[n] == m)[0][: problem.capacity]
-            self.assign[n, np.nonzero(self.assign[n] == m)[0][problem.capacity:]] = -1
-            self.members[n, m, : len(users)] = users
+        n_idx, u_idx = np.nonzero(self.assign >= 0)  # row-major: users ascending within a slot
+        m_idx = self.assign[n_idx, u_idx]
+        order = np.lexsort((u_idx, m_idx, n_idx))
+        n_idx, u_idx, m_idx = n_idx[order], u_idx[order], m_idx[order]
+        key = n_idx * n_uav + m_idx
+        first = np.searchsorted(key, key, side="left")
+        rank = np.arange(len(key)) - first
+        over = rank >= problem.capacity  # beyond capacity: back home (lowest user indices stay)
+        self.assign[n_idx[over], u_idx[over]] = -1
+        keep = ~over
+        self.members[n_idx[keep], m_idx[keep], rank[keep]] = u_idx[keep]
         slots = np.repeat(np.arange(n_slot), n_uav)
         uavs = np.tile(np.arange(n_uav), n_slot)
         self.group = problem.group_cost(slots, uavs, self.members.reshape(n_slot * n_uav, -1)).reshape(n_slot, n_uav)
@@ -65,6 +72,12 @@ class _State:
                 self.assign[n, self.members[n, m][self.members[n, m] >= 0]] = -1
                 self.members[n, m] = -1
             self.group[bad] = 0.0
+        cap = problem.capacity
+        self.rem = np.zeros((n_slot, n_uav, cap))
+        self.add = np.zeros((n_slot, n_uav, n_user))
+        self.rep = np.zeros((n_slot, n_uav, cap, n_user))
+        self.stale = np.ones((n_slot, n_uav), dtype=bool)  # move gains not yet priced
+        self.stale_rep = np.ones((n_slot, n_uav), dtype=bool)
 
     def offload(self) -> np.ndarray:
         n_slot, n_user, n_uav = self.p.shape
@@ -74,68 +87,76 @@ class _State:
         return out
 
 
-def _remove_gain(st: _State, slots: np.ndarray) -> np.ndarray:
-    """(len(slots), n_uav, S): gain of sending member position p of UAV m home."""
-    p = st.p
-    mem = st.members[slots]  # (A, M, S)
-    a, n_uav, cap = mem.shape
-    trial = np.repeat(mem[:, :, None, :], cap, axis=2)  # (A, M, S, S): drop position j
+def _remove_gain(st: _State, n: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(P, S): gain for UAV m[p] in slot n[p] of sending its member position j home."""
+    mem = st.members[n, m]  # (P, S)
+    pairs, cap = mem.shape
+    trial = np.repeat(mem[:, None, :], cap, axis=1)  # (P, S, S): drop position j
     idx = np.arange(cap)
-    trial[:, :, idx, idx] = -1
-    s_idx = np.broadcast_to(slots[:, None, None], (a, n_uav, cap)).reshape(-1)
-    m_idx = np.broadcast_to(np.arange(n_uav)[None, :, None], (a, n_uav, cap)).reshape(-1)
-    valid = (mem >= 0).reshape(-1)
-    cost = np.full(s_idx.shape, np.inf)
-    cost[valid] = p.group_cost(s_idx[valid], m_idx[valid], trial.reshape(-1, cap)[valid])
-    return st.group[slots][:, :, None] - cost.reshape(a, n_uav, cap)
+    trial[:, idx, idx] = -1
+    valid = mem >= 0
+    pi, ji = np.nonzero(valid)
+    cost = np.full((pairs, cap), np.inf)
+    if len(pi):
+        cost[pi, ji] = st.p.group_cost(n[pi], m[pi], trial[pi, ji])
+    return st.group[n, m][:, None] - cost
 
 
-def _add_gain(st: _State, slots: np.ndarray) -> np.ndarray:
-    """(len(slots), n_uav, n_user): gain for UAV m of also serving user v (−inf where not possible)."""
-    p = st.p
-    _, n_user, n_uav = p.shape
-    mem = st.members[slots]
-    a, _, cap = mem.shape
-    count = (mem >= 0).sum(axis=2)  # (A, M)
-    assign = st.assign[slots]  # (A, U)
-    room = count < cap
-    possible = room[:, :, None] & (assign[:, None, :] != np.arange(n_uav)[None, :, None]) & \
-        p.ok[slots].transpose(0, 2, 1)
-    gain = np.full((a, n_uav, n_user), -np.inf)
-    ai, mi, vi = np.nonzero(possible)
-    if len(ai):
-        trial = mem[ai, mi].copy()
-        trial[np.arange(len(ai)), count[ai, mi]] = vi
-        cost = p.group_cost(slots[ai], mi, trial)
-        gain[ai, mi, vi] = st.group[slots[ai], mi] - cost
+def _add_gain(st: _State, n: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(P, U): gain for UAV m[p] in slot n[p] of also serving user v (−inf where it cannot)."""
+    mem = st.members[n, m]
+    pairs, cap = mem.shape
+    hole = mem < 0
+    possible = hole.any(axis=1)[:, None] & (st.assign[n] != m[:, None]) & st.p.ok[n, :, m]
+    gain = np.full((pairs, st.p.shape[1]), -np.inf)
+    pi, vi = np.nonzero(possible)
+    if len(pi):
+        trial = mem[pi].copy()
+        trial[np.arange(len(pi)), np.argmax(hole[pi], axis=1)] = vi
+        gain[pi, vi] = st.group[n[pi], m[pi]] - st.p.group_cost(n[pi], m[pi], trial)
     return gain
 
 
-def _replace_gain(st: _State, slots: np.ndarray) -> np.ndarray:
-    """(len(slots), n_uav, S, n_user): gain for UAV m of serving v instead of member position j."""
-    p = st.p
-    _, n_user, n_uav = p.shape
-    mem = st.members[slots]
-    a, _, cap = mem.shape
-    assign = st.assign[slots]
-    possible = (mem >= 0)[:, :, :, None] & (assign[:, None, None, :] != np.arange(n_uav)[None, :, None, None]) & \
-        p.ok[slots].transpose(0, 2, 1)[:, :, None, :]
-    gain = np.full((a, n_uav, cap, n_user), -np.inf)
-    ai, mi, ji, vi = np.nonzero(possible)
-    if len(ai):
-        trial = mem[ai, mi].copy()
-        trial[np.arange(len(ai)), ji] = vi
-        cost = p.group_cost(slots[ai], mi, trial)
-        gain[ai, mi, ji, vi] = st.group[slots[ai], mi] - cost
+def _replace_gain(st: _State, n: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(P, S, U): gain for UAV m[p] in slot n[p] of serving v instead of member position j."""
+    mem = st.members[n, m]
+    pairs, cap = mem.shape
+    possible = (mem >= 0)[:, :, None] & ((st.assign[n] != m[:, None]) & st.p.ok[n, :, m])[:, None, :]
+    gain = np.full((pairs, cap, st.p.shape[1]), -np.inf)
+    pi, ji, vi = np.nonzero(possible)
+    if len(pi):
+        trial = mem[pi].copy()
+        trial[np.arange(len(pi)), ji] = vi
+        gain[pi, ji, vi] = st.group[n[pi], m[pi]] - st.p.group_cost(n[pi], m[pi], trial)
     return gain
+
+
+def _refresh(st: _State, slots: np.ndarray, swaps: bool) -> None:
+    """Re-price the move gains of the (slot, UAV) groups in ``slots`` that changed since last priced.
+
+    A gain depends only on its own group and the moving user, so groups that did not
+    change keep their gains.
+    """
+    stale = st.stale_rep if swaps else st.stale
+    n, m = np.nonzero(stale[slots])
+    n = slots[n]
+    if len(n) == 0:
+        return
+    if swaps:
+        st.rep[n, m] = _replace_gain(st, n, m)
+    else:
+        st.rem[n, m] = _remove_gain(st, n, m)
+        st.add[n, m] = _add_gain(st, n, m)
+    stale[n, m] = False
 
 
 def _single_moves(st: _State, slots: np.ndarray):
     """Best single-user move per slot: (gain (A,), user (A,), target UAV or −1 (A,))."""
     _, n_user, n_uav = st.p.shape
     a = len(slots)
-    remove = _remove_gain(st, slots)  # (A, M, S)
-    add = _add_gain(st, slots)  # (A, M, U)
+    _refresh(st, slots, swaps=False)
+    remove = st.rem[slots]  # (A, M, S)
+    add = st.add[slots]  # (A, M, U)
     assign = st.assign[slots]
     # Gain of taking each user off its current server (0 for local users).
     off_gain = np.zeros((a, n_user))
@@ -155,7 +176,8 @@ def _swap_moves(st: _State, slots: np.ndarray):
     """Best swap per slot: (gain (A,), user u, user v) — u and v exchange places (one may be local)."""
     _, n_user, n_uav = st.p.shape
     a = len(slots)
-    rep = _replace_gain(st, slots)  # (A, M, S, U)
+    _refresh(st, slots, swaps=True)
+    rep = st.rep[slots]  # (A, M, S, U)
     mem = st.members[slots]
     assign = st.assign[slots]
     # Per (slot, u, v): gain for u's server of serving v instead of u (−inf if u is local).
@@ -181,17 +203,20 @@ def _apply_move(st: _State, slot: np.ndarray, user: np.ndarray, target: np.ndarr
         if old >= 0:
             row = st.members[n, old]
             row[row == u] = -1
+            st.stale[n, old] = st.stale_rep[n, old] = True
         if t >= 0:
             row = st.members[n, t]
             row[np.argmax(row < 0)] = u
+            st.stale[n, t] = st.stale_rep[n, t] = True
         st.assign[n, u] = t
 
 
 def _reprice(st: _State, slots: np.ndarray) -> None:
-    n_uav = st.p.shape[2]
-    s = np.repeat(slots, n_uav)
-    m = np.tile(np.arange(n_uav), len(slots))
-    st.group[slots] = st.p.group_cost(s, m, st.members[slots].reshape(len(slots) * n_uav, -1)).reshape(len(slots), n_uav)
+    """Re-price the changed groups' own costs (before their move gains)."""
+    n, m = np.nonzero(st.stale[slots])
+    n = slots[n]
+    if len(n):
+        st.group[n, m] = st.p.group_cost(n, m, st.members[n, m])
 
 
 def current_cost(problem: OffloadProblem, offload: np.ndarray) -> np.ndarray:
