@@ -220,6 +220,7 @@ def run_bcd(
     history = [rho]
     solver_s = 0.0
     sca_total = 0
+    sca_status: list[str] = []
     max_violation = 0.0
     status = Status.ITERATION_LIMIT
     outer = 0
@@ -247,6 +248,7 @@ def run_bcd(
             sca = optimise_trajectory(scenario, instance, current)
             solver_s += sca.solver_s
             sca_total += sca.iterations
+            sca_status.extend(st.value for st in sca.statuses)
             if sca.objective < rho:
                 current = sca.decisions
                 ev = evaluate(scenario, instance, current)
@@ -273,6 +275,7 @@ def run_bcd(
         timings=Timings(wall_s=time.perf_counter() - wall0, solver_s=solver_s),
         outer_iterations=outer,
         sca_iterations=sca_total,
+        sca_status=tuple(sca_status),
         details={"rounding_violation": max_violation} if max_violation else {},
     )
 

@@ -1,8 +1,10 @@
 """Plan files (DESIGN §8): JSON ``"schema": "mecflight.plan/1"``.
 
 A plan holds the scenario it was made from, the drawn instance, the method,
-the decisions (trajectory and the offload list), the metrics and the history,
-so it can be re-evaluated and flown with nothing else. Floats are written with
+the decisions (trajectory and the offload list), the metrics and the history
+(ρ per outer iteration, timings, iteration counts, ``sca_status``: the status of
+every SCA convex solve, absent in older plans), so it can be re-evaluated and
+flown with nothing else. Floats are written with
 Python's shortest round-trip repr, so read → write reproduces the file exactly.
 """
 
@@ -25,6 +27,7 @@ from planner.scenario import Scenario, scenario_from_dict
 __all__ = ["SCHEMA", "Plan", "plan_from_dict", "read_plan", "write_plan"]
 
 SCHEMA = "mecflight.plan/1"
+_SCA_STATUSES = ("solved", "almost_solved", "failed")  # planner.trajectory.StepStatus values
 _METRIC_KEYS = ("objective", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses",
                 "flight_energy_j", "compute_energy_j", "tasks")
 
@@ -48,6 +51,7 @@ class Plan:
             "timings": {"wall_s": float(result.timings.wall_s), "solver_s": float(result.timings.solver_s)},
             "outer_iterations": int(result.outer_iterations),
             "sca_iterations": int(result.sca_iterations),
+            "sca_status": list(result.sca_status),
             "details": result.details,
         }
         return cls(scenario, instance, result.method, result.status, result.decisions, result.metrics, history)
@@ -186,6 +190,10 @@ def plan_from_dict(data: Any, source: str = "<plan>") -> Plan:
     history = _get(data, "history", source)
     if not isinstance(history, dict):
         raise InputError(source, "history", "expected an object")
+    # Optional (plans written before it have none): each SCA convex solve's status.
+    sca_status = history.get("sca_status", [])
+    if not isinstance(sca_status, list) or not all(v in _SCA_STATUSES for v in sca_status):
+        raise InputError(source, "history.sca_status", f"expected a list of {', '.join(_SCA_STATUSES)}")
     return Plan(scenario, instance, method, status, Decisions(pos, vel, acc, offload, cpu_hz), metrics, history)
 
 

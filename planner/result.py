@@ -37,5 +37,6 @@ class PlanResult:
     timings: Timings = Timings()
     outer_iterations: int = 0
     sca_iterations: int = 0
+    sca_status: tuple[str, ...] = ()  # each SCA convex solve's status ("solved", "almost_solved", "failed")
     reason: str = ""
     details: dict = field(default_factory=dict)  # method-specific, JSON-safe (e.g. rounding violation Δ)

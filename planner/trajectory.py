@@ -22,6 +22,7 @@ the conic data is well scaled.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from planner.instance import Instance
 from planner.model import Decisions, dbm_to_w, evaluate, los_probability, objective_weights, pathloss_linear
 from planner.scenario import Scenario
 
-__all__ = ["RateTangent", "ScaResult", "induced_bound", "optimise_trajectory", "rate_tangent"]
+__all__ = ["RateTangent", "ScaResult", "StepStatus", "induced_bound", "optimise_trajectory", "rate_tangent"]
 
 _L = 100.0  # metres per internal length unit
 _MBIT = 1e6
@@ -90,6 +91,7 @@ class ScaResult:
     accepted: int
     solver_s: float
     objective_history: tuple[float, ...]
+    statuses: tuple[StepStatus, ...] = ()  # one per convex solve
 
 
 class _Conic:
@@ -120,8 +122,16 @@ class _Conic:
         return A, np.concatenate(self.b)
 
 
+class StepStatus(enum.Enum):
+    """How a convex step ended: to full accuracy, to the solver's reduced accuracy, or not at all."""
+
+    SOLVED = "solved"
+    ALMOST_SOLVED = "almost_solved"
+    FAILED = "failed"
+
+
 def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
-    """Returns (x or None, solve time in s)."""
+    """Returns (x or None, solve time in s, StepStatus, the solver's own status text)."""
     if backend == "clarabel":
         import clarabel
 
@@ -132,8 +142,10 @@ def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
         settings.verbose = False
         settings.max_iter = 200
         solution = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
-        ok = str(solution.status) in ("Solved", "AlmostSolved", "SolverStatus.Solved", "SolverStatus.AlmostSolved")
-        return (np.asarray(solution.x) if ok else None), float(solution.solve_time)
+        text = str(solution.status).removeprefix("SolverStatus.")
+        status = {"Solved": StepStatus.SOLVED, "AlmostSolved": StepStatus.ALMOST_SOLVED}.get(text, StepStatus.FAILED)
+        ok = status is not StepStatus.FAILED
+        return (np.asarray(solution.x) if ok else None), float(solution.solve_time), status, text
     if backend == "scs":
         import scs
 
@@ -141,8 +153,10 @@ def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
         cone = {"z": n_zero, "l": n_nonneg, "q": [int(d) for d in soc_dims], "p": [float(a) for a in pow_alphas]}
         solver = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000)
         sol = solver.solve()
-        ok = sol["info"]["status"] in ("solved", "solved_inaccurate")
-        return (sol["x"] if ok else None), float(sol["info"]["solve_time"]) / 1000.0
+        text = sol["info"]["status"]
+        status = {"solved": StepStatus.SOLVED, "solved_inaccurate": StepStatus.ALMOST_SOLVED}.get(text, StepStatus.FAILED)
+        ok = status is not StepStatus.FAILED
+        return (sol["x"] if ok else None), float(sol["info"]["solve_time"]) / 1000.0, status, text
     raise ValueError(f"unknown trajectory backend {backend!r} (clarabel, scs)")
 
 
@@ -335,9 +349,11 @@ def optimise_trajectory(
     history = [rho]
     solver_s = 0.0
     solves = accepted = 0
+    statuses: list[StepStatus] = []
     for _ in range(iterations):
         data, idx = _step_problem(scenario, instance, current, trust, w)
-        x, solve_s = _solve_conic(*data, backend)
+        x, solve_s, status, _ = _solve_conic(*data, backend)
+        statuses.append(status)
         solves += 1
         solver_s += solve_s
         if x is None:
@@ -358,5 +374,5 @@ def optimise_trajectory(
             trust *= 0.5
             if trust < 1.0:
                 break
-    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history))
+    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses))
 

@@ -1,66 +1,140 @@
-"""Planner benchmark (issue 3): wall vs solver time, iterations and objectives.
+"""Planner benchmark: JTORATC's gap to the optimum of (A, F) at its own trajectory, and its runtimes.
 
-    python tools/bench_planner.py [--seeds 5] [--only default|large]
+    python tools/bench_planner.py [--seeds 10] [--large-seeds 3] [--only default|users12|users16|large]
+    python tools/bench_planner.py --exact-scaling
 
-Targets on the 2-core machine: default ≤ 2 s median wall, large ≤ 60 s,
-wall ÷ solver ≤ 2, assignment ≤ rounding on every seed, JTORATC well below local.
+For every seed the benchmark plans with JTORATC (default offloading, ``auto``),
+then solves (A, F) at the plan's final trajectory Q as a reference, inside the
+benchmark: the exact DP of :mod:`planner.exact` where it fits, else the local
+search of :mod:`planner.search` started from the plan's A. The gap is
+(ρ_plan − ρ_ref)/ρ_ref, both through the real allocation and objective. The
+paper-style linear ``assignment`` offloading is planned too, for comparison.
+
+Targets (2-core machine, shared): mean gap ≤ 0.1 % on the default scenario
+(seeds 0–9), ≤ 0.5 % at 12 and 16 users; default plan ≤ 0.5 s median wall; the
+large plan (M 6, U 40, N 100) ≤ 6.3 s (1.5 × the 4.2 s before exact offloading),
+gap reported against the search. ``--exact-scaling`` times one exact call per
+size, the figures behind the practical limit stated in :mod:`planner.exact`.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import time
+from math import comb
 
+import numpy as np
+
+from planner.exact import exact_cost_estimate, exact_fits, exact_offloading
 from planner.instance import generate_instance
-from planner.jtoratc import plan_jtoratc
-from planner.local import plan_local
+from planner.jtoratc import feasible_allocation, kkt_problem, plan_jtoratc
+from planner.model import Decisions, evaluate, objective_weights
+from planner.reference import reference_loop
 from planner.scenario import Scenario
+from planner.search import local_search
 
 SIZES = {
     "default": Scenario(),
+    "users12": Scenario().replace(users={"count": 12}),
+    "users16": Scenario().replace(users={"count": 16}),
     "large": Scenario().replace(uav={"count": 6}, users={"count": 40}, time={"n_slots": 100, "horizon_s": 100.0}),
 }
+GAP_TARGET = {"default": 0.1, "users12": 0.5, "users16": 0.5, "large": None}  # mean gap, %
+WALL_TARGET = {"default": 0.5, "large": 6.3}  # s: median for default, every seed for large
+
+
+def reference_objective(scenario: Scenario, instance, decisions: Decisions) -> tuple[float, str]:
+    """ρ of the best (A, F) at the plan's own Q: exact where it fits, else search from the plan's A."""
+    s = scenario
+    ev = evaluate(s, instance, decisions)
+    w = objective_weights(s, instance)
+    problem = kkt_problem(s, instance, ev.rate_bps, w)
+    if exact_fits(s.time.n_slots, s.users.count, s.uav.count, s.uav.tasks_per_slot_max):
+        offload, kind = exact_offloading(problem).offload, "exact"
+    else:
+        offload, kind = local_search(problem, decisions.offload).offload, "search"
+    offload, cpu = feasible_allocation(s, instance, offload, ev.rate_bps, w)
+    ref = Decisions(decisions.pos_m, decisions.vel_m_s, decisions.acc_m_s2, offload, cpu)
+    return min(evaluate(s, instance, ref).metrics.objective, ev.metrics.objective), kind
 
 
 def bench(name: str, scenario: Scenario, seeds: int) -> bool:
     s = scenario
-    print(f"\n== {name}: M={s.uav.count}, U={s.users.count}, N={s.time.n_slots}, {seeds} seeds ==")
-    print(f"{'seed':>4} {'strategy':>10} {'wall_s':>8} {'solver_s':>9} {'ratio':>6} {'outer':>5} {'sca':>4} {'objective':>10} {'local':>8}")
-    ok = True
-    walls: dict[str, list[float]] = {"assignment": [], "rounding": []}
-    ratios: list[float] = []
+    print(f"\n== {name}: M={s.uav.count}, U={s.users.count}, N={s.time.n_slots}, S_max={s.uav.tasks_per_slot_max}, "
+          f"seeds 0-{seeds - 1} ==")
+    print(f"{'seed':>4} {'rho':>9} {'rho_ref':>9} {'ref':>6} {'gap_%':>7} {'wall_s':>7} {'outer':>5} {'sca':>4} "
+          f"{'offload':>8} {'rho_assign':>10} {'gap_assign_%':>12} {'wall_assign_s':>13}")
+    gaps, walls, gaps_assign, walls_assign = [], [], [], []
     for seed in range(seeds):
         inst = generate_instance(s, seed)
-        local = plan_local(s, inst).metrics.objective
-        objective = {}
-        for strategy in ("assignment", "rounding"):
-            r = plan_jtoratc(s, inst, offloading=strategy)
-            t = r.timings
-            ratio = t.wall_s / t.solver_s if t.solver_s else float("inf")
-            walls[strategy].append(t.wall_s)
-            ratios.append(ratio)
-            objective[strategy] = r.metrics.objective
-            print(f"{seed:>4} {strategy:>10} {t.wall_s:>8.3f} {t.solver_s:>9.3f} {ratio:>6.2f} {r.outer_iterations:>5} "
-                  f"{r.sca_iterations:>4} {r.metrics.objective:>10.6f} {local:>8.4f}")
-        if objective["assignment"] > objective["rounding"] + 1e-9:
-            print(f"     seed {seed}: assignment {objective['assignment']:.6f} > rounding {objective['rounding']:.6f}")
-            ok = False
-    for strategy, values in walls.items():
-        print(f"median wall ({strategy}): {statistics.median(values):.3f} s")
-    print(f"median wall ÷ solver: {statistics.median(ratios):.2f} (max {max(ratios):.2f})")
+        r = plan_jtoratc(s, inst)
+        rho_ref, kind = reference_objective(s, inst, r.decisions)
+        gap = 100 * (r.metrics.objective - rho_ref) / abs(rho_ref)
+        a = plan_jtoratc(s, inst, offloading="assignment")
+        rho_ref_a, _ = reference_objective(s, inst, a.decisions)
+        gap_a = 100 * (a.metrics.objective - rho_ref_a) / abs(rho_ref_a)
+        gaps.append(gap)
+        walls.append(r.timings.wall_s)
+        gaps_assign.append(gap_a)
+        walls_assign.append(a.timings.wall_s)
+        print(f"{seed:>4} {r.metrics.objective:>9.5f} {rho_ref:>9.5f} {kind:>6} {gap:>7.4f} {r.timings.wall_s:>7.3f} "
+              f"{r.outer_iterations:>5} {r.sca_iterations:>4} {r.details['offloading']:>8} "
+              f"{a.metrics.objective:>10.5f} {gap_a:>12.4f} {a.timings.wall_s:>13.3f}")
+    ok = True
+    print(f"mean gap {statistics.mean(gaps):.4f} % (max {max(gaps):.4f} %); "
+          f"linear assignment: mean {statistics.mean(gaps_assign):.3f} % (max {max(gaps_assign):.3f} %)")
+    print(f"wall: median {statistics.median(walls):.3f} s, max {max(walls):.3f} s "
+          f"(assignment: median {statistics.median(walls_assign):.3f} s)")
+    target = GAP_TARGET[name]
+    if target is not None:
+        passed = statistics.mean(gaps) <= target
+        ok &= passed
+        print(f"target mean gap <= {target} %: {'yes' if passed else 'NO'}")
+    if name in WALL_TARGET:
+        figure = statistics.median(walls) if name == "default" else max(walls)
+        passed = figure <= WALL_TARGET[name]
+        ok &= passed
+        print(f"target wall <= {WALL_TARGET[name]} s ({'median' if name == 'default' else 'max'}): "
+              f"{'yes' if passed else 'NO'}")
     return ok
+
+
+def exact_scaling() -> None:
+    """Time one exact call at the reference loop per (M, U): where the exact method stops being practical."""
+    print(f"{'M':>2} {'U':>3} {'N':>3} {'subsets':>8} {'est_ops':>9} {'tables_MB':>9} {'fits':>5} {'exact_s':>8}")
+    for n_uav, n_user in [(2, 8), (2, 10), (2, 12), (2, 14), (2, 16), (2, 18), (3, 8), (3, 10), (3, 12), (4, 8)]:
+        s = Scenario().replace(uav={"count": n_uav, "start_pos_m": []} if n_uav > 2 else {}, users={"count": n_user})
+        inst = generate_instance(s, 0)
+        loop = reference_loop(s)
+        shape = (s.time.n_slots, n_user, n_uav)
+        d = Decisions(loop.pos_m, loop.vel_m_s, loop.acc_m_s2, np.zeros(shape, bool), np.zeros(shape))
+        problem = kkt_problem(s, inst, evaluate(s, inst, d).rate_bps, objective_weights(s, inst))
+        ops, table_bytes = exact_cost_estimate(s.time.n_slots, n_user, n_uav, s.uav.tasks_per_slot_max)
+        k = sum(comb(n_user, j) for j in range(1, s.uav.tasks_per_slot_max + 1))
+        start = time.perf_counter()
+        exact_offloading(problem)
+        took = time.perf_counter() - start
+        fits = exact_fits(s.time.n_slots, n_user, n_uav, s.uav.tasks_per_slot_max)
+        print(f"{n_uav:>2} {n_user:>3} {s.time.n_slots:>3} {k:>8} {ops:>9.2e} {table_bytes / 1e6:>9.1f} "
+              f"{'yes' if fits else 'no':>5} {took:>8.3f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--large-seeds", type=int, default=3)
     parser.add_argument("--only", choices=sorted(SIZES))
+    parser.add_argument("--exact-scaling", action="store_true", help="time the exact method per size and stop")
     args = parser.parse_args()
+    if args.exact_scaling:
+        exact_scaling()
+        return
     ok = True
     for name, scenario in SIZES.items():
         if args.only in (None, name):
-            ok &= bench(name, scenario, args.seeds)
-    print("\nassignment <= rounding on every seed:", "yes" if ok else "NO")
+            ok &= bench(name, scenario, args.large_seeds if name == "large" else args.seeds)
+    print("\nall targets met:", "yes" if ok else "NO")
 
 
 if __name__ == "__main__":
