@@ -33,9 +33,11 @@ from planner.instance import Instance
 from planner.model import Decisions, dbm_to_w, evaluate, los_probability, objective_weights, pathloss_linear
 from planner.scenario import Scenario
 
-__all__ = ["RateTangent", "ScaResult", "StepStatus", "induced_bound", "optimise_trajectory", "rate_tangent"]
+__all__ = ["RateTangent", "ScaResult", "StepSolution", "StepStatus", "induced_bound", "objective_scale",
+           "optimise_trajectory", "rate_tangent", "solve_step"]
 
 _L = 100.0  # metres per internal length unit
+_V = 10.0  # m/s per internal speed unit (velocities and the speed epigraph w)
 _MBIT = 1e6
 _FAMILIES_Q = ("speed_max", "speed_min", "accel_max", "accel_jump", "dynamics", "slot_distance",
                "separation", "periodic", "area", "offload_deadline")
@@ -109,7 +111,7 @@ class _Conic:
         cols = np.asarray(cols).reshape(len(b), -1)
         vals = np.broadcast_to(np.asarray(vals, dtype=float).reshape(len(b), -1) if np.ndim(vals) else vals, cols.shape)
         rows = np.broadcast_to(self.n_rows + np.arange(len(b))[:, None], cols.shape)
-        keep = vals != 0
+        keep = np.abs(vals) > 1e-12  # round-off coefficients (e.g. of a unit vector) are dropped
         self.rows.append(rows[keep])
         self.cols.append(cols[keep])
         self.vals.append(vals[keep])
@@ -197,9 +199,9 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     con = _Conic()
     # --- zero cone: dynamics (1a, 1b) and fixed periodic start/end.
     cols = np.stack([iq[:, 1:], iq[:, :-1], iv[:, :-1], ia], axis=-1).reshape(-1, 4)
-    con.add(cols, np.tile([1.0, -1.0, -dt / _L, -0.5 * dt**2 / _L], (len(cols), 1)), np.zeros(len(cols)))
+    con.add(cols, np.tile([1.0, -1.0, -dt * _V / _L, -0.5 * dt**2 / _L], (len(cols), 1)), np.zeros(len(cols)))
     cols = np.stack([iv[:, 1:], iv[:, :-1], ia], axis=-1).reshape(-1, 3)
-    con.add(cols, np.tile([1.0, -1.0, -dt], (len(cols), 1)), np.zeros(len(cols)))
+    con.add(cols, np.tile([1.0, -1.0, -dt / _V], (len(cols), 1)), np.zeros(len(cols)))
     start = np.asarray(uav.start_pos_m) / _L
     ends = np.stack([iq[:, 0], iq[:, -1]], axis=1)  # (M, 2, 2)
     con.add(ends.reshape(-1, 1), np.ones((ends.size, 1)), np.repeat(start[:, None, :], 2, axis=1).reshape(-1))
@@ -212,28 +214,44 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     lower = np.maximum(0.0, q_r - trust_m / _L).reshape(-1)
     con.add(flat_q, np.ones_like(flat_q, dtype=float), upper)
     con.add(flat_q, -np.ones_like(flat_q, dtype=float), -lower)
-    con.add(iw.reshape(-1, 1), np.ones((M * N, 1)), np.full(M * N, uav.speed_max_m_s))
+    con.add(iw.reshape(-1, 1), np.ones((M * N, 1)), np.full(M * N, uav.speed_max_m_s / _V))
     if uav.speed_min_m_s > 0:
         unit = v_r / np.maximum(speed_r, 1e-9)[..., None]
-        con.add(iv.reshape(-1, 2), -unit.reshape(-1, 2), np.full(M * N, -uav.speed_min_m_s))
+        con.add(iv.reshape(-1, 2), -unit.reshape(-1, 2), np.full(M * N, -uav.speed_min_m_s / _V))
     if M > 1:
         mi, mj = np.triu_indices(M, 1)
         delta = q_r[mi] - q_r[mj]  # (P, N, 2)
+        # ‖q_i − q_j‖² ≥ 2δᵀ(q_i − q_j) − ‖δ‖² ≥ D², divided by 2‖δ‖: unit coefficients, b in hm.
+        gap = np.maximum(np.linalg.norm(delta, axis=-1), 1e-9)
+        unit = delta / gap[..., None]
         cols = np.concatenate([iq[mi], iq[mj]], axis=-1).reshape(-1, 4)
-        vals = np.concatenate([-2 * delta, 2 * delta], axis=-1).reshape(-1, 4)
-        b = (-(uav.separation_min_m / _L) ** 2 - np.sum(delta**2, axis=-1)).reshape(-1)
+        vals = np.concatenate([-unit, unit], axis=-1).reshape(-1, 4)
+        b = (-((uav.separation_min_m / _L) ** 2 + gap**2) / (2 * gap)).reshape(-1)
         con.add(cols, vals, b)
     # Rate tangents and deadline rows R_lb ≥ D/(τ − W/f).
     bits = instance.task_bits[kn, ku]
     work = bits * instance.cycles_per_bit[ku]
     z_r = np.sum((d.pos_m[km, kn] - instance.user_pos_m[ku]) ** 2, axis=-1) + H**2
     tan = rate_tangent(z_r, scenario)
-    r0 = (tan.c0 + tan.c1 * H**2) / _MBIT  # Mbit/s at e = 0
-    r1 = tan.c1 * _L**2 / _MBIT  # Mbit/s per hm² (negative)
+    # Each pair's variables are scaled by their values at the current point, so they are ~1:
+    # e = e_ref·ẽ (squared horizontal distance, hm²), t = t_ref·t̃ (s), and the rate
+    # r = r_ref·(ρ0 + ρ1·ẽ) with r_ref the current rate (Mbit/s), so ρ0 + ρ1 = 1 at e_ref.
+    e_r = (z_r - H**2) / _L**2
+    e_ref = np.maximum(e_r, 1.0)
+    r_ref = tan.value / _MBIT
+    rho0 = (tan.c0 + tan.c1 * H**2) / _MBIT / r_ref
+    rho1 = tan.c1 * _L**2 * e_ref / _MBIT / r_ref  # negative
+    t_ref = bits / _MBIT / r_ref
     slack_s = instance.deadline_s[ku] - work / d.cpu_hz[kn, ku, km]
-    r_min = bits / _MBIT / np.maximum(slack_s, 1e-9)
+    r_min = bits / _MBIT / np.maximum(slack_s, 1e-9) / r_ref
     if K:
-        con.add(ie.reshape(-1, 1), -r1.reshape(-1, 1), r0 - r_min)
+        # R_lb ≥ r_min as ẽ ≤ (ρ0 − r_min)/(−ρ1). Rows that cannot bind inside the trust region
+        # (e ≤ (‖q_r − w‖ + √2·trust)²) are left out.
+        e_bound = (rho0 - r_min) / np.maximum(-rho1, 1e-300)
+        reach = (np.sqrt(e_r) + np.sqrt(2) * trust_m / _L) ** 2 / e_ref
+        binds = e_bound < reach
+        if binds.any():
+            con.add(ie[binds].reshape(-1, 1), np.ones((int(binds.sum()), 1)), e_bound[binds])
     n_nonneg = con.n_rows - n_zero
 
     # --- second-order cones.
@@ -252,54 +270,87 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
         soc_dims += _add_difference_cones(con, ia, jump)
     soc_dims += _add_difference_cones(con, iq, uav.speed_max_m_s * dt / _L)  # ‖q[n+1] − q[n]‖ ≤ V_max dt
     if K:
-        # e ≥ ‖q − w‖²:  ‖(2(q − w), e − 1)‖ ≤ e + 1
-        w_u = instance.user_pos_m[ku] / _L
+        # ẽ ≥ ‖q − w‖²/e_ref:  ‖(2(q − w)/√e_ref, ẽ − 1)‖ ≤ ẽ + 1
+        root = np.sqrt(e_ref)
+        w_u = instance.user_pos_m[ku] / _L / root[:, None]
         qk = iq[km, kn]  # (K, 2)
         cols = np.stack([ie, qk[:, 0], qk[:, 1], ie], axis=-1).reshape(-1, 1)
-        vals = np.tile([-1.0, -2.0, -2.0, -1.0], K).reshape(-1, 1)
+        vals = np.stack([-np.ones(K), -2 / root, -2 / root, -np.ones(K)], axis=-1).reshape(-1, 1)
         b = np.stack([np.ones(K), -2 * w_u[:, 0], -2 * w_u[:, 1], -np.ones(K)], axis=-1).reshape(-1)
         con.add(cols, vals, b)
         soc_dims += [4] * K
-        # t·r ≥ D with r = r0 + r1·e:  ‖(2√D, t − r)‖ ≤ t + r
+        # t·r ≥ D as t̃·r̃ ≥ 1 with r̃ = ρ0 + ρ1·ẽ:  ‖(2, t̃ − r̃)‖ ≤ t̃ + r̃
         cols = np.stack([np.stack([it, ie], -1), np.stack([it, ie], -1), np.stack([it, ie], -1)], axis=1).reshape(-1, 2)
-        vals = np.stack([np.stack([-np.ones(K), -r1], -1), np.zeros((K, 2)), np.stack([-np.ones(K), r1], -1)], axis=1).reshape(-1, 2)
-        b = np.stack([r0, 2 * np.sqrt(bits / _MBIT), -r0], axis=-1).reshape(-1)
+        vals = np.stack([np.stack([-np.ones(K), -rho1], -1), np.zeros((K, 2)), np.stack([-np.ones(K), rho1], -1)], axis=1).reshape(-1, 2)
+        b = np.stack([rho0, np.full(K, 2.0), -rho0], axis=-1).reshape(-1)
         con.add(cols, vals, b)
         soc_dims += [3] * K
 
     # --- power cones.
     pow_alphas: list[float] = []
     v0 = prop.induced_velocity_m_s
-    # (y, L(y, v), 1) ∈ K_pow(2/3):  y² L ≥ 1
+    # (y, L(y, v), 1) ∈ K_pow(2/3):  y² L ≥ 1, scaled to ~1 at the current point as y = y_r·ỹ and
+    # L̃ = y_r²·L (y_r² + ‖v_r‖²/v0² = 1/y_r², so ỹ = L̃ = 1 there): (ỹ, L̃, 1) ∈ K_pow(2/3).
+    yr2 = y_r**2
     cols = np.stack([np.stack([iy, iy, iy], -1), np.stack([iy, iv[..., 0], iv[..., 1]], -1),
                      np.stack([iy, iy, iy], -1)], axis=2).reshape(-1, 3)
     vals = np.stack([
         np.stack([-np.ones((M, N)), np.zeros((M, N)), np.zeros((M, N))], -1),
-        np.stack([-2 * y_r, -2 * v_r[..., 0] / v0**2, -2 * v_r[..., 1] / v0**2], -1),
+        np.stack([-2 * yr2**2, -2 * yr2 * v_r[..., 0] * _V / v0**2, -2 * yr2 * v_r[..., 1] * _V / v0**2], -1),
         np.zeros((M, N, 3)),
     ], axis=2).reshape(-1, 3)
-    b = np.stack([np.zeros((M, N)), -y_r**2 - speed_r**2 / v0**2, np.ones((M, N))], axis=-1).reshape(-1)
+    b = np.stack([np.zeros((M, N)), -yr2 * (yr2 + speed_r**2 / v0**2), np.ones((M, N))], axis=-1).reshape(-1)
     con.add(cols, vals, b)
     pow_alphas += [2.0 / 3.0] * (M * N)
-    # (s, 1, w/10) ∈ K_pow(1/3):  s ≥ (w/10)³
+    # (s̃, 1, w/w_c) ∈ K_pow(1/3):  s̃ ≥ (w/w_c)³ with w_c the current speed (≥ 1 m/s); the
+    # parasite term ‖v‖³ is w_c³·s̃.
+    w_c = np.maximum(speed_r, 1.0)
     cols = np.stack([i_s, i_s, iw], axis=-1).reshape(-1, 1)
-    vals = np.tile([-1.0, 0.0, -0.1], M * N).reshape(-1, 1)
+    vals = np.stack([-np.ones((M, N)), np.zeros((M, N)), -_V / w_c], axis=-1).reshape(-1, 1)
     con.add(cols, vals, np.tile([0.0, 1.0, 0.0], M * N))
     pow_alphas += [1.0 / 3.0] * (M * N)
 
     A, b = con.matrix(n_var)
-    # --- objective, scaled so one UAV-slot of hover costs ~1.
-    hover = w.energy_per_j * dt * (prop.blade_profile_power_w + prop.induced_power_w)
-    scale = 1.0 / hover if hover > 0 else 1.0 / max(w.delay_per_s, 1e-300)
+    scale = objective_scale(scenario, w)
     parasite = 0.5 * prop.fuselage_drag_ratio * prop.air_density_kg_m3 * prop.rotor_solidity * prop.rotor_disc_area_m2
     qvec = np.zeros(n_var)
-    qvec[iy.reshape(-1)] = scale * w.energy_per_j * dt * prop.induced_power_w
-    qvec[i_s.reshape(-1)] = scale * w.energy_per_j * dt * parasite * 1000.0
-    qvec[it] = scale * w.delay_per_s
+    qvec[iy.reshape(-1)] = scale * w.energy_per_j * dt * prop.induced_power_w * y_r.reshape(-1)
+    qvec[i_s.reshape(-1)] = scale * w.energy_per_j * dt * parasite * (w_c**3).reshape(-1)
+    qvec[it] = scale * w.delay_per_s * t_ref
     p_diag = np.zeros(n_var)
-    p_diag[iv.reshape(-1)] = scale * w.energy_per_j * dt * prop.blade_profile_power_w * 3 / prop.tip_speed_m_s**2 * 2
+    p_diag[iv.reshape(-1)] = scale * w.energy_per_j * dt * prop.blade_profile_power_w * 3 / prop.tip_speed_m_s**2 * 2 * _V**2
     P = sp.diags(p_diag, format="csc")
     return (P, qvec, A, b, n_zero, n_nonneg, soc_dims, pow_alphas), (iq, iv, ia)
+
+
+def objective_scale(scenario: Scenario, w) -> float:
+    """The step's objective is ρ's Q-dependent part times this: one UAV-slot of hover costs ~1."""
+    prop = scenario.propulsion
+    hover = w.energy_per_j * scenario.time.slot_s * (prop.blade_profile_power_w + prop.induced_power_w)
+    return 1.0 / hover if hover > 0 else 1.0 / max(w.delay_per_s, 1e-300)
+
+
+@dataclass(frozen=True, eq=False)
+class StepSolution:
+    """One convex SCA step: the new trajectory (None if the solve failed), the step's optimal
+    objective (ρ's surrogate times :func:`objective_scale`), the status and the solve time."""
+
+    decisions: Decisions | None
+    objective: float
+    status: StepStatus
+    solver_status: str
+    solve_s: float
+
+
+def solve_step(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float,
+               backend: str = "clarabel") -> StepSolution:
+    """Assemble and solve one SCA step at the point d (the fast path, conic data built directly)."""
+    data, idx = _step_problem(scenario, instance, d, trust_m, objective_weights(scenario, instance))
+    x, solve_s, status, text = _solve_conic(*data, backend)
+    if x is None:
+        return StepSolution(None, float("nan"), status, text, solve_s)
+    P, q = data[0], data[1]
+    return StepSolution(_unpack(x, idx, d), float(q @ x + 0.5 * x @ (P @ x)), status, text, solve_s)
 
 
 def _add_difference_cones(con: _Conic, index: np.ndarray, bound: float) -> list[int]:
@@ -317,7 +368,7 @@ def _add_difference_cones(con: _Conic, index: np.ndarray, bound: float) -> list[
 def _unpack(x: np.ndarray, idx, d: Decisions) -> Decisions:
     iq, iv, ia = idx
     pos = x[iq] * _L
-    vel = x[iv]
+    vel = x[iv] * _V
     acc = np.concatenate([x[ia], x[ia][:, -1:]], axis=1)  # a[N−1] drives nothing; keep it continuous
     return Decisions(pos, vel, acc, d.offload, d.cpu_hz)
 
@@ -343,7 +394,6 @@ def optimise_trajectory(
     backend = backend or scenario.solver.backend
     if backend not in ("clarabel", "scs"):
         backend = "clarabel"  # OSQP/ECOS cannot take the power cones; the LP step may still use them
-    w = objective_weights(scenario, instance)
     current = d
     rho = evaluate(scenario, instance, current).metrics.objective
     history = [rho]
@@ -351,17 +401,16 @@ def optimise_trajectory(
     solves = accepted = 0
     statuses: list[StepStatus] = []
     for _ in range(iterations):
-        data, idx = _step_problem(scenario, instance, current, trust, w)
-        x, solve_s, status, _ = _solve_conic(*data, backend)
-        statuses.append(status)
+        step = solve_step(scenario, instance, current, trust, backend)
+        statuses.append(step.status)
         solves += 1
-        solver_s += solve_s
-        if x is None:
+        solver_s += step.solve_s
+        if step.decisions is None:
             trust *= 0.5
             if trust < 1.0:
                 break
             continue
-        candidate = _unpack(x, idx, current)
+        candidate = step.decisions
         rho_new = evaluate(scenario, instance, candidate).metrics.objective
         if rho_new < rho and _acceptable(scenario, instance, candidate):
             improvement = (rho - rho_new) / max(abs(rho), 1e-12)

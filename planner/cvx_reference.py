@@ -1,0 +1,151 @@
+"""Readable cvxpy formulations of the planner's convex steps, the references the fast paths are tested against.
+
+The planner's own paths build their data by hand (the SCA step's conic data in
+:mod:`planner.trajectory`, the LP in :mod:`planner.offloading`) or solve KKT
+conditions directly (:mod:`planner.allocation`): they skip a modelling layer's
+compile on every call, which costs more than the solve at the planner's sizes.
+These functions state the same problems the way one would write them down, in
+physical units, for reading and for the tests (``tests/unit/test_cvx_reference.py``)
+that check both give the same optimum. They are not used by the planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from planner.instance import Instance
+from planner.model import Decisions, objective_weights
+from planner.scenario import Scenario
+from planner.trajectory import _induced_y, objective_scale, rate_tangent
+
+__all__ = ["CvxStep", "kkt_allocation_cvxpy", "lp_relaxation_cvxpy", "sca_step_cvxpy"]
+
+_MBIT = 1e6
+
+
+@dataclass(frozen=True, eq=False)
+class CvxStep:
+    """The step's trajectory (pos_m, vel_m_s: (n_uav, n_slot, 2); acc_m_s2: (n_uav, n_slot − 1, 2)),
+    its optimal objective (the same scaled surrogate as :func:`planner.trajectory.solve_step`) and
+    cvxpy's status string."""
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    acc_m_s2: np.ndarray
+    objective: float
+    status: str
+
+
+def sca_step_cvxpy(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float,
+                   solver: str = "CLARABEL", _inspect: dict | None = None) -> CvxStep:
+    """One SCA step of P1.3 at the point d with A and F fixed (see :mod:`planner.trajectory`).
+
+    (numpy array * cvxpy expression is a matrix product in cvxpy, hence cp.multiply throughout.)
+    """
+    uav, prop, dt = scenario.uav, scenario.propulsion, scenario.time.slot_s
+    M, N, H = uav.count, scenario.time.n_slots, uav.altitude_m
+    w = objective_weights(scenario, instance)
+    v0 = prop.induced_velocity_m_s
+    q_r, v_r = d.pos_m, d.vel_m_s
+    speed_r = np.linalg.norm(v_r, axis=2)
+    y_r = _induced_y(speed_r, v0)
+
+    L = 100.0  # positions in hectometres (and distances² in hm²) keep the problem well scaled
+    q = [cp.Variable((N, 2)) for _ in range(M)]  # hm
+    v = [cp.Variable((N, 2)) for _ in range(M)]  # m/s
+    a = [cp.Variable((N - 1, 2)) for _ in range(M)]  # m/s²
+    y = cp.Variable((M, N), pos=True)  # induced-power factor, P_i·y
+    speed = cp.Variable((M, N), nonneg=True)  # ‖v‖ epigraph
+    cube = cp.Variable((M, N), nonneg=True)  # ‖v‖³ epigraph
+    cons = []
+    size = np.array([scenario.area.size_x_m, scenario.area.size_y_m])
+    start = np.asarray(uav.start_pos_m, dtype=float)
+    jump = 0.5 * uav.jerk_max_m_s3 * dt
+    for m in range(M):
+        cons += [
+            q[m][1:] == q[m][:-1] + (dt * v[m][:-1] + 0.5 * dt**2 * a[m]) / L,  # (1a)
+            v[m][1:] == v[m][:-1] + dt * a[m],  # (1b)
+            q[m][0] == start[m] / L, q[m][N - 1] == start[m] / L,  # periodic, from q_I
+            q[m] >= np.maximum(0.0, q_r[m] - trust_m) / L, q[m] <= np.minimum(size, q_r[m] + trust_m) / L,
+            cp.norm(v[m], 2, axis=1) <= speed[m],
+            cp.norm(a[m], 2, axis=1) <= uav.accel_max_m_s2,
+            cp.norm(q[m][1:] - q[m][:-1], 2, axis=1) <= uav.speed_max_m_s * dt / L,
+        ]
+        if jump < 2 * uav.accel_max_m_s2 and N > 2:
+            cons.append(cp.norm(a[m][1:] - a[m][:-1], 2, axis=1) <= jump)
+        if uav.speed_min_m_s > 0:  # ‖v‖ ≥ V_min, linearised: v_rᵀv/‖v_r‖ ≥ V_min
+            unit = v_r[m] / np.maximum(speed_r[m], 1e-9)[:, None]
+            cons.append(cp.sum(cp.multiply(unit, v[m]), axis=1) >= uav.speed_min_m_s)
+        # y⁻² ≤ y² + ‖v‖²/v0², the right side linearised at (y_r, v_r).
+        lin = (y_r[m] ** 2 + cp.multiply(2 * y_r[m], y[m] - y_r[m])
+               + (2 * cp.sum(cp.multiply(v_r[m], v[m]), axis=1) - speed_r[m] ** 2) / v0**2)
+        cons += [cp.power(y[m], -2) <= lin, cp.power(speed[m], 3) <= cube[m]]
+    cons.append(speed <= uav.speed_max_m_s)
+    for i in range(M):  # separation ‖q_i − q_j‖ ≥ D_min, linearised (an inner approximation)
+        for j in range(i + 1, M):
+            delta = (q_r[i] - q_r[j]) / L
+            cons.append(2 * cp.sum(cp.multiply(delta, q[i] - q[j]), axis=1) - np.sum(delta**2, axis=1)
+                        >= (uav.separation_min_m / L) ** 2)
+    # Offloaded tasks: delay D/R_lb with R_lb the rate's tangent in z = ‖q − w‖² + H², and the deadline.
+    kn, ku, km = np.nonzero(d.offload & (instance.task_bits[:, :, None] > 0))
+    delay = 0.0
+    if len(kn):
+        bits = instance.task_bits[kn, ku]
+        work = bits * instance.cycles_per_bit[ku]
+        z_r = np.sum((q_r[km, kn] - instance.user_pos_m[ku]) ** 2, axis=-1) + H**2
+        tan = rate_tangent(z_r, scenario)
+        dist2 = cp.Variable(len(kn), nonneg=True)  # ‖q − w‖², hm²
+        t = cp.Variable(len(kn), nonneg=True)  # transmission delay, s
+        for k in range(len(kn)):
+            cons.append(cp.sum_squares(q[km[k]][kn[k]] - instance.user_pos_m[ku[k]] / L) <= dist2[k])
+        rate_mbit = (tan.c0 + tan.c1 * H**2 + cp.multiply(tan.c1 * L**2, dist2)) / _MBIT  # R_lb, Mbit/s
+        cons.append(t >= cp.multiply(bits / _MBIT, cp.inv_pos(rate_mbit)))
+        slack_s = instance.deadline_s[ku] - work / d.cpu_hz[kn, ku, km]
+        cons.append(rate_mbit >= bits / _MBIT / np.maximum(slack_s, 1e-9))
+        delay = cp.sum(t)
+    parasite = 0.5 * prop.fuselage_drag_ratio * prop.air_density_kg_m3 * prop.rotor_solidity * prop.rotor_disc_area_m2
+    blade = prop.blade_profile_power_w * 3 / prop.tip_speed_m_s**2
+    energy = dt * (blade * sum(cp.sum_squares(v[m]) for m in range(M)) + prop.induced_power_w * cp.sum(y)
+                   + parasite * cp.sum(cube))
+    scale = objective_scale(scenario, w)
+    problem = cp.Problem(cp.Minimize(scale * (w.energy_per_j * energy + w.delay_per_s * delay)), cons)
+    if _inspect is not None:
+        _inspect.update(problem=problem, q=q, v=v, a=a, y=y, speed=speed, cube=cube,
+                        dist2=dist2 if len(kn) else None, t=t if len(kn) else None)
+        return None  # type: ignore[return-value]
+    problem.solve(solver=solver)
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        nan = np.full((M, N, 2), np.nan)
+        return CvxStep(nan, nan, nan[:, :-1], float("nan"), problem.status)
+    return CvxStep(np.stack([x.value for x in q]) * L, np.stack([x.value for x in v]), np.stack([x.value for x in a]),
+                   float(problem.value), problem.status)
+
+
+def lp_relaxation_cvxpy(delta_cost: np.ndarray, feasible: np.ndarray, capacity: int,
+                        solver: str = "CLARABEL") -> tuple[np.ndarray, float]:
+    """The rounding strategy's LP: min Σ c·x over 0 ≤ x ≤ 1 (0 where infeasible), one UAV per
+    task, ≤ S_max tasks per server. delta_cost, feasible: (n_slot, n_user, n_uav). Returns (x, optimum)."""
+    n_slot, n_user, n_uav = delta_cost.shape
+    x = cp.Variable((n_slot * n_user, n_uav), nonneg=True)  # row n·U + u
+    cons = [x <= feasible.reshape(-1, n_uav).astype(float), cp.sum(x, axis=1) <= 1]
+    cons += [cp.sum(x[n * n_user:(n + 1) * n_user], axis=0) <= capacity for n in range(n_slot)]
+    problem = cp.Problem(cp.Minimize(cp.sum(cp.multiply(delta_cost.reshape(-1, n_uav), x))), cons)
+    problem.solve(solver=solver)
+    return np.asarray(x.value).reshape(delta_cost.shape), float(problem.value)
+
+
+def kkt_allocation_cvxpy(work_cycles: np.ndarray, floor_hz: np.ndarray, cpu_max_hz: float, w_delay: float,
+                         w_energy: float, kappa: float, solver: str = "CLARABEL") -> tuple[np.ndarray, float]:
+    """P1.2 for one server: min Σ w_d·W/f + w_e·κ·f²·W s.t. Σ f ≤ f_max, f ≥ floor.
+
+    work_cycles, floor_hz: (n_task,). Solved in Gcycles and GHz, returned in Hz with the optimum.
+    """
+    f = cp.Variable(len(work_cycles))
+    wg = work_cycles / 1e9
+    cost = cp.sum(w_delay * cp.multiply(wg, cp.inv_pos(f)) + w_energy * kappa * 1e27 * cp.multiply(wg, cp.square(f)))
+    problem = cp.Problem(cp.Minimize(cost), [cp.sum(f) <= cpu_max_hz / 1e9, f >= floor_hz / 1e9])
+    problem.solve(solver=solver)
+    return np.asarray(f.value) * 1e9, float(problem.value)
