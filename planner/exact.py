@@ -21,12 +21,15 @@ subsets: N·M·K small KKT solves, N·U·2^U for the last UAV, N·K·2^U for eac
 UAV, and N·K for the first; memory N·2^U·8·M bytes (one float table per UAV after the
 first, kept to read the optimal sets back without argmin tables).
 
-Where it stops being practical (2-core machine, S_max = 4, N = 50; measured by
-``tools/bench_planner.py --exact-scaling``): M = 2 takes ~0.03 s per call at
-U = 8, ~0.1 s at 12, ~1 s at 16 and runs out of practical time and memory near
-U = 20 (2^20 masks × 50 slots = 400 MB per table). Each middle UAV (M ≥ 3) adds a
-loop over the K subsets, ~0.1 s at U = 8 and ~10 s at U = 12. :func:`exact_fits`
-applies that budget; beyond it the planner uses :mod:`planner.search`.
+Where it stops being practical (``python tools/bench_planner.py --exact-scaling``:
+one call at the reference loop, N = 50, S_max = 4, on the shared 2-core machine
+at load ≈3–4): with M = 2 a call takes 0.05 s at U = 8, 0.3 s at 12, 1.6 s at 16
+and 2.3 s at 18, where the tables reach 210 MB per call and grow 4× per two
+users (2^U masks × N slots × 8 bytes × M); each middle UAV (M ≥ 3) adds a pass
+over the K subsets, 0.8 s at M = 3, U = 12 and 2.9 s at U = 14. :func:`exact_fits`
+caps the estimate at EXACT_MAX_OPS table operations and EXACT_MAX_BYTES of
+tables (U ≤ 16 with two UAVs, U ≤ 12 with three); beyond it the planner uses
+:mod:`planner.search`.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ __all__ = ["EXACT_MAX_BYTES", "EXACT_MAX_OPS", "ExactResult", "OffloadProblem", 
 # Budget for the exact method (elementary table operations and table bytes per call).
 EXACT_MAX_OPS = 2.0e8
 EXACT_MAX_BYTES = 2.0e8
-_MAX_USERS = 24  # masks are int32 words; past this the tables alone are gigabytes
+_MAX_USERS = 24  # past this the (n_slot, 2^U) tables alone are gigabytes
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,7 +140,8 @@ def exact_cost_estimate(n_slot: int, n_user: int, n_uav: int, capacity: int) -> 
     masks = 2.0**n_user
     ops = n_slot * n_uav * k * min(capacity, n_user) * 40.0  # KKT solves, ~40 ops per member
     if n_uav >= 2:
-        ops += n_slot * n_user * masks + n_slot * (n_uav - 2) * k * masks
+        # A middle UAV's convolution step costs about a quarter of a subset-minimum step (measured).
+        ops += n_slot * n_user * masks + 0.25 * n_slot * (n_uav - 2) * k * masks
     table_bytes = n_slot * masks * 8.0 * max(n_uav, 1) if n_uav >= 2 else 0.0
     return ops, table_bytes
 

@@ -42,6 +42,8 @@ SIZES = {
 }
 GAP_TARGET = {"default": 0.1, "users12": 0.5, "users16": 0.5, "large": None}  # mean gap, %
 WALL_TARGET = {"default": 0.5, "large": 6.3}  # s: median for default, every seed for large
+SCALING_SIZES = [(2, 8), (2, 10), (2, 12), (2, 14), (2, 16), (2, 18), (3, 8), (3, 10), (3, 12), (3, 14),
+                 (4, 8), (4, 10)]  # (M, U) timed by --exact-scaling
 
 
 def reference_objective(scenario: Scenario, instance, decisions: Decisions) -> tuple[float, str]:
@@ -103,7 +105,7 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
 def exact_scaling() -> None:
     """Time one exact call at the reference loop per (M, U): where the exact method stops being practical."""
     print(f"{'M':>2} {'U':>3} {'N':>3} {'subsets':>8} {'est_ops':>9} {'tables_MB':>9} {'fits':>5} {'exact_s':>8}")
-    for n_uav, n_user in [(2, 8), (2, 10), (2, 12), (2, 14), (2, 16), (2, 18), (3, 8), (3, 10), (3, 12), (4, 8)]:
+    for n_uav, n_user in SCALING_SIZES:
         s = Scenario().replace(uav={"count": n_uav, "start_pos_m": []} if n_uav > 2 else {}, users={"count": n_user})
         inst = generate_instance(s, 0)
         loop = reference_loop(s)
