@@ -8,7 +8,8 @@ then solves (A, F) at the plan's final trajectory Q as a reference, inside the
 benchmark: the exact DP of :mod:`planner.exact` where it fits, else the local
 search of :mod:`planner.search` started from the plan's A. The gap is
 (ρ_plan − ρ_ref)/ρ_ref, both through the real allocation and objective. The
-paper-style linear ``assignment`` offloading is planned too, for comparison.
+paper-style linear ``assignment`` offloading is planned too, for comparison,
+and where exact fits, JTORATC with ``--offloading search`` alone (gap_search).
 
 Targets (2-core machine, shared): mean gap ≤ 0.1 % on the default scenario
 (seeds 0–9), ≤ 0.5 % at 12 and 16 users; default plan ≤ 0.5 s median wall; the
@@ -66,8 +67,9 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
     print(f"\n== {name}: M={s.uav.count}, U={s.users.count}, N={s.time.n_slots}, S_max={s.uav.tasks_per_slot_max}, "
           f"seeds 0-{seeds - 1} ==")
     print(f"{'seed':>4} {'rho':>9} {'rho_ref':>9} {'ref':>6} {'gap_%':>7} {'wall_s':>7} {'outer':>5} {'sca':>4} "
-          f"{'offload':>8} {'rho_assign':>10} {'gap_assign_%':>12} {'wall_assign_s':>13}")
-    gaps, walls, gaps_assign, walls_assign = [], [], [], []
+          f"{'offload':>8} {'rho_assign':>10} {'gap_assign_%':>12} {'wall_assign_s':>13} {'gap_search_%':>12}")
+    gaps, walls, gaps_assign, walls_assign, gaps_search = [], [], [], [], []
+    exact_ref = exact_fits(s.time.n_slots, s.users.count, s.uav.count, s.uav.tasks_per_slot_max)
     for seed in range(seeds):
         inst = generate_instance(s, seed)
         r = plan_jtoratc(s, inst)
@@ -76,16 +78,24 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
         a = plan_jtoratc(s, inst, offloading="assignment")
         rho_ref_a, _ = reference_objective(s, inst, a.decisions)
         gap_a = 100 * (a.metrics.objective - rho_ref_a) / abs(rho_ref_a)
+        gap_s = float("nan")
+        if exact_ref:  # the search alone in the loop, against the exact optimum at its own Q
+            r_s = plan_jtoratc(s, inst, offloading="search")
+            rho_ref_s, _ = reference_objective(s, inst, r_s.decisions)
+            gap_s = 100 * (r_s.metrics.objective - rho_ref_s) / abs(rho_ref_s)
+            gaps_search.append(gap_s)
         gaps.append(gap)
         walls.append(r.timings.wall_s)
         gaps_assign.append(gap_a)
         walls_assign.append(a.timings.wall_s)
         print(f"{seed:>4} {r.metrics.objective:>9.5f} {rho_ref:>9.5f} {kind:>6} {gap:>7.4f} {r.timings.wall_s:>7.3f} "
               f"{r.outer_iterations:>5} {r.sca_iterations:>4} {r.details['offloading']:>8} "
-              f"{a.metrics.objective:>10.5f} {gap_a:>12.4f} {a.timings.wall_s:>13.3f}")
+              f"{a.metrics.objective:>10.5f} {gap_a:>12.4f} {a.timings.wall_s:>13.3f} {gap_s:>12.4f}")
     ok = True
     print(f"mean gap {statistics.mean(gaps):.4f} % (max {max(gaps):.4f} %); "
           f"linear assignment: mean {statistics.mean(gaps_assign):.3f} % (max {max(gaps_assign):.3f} %)")
+    if gaps_search:
+        print(f"offloading=search alone: mean gap {statistics.mean(gaps_search):.4f} % (max {max(gaps_search):.4f} %)")
     print(f"wall: median {statistics.median(walls):.3f} s, max {max(walls):.3f} s "
           f"(assignment: median {statistics.median(walls_assign):.3f} s)")
     target = GAP_TARGET[name]
