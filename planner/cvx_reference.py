@@ -40,7 +40,7 @@ class CvxStep:
 
 
 def sca_step_cvxpy(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float,
-                   solver: str = "CLARABEL", _inspect: dict | None = None) -> CvxStep:
+                   solver: str = "CLARABEL") -> CvxStep:
     """One SCA step of P1.3 at the point d with A and F fixed (see :mod:`planner.trajectory`).
 
     (numpy array * cvxpy expression is a matrix product in cvxpy, hence cp.multiply throughout.)
@@ -112,10 +112,6 @@ def sca_step_cvxpy(scenario: Scenario, instance: Instance, d: Decisions, trust_m
                    + parasite * cp.sum(cube))
     scale = objective_scale(scenario, w)
     problem = cp.Problem(cp.Minimize(scale * (w.energy_per_j * energy + w.delay_per_s * delay)), cons)
-    if _inspect is not None:
-        _inspect.update(problem=problem, q=q, v=v, a=a, y=y, speed=speed, cube=cube,
-                        dist2=dist2 if len(kn) else None, t=t if len(kn) else None)
-        return None  # type: ignore[return-value]
     problem.solve(solver=solver)
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         nan = np.full((M, N, 2), np.nan)
