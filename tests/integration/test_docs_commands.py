@@ -120,9 +120,11 @@ RUNS: dict[str, Run | str] = {
     "python tools/bench_bridge.py --duration 10":
         Run("python tools/bench_bridge.py --duration 2 --vehicles 2"),  # scaled: 2 s, 2 vehicles
     # docs/results.md (scaled: one seed; each sweep at one small value)
-    "mecflight compare --seeds 10 --out results":
+    "mecflight scenario init --paper paper.toml": Run("mecflight scenario init --paper paper.toml --force",
+                                                      writes=("paper.toml",)),
+    "mecflight compare paper.toml --seeds 10 --out results":  # scaled: the short scenario, one seed
         Run("mecflight compare scenario.toml --seeds 1 --out results", writes=("results/compare.csv",)),
-    "for s in uavs cpu intensity task-size users; do mecflight sweep $s --seeds 10 --out results; done":
+    "for s in uavs cpu intensity task-size users; do mecflight sweep $s paper.toml --seeds 10 --out results; done":
         Run(_SMALL_SWEEPS + "for s in uavs cpu intensity task-size users; do "
             "mecflight sweep $s scenario.toml --seeds 1 --values $(small $s) --out results || exit 1; done",
             writes=tuple(f"results/{s}.{ext}" for s in ("uavs", "cpu", "intensity", "task-size", "users")
