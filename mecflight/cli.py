@@ -18,6 +18,7 @@ from rich.table import Table
 from planner.errors import InputError
 from planner.methods import METHODS
 from planner.model import overload_warning
+from planner.solvers import BACKENDS as SOLVER_BACKENDS
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
@@ -159,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--seed", type=int, default=0, help="instance seed (default 0)")
     plan.add_argument("--offloading", choices=["auto", "exact", "search", "assignment", "rounding"], default=None,
                       help="P1.1 solver (default auto: exact where it fits the budget, else search)")
-    plan.add_argument("--solver", default=None, choices=["clarabel", "osqp", "scs", "ecos"],
+    plan.add_argument("--solver", default=None, choices=list(SOLVER_BACKENDS),
                       help="convex solver: the offloading LP takes any; the trajectory step takes clarabel or scs")
     plan.add_argument("-o", "--output", default="plan.json")
     plan.add_argument("--rerun", default=None, metavar="SINK", help="also show the plan in rerun: spawn, serve or save:PATH.rrd")

@@ -29,6 +29,7 @@ from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, o
 from planner.queued import queued_offloading
 from planner.reference import Infeasible, reference_loop
 from planner.search import current_cost, local_search
+from planner.solvers import LP_BACKENDS, conic_backend
 from planner.result import PlanResult, Status, Timings
 from planner.scenario import Scenario
 from planner.trajectory import optimise_trajectory
@@ -202,7 +203,7 @@ def optimal_offload(strategy: Strategy) -> OffloadFn:
 
 
 def _lp_solver(scenario: Scenario) -> str:
-    return scenario.solver.backend if scenario.solver.backend in ("clarabel", "osqp", "scs", "ecos") else "clarabel"
+    return scenario.solver.backend if scenario.solver.backend in LP_BACKENDS else "clarabel"
 
 
 def run_bcd(
@@ -292,7 +293,9 @@ def run_bcd(
         outer_iterations=outer,
         sca_iterations=sca_total,
         sca_status=tuple(sca_status),
-        details={"rounding_violation": max_violation} if max_violation else {},
+        details={**({"rounding_violation": max_violation} if max_violation else {}),
+                 **({"solvers": {"trajectory": conic_backend(scenario.solver.backend)}}
+                    if blocks.optimise_trajectory else {})},
     )
 
 
@@ -318,4 +321,7 @@ def plan_jtoratc(
     blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear,
                     sees_queues=True)
     result = run_bcd(scenario, instance, blocks, progress)
-    return replace(result, details={**result.details, "offloading": strategy.value})
+    details = {**result.details, "offloading": strategy.value}
+    if strategy is Strategy.ROUNDING:
+        details["solvers"] = {**details.get("solvers", {}), "offloading_lp": _lp_solver(scenario)}
+    return replace(result, details=details)

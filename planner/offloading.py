@@ -28,6 +28,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 
+from planner.solvers import SolveStatus, solve_lp
+
 __all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "marginal_offload_costs", "offload_costs",
            "solve_offloading"]
 
@@ -171,32 +173,12 @@ def _relaxation_constraints(n_slot: int, n_user: int, n_uav: int) -> sp.csc_matr
 def _solve_lp(c: np.ndarray, upper: np.ndarray, capacity: int, shape: tuple[int, int, int], solver: str) -> tuple[np.ndarray, float]:
     """min cᵀx, 0 ≤ x ≤ upper, assignment rows ≤ 1 and capacity rows ≤ S_max. Returns (x, solve s)."""
     n_slot, n_user, n_uav = shape
-    n = c.size
     G = _relaxation_constraints(n_slot, n_user, n_uav)
     rhs = np.concatenate([np.ones(n_slot * n_user), np.full(n_slot * n_uav, float(capacity))])
-    if solver == "osqp":
-        import osqp
-
-        A = sp.vstack([G, sp.eye(n)], format="csc")
-        lower = np.concatenate([np.full(G.shape[0], -np.inf), np.zeros(n)])
-        upper_all = np.concatenate([rhs, upper])
-        problem = osqp.OSQP()
-        problem.setup(P=sp.csc_matrix((n, n)), q=c, A=A, l=lower, u=upper_all, verbose=False,
-                      eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polishing=True)
-        res = problem.solve(raise_error=False)
-        if res.x is None or not np.isfinite(res.x).all():
-            raise RuntimeError(f"rounding LP (osqp): {res.info.status}")
-        return np.asarray(res.x), float(res.info.solve_time)
-    import clarabel
-
-    A = sp.vstack([G, sp.eye(n), -sp.eye(n)], format="csc")
-    b = np.concatenate([rhs, upper, np.zeros(n)])
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    solution = clarabel.DefaultSolver(sp.csc_matrix((n, n)), c, A, b, [clarabel.NonnegativeConeT(A.shape[0])], settings).solve()
-    if "Solved" not in str(solution.status):
-        raise RuntimeError(f"rounding LP (clarabel): {solution.status}")
-    return np.asarray(solution.x), float(solution.solve_time)
+    sol = solve_lp(c, G, rhs, upper, solver)
+    if sol.status is SolveStatus.FAILED:
+        raise RuntimeError(f"rounding LP ({sol.backend}): {sol.text}")
+    return sol.x, sol.solve_s
 
 
 def _rounding(costs: OffloadCosts, capacity: int, threshold: float, solver: str) -> tuple[np.ndarray, float, float]:

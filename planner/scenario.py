@@ -208,7 +208,7 @@ OCCUPANCIES = ("per-slot", "queued")
 
 _CHOICES = {
     ("compute", "occupancy"): OCCUPANCIES,
-    ("solver", "backend"): ("clarabel", "osqp", "scs", "ecos"),
+    ("solver", "backend"): ("clarabel", "osqp", "scs"),  # planner.solvers.BACKENDS; ECOS was never called
     ("flight", "end_action"): ("land", "rtl"),
 }
 

@@ -22,7 +22,6 @@ the conic data is well scaled.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +31,7 @@ from planner.constraints import check_constraints
 from planner.instance import Instance
 from planner.model import Decisions, dbm_to_w, evaluate, los_probability, objective_weights, pathloss_linear
 from planner.scenario import Scenario
+from planner.solvers import SolveStatus, conic_backend, solve_conic
 
 __all__ = ["RateTangent", "ScaResult", "StepSolution", "StepStatus", "induced_bound", "objective_scale",
            "optimise_trajectory", "rate_tangent", "solve_step"]
@@ -124,42 +124,14 @@ class _Conic:
         return A, np.concatenate(self.b)
 
 
-class StepStatus(enum.Enum):
-    """How a convex step ended: to full accuracy, to the solver's reduced accuracy, or not at all."""
-
-    SOLVED = "solved"
-    ALMOST_SOLVED = "almost_solved"
-    FAILED = "failed"
+StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
 
 
 def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
     """Returns (x or None, solve time in s, StepStatus, the solver's own status text)."""
-    if backend == "clarabel":
-        import clarabel
-
-        cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
-        cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
-        cones += [clarabel.PowerConeT(float(a)) for a in pow_alphas]
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.max_iter = 200
-        solution = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, b, cones, settings).solve()
-        text = str(solution.status).removeprefix("SolverStatus.")
-        status = {"Solved": StepStatus.SOLVED, "AlmostSolved": StepStatus.ALMOST_SOLVED}.get(text, StepStatus.FAILED)
-        ok = status is not StepStatus.FAILED
-        return (np.asarray(solution.x) if ok else None), float(solution.solve_time), status, text
-    if backend == "scs":
-        import scs
-
-        data = {"P": sp.triu(P, format="csc"), "A": A, "b": b, "c": q}
-        cone = {"z": n_zero, "l": n_nonneg, "q": [int(d) for d in soc_dims], "p": [float(a) for a in pow_alphas]}
-        solver = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000)
-        sol = solver.solve()
-        text = sol["info"]["status"]
-        status = {"solved": StepStatus.SOLVED, "solved_inaccurate": StepStatus.ALMOST_SOLVED}.get(text, StepStatus.FAILED)
-        ok = status is not StepStatus.FAILED
-        return (sol["x"] if ok else None), float(sol["info"]["solve_time"]) / 1000.0, status, text
-    raise ValueError(f"unknown trajectory backend {backend!r} (clarabel, scs)")
+    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, pow_alphas=pow_alphas,
+                      backend=backend)
+    return sol.x, sol.solve_s, sol.status, sol.text
 
 
 def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float, w):
@@ -392,8 +364,7 @@ def optimise_trajectory(
     iterations = iterations or scenario.solver.sca_iterations_max
     trust = trust_m or scenario.solver.trust_region_m
     backend = backend or scenario.solver.backend
-    if backend not in ("clarabel", "scs"):
-        backend = "clarabel"  # OSQP/ECOS cannot take the power cones; the LP step may still use them
+    backend = conic_backend(backend)  # OSQP takes no cones: the SCA runs on Clarabel then (planner.solvers)
     current = d
     rho = evaluate(scenario, instance, current).metrics.objective
     history = [rho]

@@ -1,0 +1,114 @@
+"""Every call to a convex solver, behind one interface with one status enum.
+
+The planner hands conic data it assembled itself (scipy.sparse matrices and
+cone sizes) to Clarabel, SCS or OSQP here and nowhere else; solver status
+strings are read only in this module and come back as :class:`SolveStatus`.
+
+Which backend a block can use (``solver.backend`` in the scenario):
+
+=============  ==========================  =============================================
+block          backends                    with any other backend
+=============  ==========================  =============================================
+LP relaxation  clarabel, osqp, scs         —
+SCA step       clarabel, scs               clarabel (OSQP takes no second-order or power
+                                           cones); the plan records what ran
+=============  ==========================  =============================================
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["BACKENDS", "CONIC_BACKENDS", "LP_BACKENDS", "Solution", "SolveStatus", "conic_backend", "solve_conic",
+           "solve_lp"]
+
+LP_BACKENDS = ("clarabel", "osqp", "scs")
+CONIC_BACKENDS = ("clarabel", "scs")
+BACKENDS = LP_BACKENDS  # what solver.backend may name
+
+
+class SolveStatus(enum.Enum):
+    """How a convex solve ended: to full accuracy, to the solver's reduced accuracy, or not at all."""
+
+    SOLVED = "solved"
+    ALMOST_SOLVED = "almost_solved"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """x: the primal solution (None when FAILED); text: the solver's own status, for messages."""
+
+    x: np.ndarray | None
+    status: SolveStatus
+    solve_s: float
+    backend: str
+    text: str
+
+
+_CLARABEL = {"Solved": SolveStatus.SOLVED, "AlmostSolved": SolveStatus.ALMOST_SOLVED}
+_SCS = {"solved": SolveStatus.SOLVED, "solved_inaccurate": SolveStatus.ALMOST_SOLVED}
+_OSQP = {"solved": SolveStatus.SOLVED, "solved inaccurate": SolveStatus.ALMOST_SOLVED}
+
+
+def conic_backend(requested: str) -> str:
+    """The backend the SCA step runs on for ``solver.backend = requested``."""
+    return requested if requested in CONIC_BACKENDS else "clarabel"
+
+
+def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *, n_zero: int, n_nonneg: int,
+                soc_dims=(), pow_alphas=(), backend: str = "clarabel") -> Solution:
+    """min ½xᵀPx + qᵀx s.t. b − Ax in (zero^n_zero × R+^n_nonneg × SOC(d)… × POW(α)…), rows in that order."""
+    if backend == "clarabel":
+        import clarabel
+
+        cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
+        cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
+        cones += [clarabel.PowerConeT(float(a)) for a in pow_alphas]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.max_iter = 200
+        sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, sp.csc_matrix(A), b, cones, settings).solve()
+        text = str(sol.status).removeprefix("SolverStatus.")
+        status = _CLARABEL.get(text, SolveStatus.FAILED)
+        x = np.asarray(sol.x) if status is not SolveStatus.FAILED else None
+        return Solution(x, status, float(sol.solve_time), backend, text)
+    if backend == "scs":
+        import scs
+
+        data = {"P": sp.triu(P, format="csc"), "A": sp.csc_matrix(A), "b": b, "c": q}
+        cone = {"z": int(n_zero), "l": int(n_nonneg), "q": [int(d) for d in soc_dims], "p": [float(a) for a in pow_alphas]}
+        sol = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000).solve()
+        text = sol["info"]["status"]
+        status = _SCS.get(text, SolveStatus.FAILED)
+        x = np.asarray(sol["x"]) if status is not SolveStatus.FAILED else None
+        return Solution(x, status, float(sol["info"]["solve_time"]) / 1000.0, backend, text)
+    raise ValueError(f"unknown conic backend {backend!r} (known: {', '.join(CONIC_BACKENDS)})")
+
+
+def solve_lp(c: np.ndarray, G: sp.spmatrix, h: np.ndarray, upper: np.ndarray, backend: str = "clarabel") -> Solution:
+    """min cᵀx s.t. Gx ≤ h, 0 ≤ x ≤ upper."""
+    n = c.size
+    if backend == "osqp":
+        import osqp
+
+        A = sp.vstack([G, sp.eye(n)], format="csc")
+        lower = np.concatenate([np.full(G.shape[0], -np.inf), np.zeros(n)])
+        problem = osqp.OSQP()
+        problem.setup(P=sp.csc_matrix((n, n)), q=c, A=A, l=lower, u=np.concatenate([h, upper]), verbose=False,
+                      eps_abs=1e-7, eps_rel=1e-7, max_iter=20000, polishing=True)
+        res = problem.solve(raise_error=False)
+        text = str(res.info.status)
+        status = _OSQP.get(text, SolveStatus.FAILED)
+        ok = status is not SolveStatus.FAILED and res.x is not None and np.isfinite(res.x).all()
+        return Solution(np.asarray(res.x) if ok else None, status if ok else SolveStatus.FAILED,
+                        float(res.info.solve_time), backend, text)
+    if backend in CONIC_BACKENDS:
+        A = sp.vstack([G, sp.eye(n), -sp.eye(n)], format="csc")
+        b = np.concatenate([h, upper, np.zeros(n)])
+        return solve_conic(sp.csc_matrix((n, n)), c, A, b, n_zero=0, n_nonneg=A.shape[0], backend=backend)
+    raise ValueError(f"unknown LP backend {backend!r} (known: {', '.join(LP_BACKENDS)})")
