@@ -66,7 +66,7 @@ def test_parse_sink_rejects_bad_specs_with_one_line(spec, problem):
 def test_spawn_without_a_display_is_a_clear_input_error(monkeypatch):
     from mecflight import viz
 
-    if viz._listening(viz.DEFAULT_GRPC_PORT):
+    if viz.sinks._listening(viz.DEFAULT_GRPC_PORT):
         pytest.skip("a rerun viewer is already listening on 9876; spawn would reuse it")
     for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
         monkeypatch.delenv(var, raising=False)
@@ -410,3 +410,22 @@ def test_bench_helpers_run(tmp_path):
     assert seen == [False, True, False, True]
     assert result.rate_without_hz == 20.0 and result.rate_with_hz == 19.5
     assert result.change == pytest.approx(-0.025) and result.ok and "ok" in result.line()
+
+
+def test_a_recorder_starts_nothing_until_opened(tmp_path):
+    """Building a Recorder touches no file and starts no process; open() (or `with`) connects the sink."""
+    import psutil
+
+    from mecflight.viz import Recorder, RecorderError
+
+    path = tmp_path / "lazy.rrd"
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    rec = Recorder(parse_sink(f"save:{path}"))
+    assert not rec.is_open and not path.exists()
+    assert {p.pid for p in psutil.Process().children(recursive=True)} == before
+    with pytest.raises(RecorderError, match="not open"):
+        rec.flush()
+    with rec:
+        assert rec.is_open and path.exists()
+    assert read_rrd(path)  # the opened recording was finished on leaving the block
+    Recorder(parse_sink("serve")).close()  # never opened: nothing to stop

@@ -1,418 +1,35 @@
-"""rerun visualisation of plans and flights (docs/design.md §10).
+"""The recorder: buffers what a plan view or a flight logs and sends it to a rerun sink.
 
-One recorder per run. Build it from the ``--rerun`` sink spec and hand it to
-whatever produces data::
-
-    from mecflight.viz import make_recorder
-
-    with make_recorder(args.rerun, layout="flight", announce=print) as rec:   # None -> NullRecorder
-        rec.log_plan(plan, planned_links=False)        # once, before the live calls
-        ...                                            # in the fly loop, per UAV, at 20 Hz:
-        rec.log_setpoint(m, t_s, (x, y, z))            #   the setpoint just sent
-        rec.log_flown(m, t_s, (x, y, z))               #   the telemetry position
-        rec.log_tracking_error(m, t_s, err_m)
-        ...                                            # from the dispatcher:
-        rec.log_link(u, m, t_s)                        #   user u starts uploading to UAV m
-        rec.log_link(u, None, t_s)                     #   the upload ended
-        rec.log_queue(m, t_s, n_tasks)
-        rec.log_metric("task_delay_s", t_s, delay_s)   # -> metrics/task_delay_s
-        rec.log_event(t_s, "UAV 0: OFFBOARD")          # -> events (text log)
-    # leaving the block = rec.close(): flush and finish the sink
-
-Sinks (``make_recorder(spec)``):
-  ``None``            :class:`NullRecorder`; every method is an empty function, rerun
-                      is not even imported. ``rec.enabled`` is False so callers can
-                      skip computing what they would log.
-  ``"spawn"``         the native viewer shipped in the rerun-sdk wheel, bound to
-                      127.0.0.1:9876 (an already running viewer there is reused).
-                      Needs a display; without one this is an :class:`InputError`
-                      naming the alternatives, raised before anything is logged.
-  ``"serve"``         the bundled web viewer on localhost: a ``rerun --serve-web
-                      --bind 127.0.0.1`` child process (the SDK's own serve_grpc binds
-                      0.0.0.0), ports 9090 (HTTP) and 9876 (gRPC) or free ones if
-                      taken. ``rec.url`` is the address to open; ``rec.wait()`` blocks
-                      until Ctrl-C so late viewers can still connect; ``close()``
-                      stops the server.
-  ``"save:PATH.rrd"`` a recording file, opened later with ``rerun PATH.rrd``.
-
-Every sink gets the blueprint of :func:`make_blueprint` with the recording.
-
-Frames and times. Positions are in the area frame: x east, y north, z up,
-metres, z = height above the ground (the plan flies at ``scenario.uav.altitude_m``).
-Telemetry in LOCAL_NED must be converted before logging. ``t_s`` is on the
-``mission_time`` timeline: seconds on the plan's clock, slot n starts at
-``n * scenario.time.slot_s``; take-off and run-up may use negative times.
-UAVs are identified by their 0-based index (an ``int``; a ``str`` also works),
-users by their 0-based index.
-
-Entities:
-  world                           view coordinates (right-handed, z up)
-  world/area                      the area outline at z = 0 (static)
-  world/users/<u>                 ground point (static); colour over mission_time:
-                                  the UAV's colour while offloading, light grey local,
-                                  dark grey no task
-  world/uav/<id>/plan             planned trajectory, 3-D line strip (static)
-  world/uav/<id>/planned          planned position, one row per slot
-  world/uav/<id>/setpoint         setpoints sent, one row per log_setpoint
-  world/uav/<id>/flown            telemetry position, one row per log_flown
-  world/uav/<id>/flown_trail/<k>  the flown path so far, in segments of up to 400 points
-  world/links/<u>                 line user -> UAV: per slot from the plan
-                                  (``planned_links=True``), or live from log_link,
-                                  following the UAV's flown position while active
-  metrics/objective               objective per outer iteration (timeline ``iteration``)
-  metrics/delay_s                 planned total task delay per slot
-  metrics/uav_energy_j            planned energy per slot, one series per UAV
-  metrics/offloaded_bits          planned offloaded bits per slot
-  metrics/tracking_error_m/<id>   from log_tracking_error
-  metrics/queue/<id>              from log_queue
-  metrics/<name>                  from log_metric (the planned names above are reserved)
-  events                          from log_event
-  plan/summary                    the plan's metrics as a markdown table (static)
-  plan/objective_per_iteration    the objective history as a bar chart (static, any timeline)
-
-Cost. The live methods append to Python lists (about a microsecond per call).
-Rows go to rerun with ``send_columns``, one chunk per entity, in groups: each
-UAV's streams, the links, each metric, the events. A group is sent when its
-``flush_interval_s`` (1 s) of wall time is up, checked on each call (no thread),
-or when a buffer reaches ``batch_rows``. The groups are staggered so that one
-call never flushes the whole fleet. The file's content does not depend on the
-flush schedule. The recorder is not thread-safe: call it from one thread (the
-fly loop's event loop). ``tools/bench_viz.py`` measures the overhead, and
-docs/visualisation.md has the numbers.
+See :mod:`mecflight.viz` for the entities, sinks and costs. A :class:`Recorder`
+starts nothing when it is built: :meth:`Recorder.open` (or ``with``) connects
+the sink, spawning or serving a viewer if asked; :func:`make_recorder` returns
+an opened one.
 """
 
 from __future__ import annotations
 
 import atexit
 import math
-import os
-import shutil
-import socket
 import subprocess
-import sys
-import tempfile
 import time
 import uuid
 import warnings
-import zlib
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Literal, Sequence
 from urllib.parse import quote
 
 import numpy as np
 
 from planner.errors import InputError
-from planner.model import evaluate, propulsion_power_w
 from planner.plan import Plan
 
-__all__ = [
-    "RESERVED_METRICS",
-    "UAV_COLORS",
-    "NullRecorder",
-    "PlanSeries",
-    "Recorder",
-    "RecorderError",
-    "SinkSpec",
-    "make_blueprint",
-    "make_recorder",
-    "parse_sink",
-    "plan_series",
-    "uav_color",
-    "view_plan",
-]
+from mecflight.viz.blueprint import make_blueprint
+from mecflight.viz.series import PlanSeries, _plan_summary, plan_series
+from mecflight.viz.sinks import (DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, _listening, _no_display,
+                                 _pick_port, _start_viewer_process, _stop_process, parse_sink)
+from mecflight.viz.style import (AREA_COLOR, ITERATION_TIMELINE, RESERVED_METRICS, TIMELINE, TRAIL_SEGMENT_POINTS,
+                                 USER_IDLE_COLOR, USER_LOCAL_COLOR, _dim, _LOCAL, _light, uav_color)
 
-Rgb = tuple[int, int, int]
-
-# matplotlib's tab10 without its grey, which users use for "local".
-UAV_COLORS: tuple[Rgb, ...] = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207),
-)
-USER_LOCAL_COLOR: Rgb = (170, 170, 170)
-USER_IDLE_COLOR: Rgb = (90, 90, 90)
-AREA_COLOR: Rgb = (200, 200, 200)
-RESERVED_METRICS = ("objective", "delay_s", "uav_energy_j", "offloaded_bits")
-TIMELINE = "mission_time"
-ITERATION_TIMELINE = "iteration"
-TRAIL_SEGMENT_POINTS = 400
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
-_LOCAL, _NO_TASK = -1, -2
-
-
-class RecorderError(RuntimeError):
-    """The sink failed while recording (the viewer went away, the file cannot be written)."""
-
-
-def uav_color(uav_id: int | str) -> Rgb:
-    """The colour of a UAV everywhere in the recording."""
-    if isinstance(uav_id, (int, np.integer)):
-        return UAV_COLORS[int(uav_id) % len(UAV_COLORS)]
-    return UAV_COLORS[zlib.crc32(str(uav_id).encode()) % len(UAV_COLORS)]
-
-
-def _dim(color: Rgb, factor: float = 0.6) -> Rgb:
-    return tuple(int(round(c * factor + 255 * (1 - factor) * 0.15)) for c in color)  # type: ignore[return-value]
-
-
-def _light(color: Rgb, factor: float = 0.5) -> Rgb:
-    return tuple(int(round(c + (255 - c) * factor)) for c in color)  # type: ignore[return-value]
-
-
-# --------------------------------------------------------------------------- sinks
-
-
-@dataclass(frozen=True)
-class SinkSpec:
-    kind: Literal["spawn", "serve", "save"]
-    path: Path | None = None  # for "save"
-
-    def __str__(self) -> str:
-        return f"save:{self.path}" if self.kind == "save" else self.kind
-
-
-def parse_sink(spec: str) -> SinkSpec:
-    """``"spawn"``, ``"serve"`` or ``"save:PATH.rrd"``; anything else is an :class:`InputError`."""
-    if not isinstance(spec, str):
-        raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
-    text = spec.strip()
-    if text in ("spawn", "serve"):
-        return SinkSpec(text)  # type: ignore[arg-type]
-    if text.startswith("save:"):
-        raw = text[len("save:"):]
-        if not raw:
-            raise InputError("--rerun", "save", "needs a path: save:PATH.rrd")
-        path = Path(raw).expanduser()
-        if path.suffix != ".rrd":
-            raise InputError("--rerun", "save", f"{raw}: the recording file must end in .rrd")
-        parent = path.parent if str(path.parent) else Path(".")
-        if not parent.is_dir():
-            raise InputError("--rerun", "save", f"{raw}: directory {parent} does not exist")
-        if path.is_dir():
-            raise InputError("--rerun", "save", f"{raw}: is a directory")
-        return SinkSpec("save", path)
-    raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
-
-
-def _viewer_binary(sink: str) -> str:
-    """The rerun CLI/viewer executable that ships in the rerun-sdk wheel."""
-    override = os.environ.get("RERUN_CLI_PATH")
-    if override:
-        return override
-    exe = "rerun.exe" if sys.platform.startswith("win") else "rerun"
-    try:
-        import rerun_cli
-
-        candidate = Path(rerun_cli.__file__).parent / exe
-        if candidate.is_file():
-            return str(candidate)
-    except ImportError:
-        pass
-    found = shutil.which("rerun")
-    if found:
-        return found
-    raise InputError("--rerun", sink, "no rerun viewer executable found (rerun-sdk without rerun_cli); "
-                     "use --rerun save:PATH.rrd")
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _pick_port(preferred: int, avoid: int | None = None) -> int:
-    if preferred != avoid and _port_free(preferred):
-        return preferred
-    while True:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        if port != avoid:
-            return port
-
-
-def _listening(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-            return True
-    except OSError:
-        return False
-
-
-def _last_line(log: Any) -> str:
-    log.flush()
-    log.seek(0)
-    lines = [ln.strip() for ln in log.read().decode(errors="replace").splitlines() if ln.strip()]
-    for line in reversed(lines):
-        if "error" in line.lower():
-            return line
-    return lines[-1] if lines else "no output"
-
-
-def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, settle_s: float,
-                          timeout_s: float = 20.0) -> subprocess.Popen:
-    """Start the rerun executable and wait until it listens on ``ports`` and survives ``settle_s``.
-
-    The window of a native viewer fails only after its gRPC listener is up, hence the settle time.
-    A process that exits is an :class:`InputError` quoting its last error line; one that never
-    listens is killed (it is ours) and reported the same way.
-    """
-    binary = _viewer_binary(sink)
-    log = tempfile.TemporaryFile()
-    env = {**os.environ, "RERUN_APP_ONLY": "true"}  # what rr.spawn sets: no analytics prompt
-    try:
-        proc = subprocess.Popen([binary, *args], stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                                env=env, start_new_session=True)
-    except OSError as exc:
-        log.close()
-        raise InputError("--rerun", sink, f"cannot start {binary}: {exc}") from None
-    deadline = time.monotonic() + timeout_s
-    try:
-        while not all(_listening(p) for p in ports):
-            if time.monotonic() > deadline:
-                raise InputError("--rerun", sink, f"the rerun viewer did not listen on 127.0.0.1:{ports[0]} "
-                                 f"within {timeout_s:.0f} s")
-            try:
-                proc.wait(timeout=0.05)
-            except subprocess.TimeoutExpired:
-                continue
-            raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
-        try:
-            proc.wait(timeout=settle_s)
-        except subprocess.TimeoutExpired:
-            return proc
-        raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
-    except BaseException:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-        raise
-    finally:
-        log.close()
-
-
-def _no_display() -> bool:
-    if not sys.platform.startswith("linux"):
-        return False
-    return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("WAYLAND_SOCKET"))
-
-
-# --------------------------------------------------------------------------- plan data
-
-
-@dataclass(frozen=True, eq=False)
-class PlanSeries:
-    """Per-slot views of a plan, as they are logged.
-
-    t_s: (n_slot,) slot start times; pos_xyz_m: (n_uav, n_slot, 3) planned positions at altitude;
-    user_xyz_m: (n_user, 3) on the ground; serving: (n_slot, n_user) int, the UAV index a task
-    is offloaded to, -1 local, -2 no task; delay_s: (n_slot,) total task delay;
-    uav_energy_j: (n_slot, n_uav) flight + compute energy; offloaded_bits: (n_slot,).
-    """
-
-    t_s: np.ndarray
-    pos_xyz_m: np.ndarray
-    user_xyz_m: np.ndarray
-    serving: np.ndarray
-    delay_s: np.ndarray
-    uav_energy_j: np.ndarray
-    offloaded_bits: np.ndarray
-
-
-def plan_series(plan: Plan) -> PlanSeries:
-    """Slot-level series of a plan; sums over slots give the plan's metrics."""
-    sc, inst, d = plan.scenario, plan.instance, plan.decisions
-    n_uav, n_slot = d.pos_m.shape[:2]
-    slot_s = sc.time.slot_s
-    pos = np.concatenate([d.pos_m, np.full((n_uav, n_slot, 1), sc.uav.altitude_m)], axis=2)
-    users = np.concatenate([inst.user_pos_m, np.zeros((inst.user_pos_m.shape[0], 1))], axis=1)
-    has_task = inst.task_bits > 0
-    offload = d.offload.astype(bool) & has_task[:, :, None]  # (N, U, M)
-    is_off = offload.any(axis=2)
-    serving = np.where(is_off, offload.argmax(axis=2), np.where(has_task, _LOCAL, _NO_TASK))
-    ev = evaluate(sc, inst, d)
-    work = inst.task_bits * inst.cycles_per_bit[None, :]
-    flight_j = propulsion_power_w(np.linalg.norm(d.vel_m_s, axis=2), sc.propulsion).T * slot_s  # (N, M)
-    compute_j = np.where(offload, sc.uav.switched_capacitance * d.cpu_hz**2 * work[:, :, None], 0.0).sum(axis=1)
-    return PlanSeries(
-        t_s=np.arange(n_slot) * slot_s,
-        pos_xyz_m=pos,
-        user_xyz_m=users,
-        serving=serving.astype(np.int64),
-        delay_s=ev.delay_s.sum(axis=1),
-        uav_energy_j=flight_j + compute_j,
-        offloaded_bits=np.where(is_off, inst.task_bits, 0.0).sum(axis=1),
-    )
-
-
-def _plan_summary(plan: Plan) -> str:
-    sc, m = plan.scenario, plan.metrics
-    history = plan.history.get("objective") or []
-    rows = [
-        ("method", f"{plan.method} ({plan.status.value})"),
-        ("seed", str(plan.instance.seed)),
-        ("UAVs × users × slots", f"{sc.uav.count} × {sc.users.count} × {sc.time.n_slots} (slot {sc.time.slot_s:g} s)"),
-        ("area", f"{sc.area.size_x_m:g} × {sc.area.size_y_m:g} m, altitude {sc.uav.altitude_m:g} m"),
-        ("objective", f"{m.objective:.6g}"),
-        ("total delay", f"{m.delay_s:.6g} s"),
-        ("UAV energy", f"{m.uav_energy_j:.6g} J (flight {m.flight_energy_j:.6g}, compute {m.compute_energy_j:.6g})"),
-        ("offloaded", f"{m.offloaded_bits:.6g} bit"),
-        ("deadline misses", f"{m.deadline_misses} of {m.tasks} tasks"),
-        ("outer iterations", str(len(history))),
-    ]
-    table = "\n".join(f"| {k} | {v} |" for k, v in rows)
-    return f"## {plan.method} plan\n\n| | |\n|---|---|\n{table}\n"
-
-
-# --------------------------------------------------------------------------- blueprint
-
-
-def make_blueprint(layout: Literal["plan", "flight"] = "flight") -> Any:
-    """The default layout: the 3-D world on the left, metrics on the right, time panel on mission_time."""
-    import rerun.blueprint as rrb
-
-    world = rrb.Spatial3DView(name="World (x east, y north, z up) [m]", origin="/world")
-    planned = [
-        rrb.TimeSeriesView(name="Delay per slot [s]", origin="/metrics/delay_s"),
-        rrb.TimeSeriesView(name="UAV energy per slot [J]", origin="/metrics/uav_energy_j"),
-        rrb.TimeSeriesView(name="Offloaded bits per slot", origin="/metrics/offloaded_bits"),
-    ]
-    objective = [
-        rrb.BarChartView(name="Objective per outer iteration", origin="/plan/objective_per_iteration"),
-        rrb.TimeSeriesView(name="Objective (timeline: iteration)", origin="/metrics/objective"),
-    ]
-    summary = rrb.TextDocumentView(name="Plan", origin="/plan/summary")
-    if layout == "plan":
-        right = rrb.Vertical(rrb.Tabs(*planned), rrb.Tabs(*objective), summary, row_shares=[2, 1, 1])
-    elif layout == "flight":
-        known = ["/metrics/objective", "/metrics/delay_s", "/metrics/uav_energy_j", "/metrics/offloaded_bits",
-                 "/metrics/tracking_error_m/**", "/metrics/queue/**"]
-        live = rrb.TimeSeriesView(name="Live metrics", origin="/metrics",
-                                  contents=["+ $origin/**", *(f"- {p}" for p in known)])
-        right = rrb.Vertical(
-            rrb.TimeSeriesView(name="Tracking error [m]", origin="/metrics/tracking_error_m"),
-            rrb.TimeSeriesView(name="Queue length [tasks]", origin="/metrics/queue"),
-            rrb.Tabs(live, *planned),
-            rrb.Tabs(rrb.TextLogView(name="Events", origin="/events"), summary, *objective),
-            row_shares=[1, 1, 1, 1],
-        )
-    else:
-        raise ValueError(f"layout must be 'plan' or 'flight', got {layout!r}")
-    return rrb.Blueprint(
-        rrb.Horizontal(world, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=TIMELINE, state="expanded"),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-    )
-
-
-# --------------------------------------------------------------------------- recorders
-
+__all__ = ["NullRecorder", "Recorder", "make_recorder", "view_plan"]
 
 class NullRecorder:
     """The recorder for "no ``--rerun``": every method does nothing and costs a function call."""
@@ -544,7 +161,23 @@ class Recorder(NullRecorder):
         self._user_xyz: np.ndarray | None = None
         self._plan_pos: np.ndarray | None = None  # (n_uav, n_slot, 3)
         self._slot_s = 1.0
-        blueprint = make_blueprint(layout)
+        self._layout = layout
+        self._recording_name = recording_name
+        self._announce = announce
+        self._application_id = application_id
+        self._rec: Any = None  # the RecordingStream, once open() has connected the sink
+
+    @property
+    def is_open(self) -> bool:
+        return self._rec is not None
+
+    def open(self) -> "Recorder":
+        """Connect the sink: open the file, or spawn/serve a viewer. Nothing is started before this."""
+        if self._rec is not None:
+            return self
+        rr, sink = self._rr, self.sink
+        recording_name, announce, application_id = self._recording_name, self._announce, self._application_id
+        blueprint = make_blueprint(self._layout)
 
         if sink.kind == "spawn" and not _listening(DEFAULT_GRPC_PORT) and _no_display():
             raise InputError("--rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
@@ -581,6 +214,10 @@ class Recorder(NullRecorder):
         self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         if announce is not None:
             announce(message)
+        return self
+
+    def __enter__(self) -> "Recorder":
+        return self.open()
 
     # ---------------------------------------------------------------- plan
 
@@ -590,6 +227,7 @@ class Recorder(NullRecorder):
         ``planned_links=True`` (plan view) draws ``world/links/<u>`` and colours users per slot
         from the offload plan; a flight passes False so :meth:`log_link` owns those entities.
         """
+        self._require_open()
         rr = self._rr
         rec = self._rec
         sc = plan.scenario
@@ -789,6 +427,7 @@ class Recorder(NullRecorder):
 
     def flush(self) -> None:
         """Send every buffered row to rerun now (non-blocking; :meth:`close` waits for the sink)."""
+        self._require_open()
         for group in list(self._uav_groups.values()):
             self._flush_uav(group, links=False)
         self._flush_links()
@@ -963,6 +602,7 @@ class Recorder(NullRecorder):
 
     def wait(self) -> None:
         """Block until Ctrl-C (serve: the web viewer stays reachable meanwhile); no-op for other sinks."""
+        self._require_open()
         self.flush()
         self._rec.flush(timeout_sec=10.0)
         if self._server is not None:
@@ -971,11 +611,17 @@ class Recorder(NullRecorder):
             except KeyboardInterrupt:
                 pass
 
+    def _require_open(self) -> None:
+        if self._rec is None:
+            raise RecorderError(f"rerun {self.sink}: the recorder is not open (call open() or use `with`)")
+
     def close(self) -> None:
         """Flush everything, wait for the sink to take it, finish the file or stop the server."""
         if self._closed:
             return
         self._closed = True
+        if self._rec is None:
+            return  # never opened: nothing was started, nothing to finish
         try:
             self.flush()
             self._rec.flush(timeout_sec=30.0)
@@ -1012,18 +658,6 @@ def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
     return t, flat.reshape(-1, 3)
 
 
-def _stop_process(proc: subprocess.Popen) -> None:
-    """Stop a child we started (the serve server), politely first."""
-    if proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-
-
 def make_recorder(sink: str | SinkSpec | None, *, layout: Literal["plan", "flight"] = "flight",
                   recording_name: str | None = None, announce: Callable[[str], None] | None = None,
                   **options: Any) -> NullRecorder:
@@ -1035,7 +669,7 @@ def make_recorder(sink: str | SinkSpec | None, *, layout: Literal["plan", "fligh
     if sink is None:
         return NullRecorder()
     spec = sink if isinstance(sink, SinkSpec) else parse_sink(sink)
-    return Recorder(spec, layout=layout, recording_name=recording_name, announce=announce, **options)
+    return Recorder(spec, layout=layout, recording_name=recording_name, announce=announce, **options).open()
 
 
 def view_plan(plan: Plan, sink: str | SinkSpec, *, announce: Callable[[str], None] | None = None) -> NullRecorder:
