@@ -58,8 +58,6 @@ def plan(
     **options: Any,
 ) -> Plan:
     """``mecflight.plan``: :func:`make_plan` with the paper's method by default (``mecflight plan`` calls it)."""
-    if method == "local":
-        progress = None  # the closed-form loop has no iterations to report
     return make_plan(scenario, method, seed, progress, **options)
 
 

@@ -184,13 +184,23 @@ def _default_method() -> str:
     return "jtoratc" if "jtoratc" in METHODS else "local"
 
 
+# Library errors name the parameter (``offloading``); the command line names its flag.
+_FLAG_OF = {"method": "--method", "offloading": "--offloading", "values": "--values", "seeds": "--seeds",
+            "methods": "--methods"}
+
+
+def _as_flag(exc: InputError) -> InputError:
+    flag = _FLAG_OF.get(exc.source)
+    return InputError(flag, exc.key, exc.problem) if flag else exc
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except InputError as exc:
-        _error_line(str(exc))
+        _error_line(str(_as_flag(exc)))
         return 2
     except KeyboardInterrupt:
         err.print("interrupted")

@@ -124,26 +124,26 @@ def parse_values(sweep: Sweep, text: str | None) -> tuple[float, ...]:
         return tuple(float(v) for v in sweep.defaults)
     parts = [p.strip() for p in text.split(",")]
     if not parts or any(not p for p in parts):
-        raise InputError("--values", text, "expected comma-separated numbers, e.g. 2,4,6")
+        raise InputError("values", text, "expected comma-separated numbers, e.g. 2,4,6")
     values = []
     for part in parts:
         try:
             value = float(part)
         except ValueError:
-            raise InputError("--values", text, f"{part!r} is not a number") from None
+            raise InputError("values", text, f"{part!r} is not a number") from None
         if not math.isfinite(value) or value <= 0:
-            raise InputError("--values", text, f"{part} must be a positive number")
+            raise InputError("values", text, f"{part} must be a positive number")
         if sweep.integer and not value.is_integer():
-            raise InputError("--values", text, f"{part} must be a whole number for sweep {sweep.name}")
+            raise InputError("values", text, f"{part} must be a whole number for sweep {sweep.name}")
         values.append(value)
     if len(set(values)) != len(values):
-        raise InputError("--values", text, "values repeat")
+        raise InputError("values", text, "values repeat")
     return tuple(values)
 
 
 def parse_seeds(count: int) -> tuple[int, ...]:
     if count < 1:
-        raise InputError("--seeds", str(count), "must be at least 1")
+        raise InputError("seeds", str(count), "must be at least 1")
     return tuple(range(count))
 
 
@@ -153,7 +153,7 @@ def parse_methods(text: str | None) -> tuple[str, ...]:
     names = tuple(p.strip() for p in text.split(","))
     for name in names:
         if name not in METHODS:
-            raise InputError("--methods", name, f"unknown method (known: {', '.join(METHODS)})")
+            raise InputError("methods", name, f"unknown method (known: {', '.join(METHODS)})")
     return names
 
 
@@ -189,7 +189,7 @@ def sweep_cells(scenario: Scenario, sweep: Sweep, values: Iterable[float], seeds
         try:
             varied = sweep.apply(scenario, value)
         except InputError as exc:
-            raise InputError("--values", f"{value:g}", f"gives an invalid scenario: {exc}") from None
+            raise InputError("values", f"{value:g}", f"gives an invalid scenario: {exc}") from None
         cells += [Cell(m, s, float(value), varied) for s in seeds for m in methods]
     return cells
 

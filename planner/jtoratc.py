@@ -305,13 +305,13 @@ def parse_strategy(offloading: str | None) -> Strategy:
         return Strategy(offloading or Strategy.AUTO.value)
     except ValueError:
         known = ", ".join(s.value for s in Strategy)
-        raise InputError("--offloading", str(offloading), f"expected one of {known}") from None
+        raise InputError("offloading", str(offloading), f"expected one of {known}") from None
 
 
 def plan_jtoratc(
     scenario: Scenario,
     instance: Instance,
-    offloading: str = "auto",
+    offloading: str | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> PlanResult:
     """The paper's method. ``offloading``: ``auto`` (default: ``exact`` where it fits the budget,

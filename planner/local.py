@@ -8,9 +8,11 @@ T_ref that normalises the objective.
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 import numpy as np
 
+from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, evaluate
 from planner.reference import Infeasible, reference_loop
@@ -20,7 +22,16 @@ from planner.scenario import Scenario
 __all__ = ["plan_local"]
 
 
-def plan_local(scenario: Scenario, instance: Instance) -> PlanResult:
+def plan_local(scenario: Scenario, instance: Instance, offloading: str | None = None,
+               progress: Callable[[int, float], None] | None = None) -> PlanResult:
+    """Every task on its device, the UAVs on the reference loop: one evaluation, no iterations.
+
+    ``offloading`` must be None (nothing is offloaded); ``progress`` is called never, as there is no
+    outer iteration — the parameters exist so every method has the one signature of
+    :class:`planner.methods.Method`.
+    """
+    if offloading is not None:
+        raise InputError("offloading", offloading, "local offloads nothing")
     start = time.perf_counter()
     try:
         loop = reference_loop(scenario)

@@ -155,7 +155,7 @@ def matching_step(scenario: Scenario, instance: Instance, d: Decisions, ev: Eval
 
 def _no_offloading_option(method: str, offloading: str | None) -> None:
     if offloading is not None:
-        raise InputError("--offloading", offloading, f"{method} decides offloading by its own rule")
+        raise InputError("offloading", offloading, f"{method} decides offloading by its own rule")
 
 
 def _strategy(scenario: Scenario, offloading: str | None) -> Strategy:

@@ -227,7 +227,7 @@ def test_auto_chooses_exact_where_it_fits_and_search_beyond():
 
 
 def test_unknown_offloading_is_an_input_error():
-    with pytest.raises(InputError, match="expected one of auto, exact, search, assignment, rounding|--offloading"):
+    with pytest.raises(InputError, match="^offloading: greedy: expected one of assignment, rounding, exact, search, auto"):
         plan_jtoratc(SMALL, generate_instance(SMALL, 0), offloading="greedy")
     with pytest.raises(ValueError, match="needs the KKT problem"):
         from planner.offloading import OffloadCosts, Strategy, solve_offloading

@@ -83,7 +83,7 @@ def test_default_task_size_is_the_default_scenario():
 def test_bad_values_raise_input_error(name, text, problem):
     with pytest.raises(InputError, match=problem) as info:
         parse_values(get_sweep(name), text)
-    assert info.value.source == "--values"
+    assert info.value.source == "values"  # the parameter; the CLI names its flag (--values)
 
 
 def test_values_parse_and_unknown_sweep():
