@@ -13,13 +13,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
+import random
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-
-from planner.scenario import Scenario
 
 from mecflight.app import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
@@ -27,6 +25,7 @@ from mecflight.bridge.flight import Flight, FlightConfig
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
 from mecflight.bridge.virtual import VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.flying import build_report, sitl_configs
+from planner.scenario import Scenario
 from sitl import Fleet, ports_of
 from sitl.clock import LoopClock
 
@@ -233,70 +232,60 @@ def test_rogue_during_a_signed_flight_changes_nothing(short_plan):
 # ---------------------------------------------------------------------------
 # a garbage flood during a flight
 
-_FLOOD = r"""
-import random, socket, sys, time
-port, rate, seconds, seed = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
-rnd = random.Random(seed)
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-# noise, frames that start like MAVLink 2/1 but lie about their length or CRC, and truncated headers
-pool = []
-for _ in range(512):
-    kind = rnd.random()
-    body = rnd.randbytes(rnd.randint(1, 280))
-    if kind < 0.4:
-        pool.append(body)
-    elif kind < 0.7:
-        pool.append(b"\xfd" + bytes([rnd.randint(0, 255), 0, 0, rnd.randint(0, 255), 1, 1]) + body)
-    elif kind < 0.9:
-        pool.append(b"\xfe" + body)
-    else:
-        pool.append(b"\xfd" + body[:5])
-sys.stdout.write("ready\n"); sys.stdout.flush()
-sent, t0, batch = 0, time.monotonic(), max(1, int(rate / 200))
-while (now := time.monotonic()) - t0 < seconds:
-    due = int((now - t0) * rate)
-    while sent < due:
-        s.sendto(pool[sent % len(pool)], ("127.0.0.1", port))
-        sent += 1
-    time.sleep(1.0 / 200)
-print(sent, time.monotonic() - t0)
-"""
+def _garbage_pool(seed: int) -> list[bytes]:
+    """Noise, frames that start like MAVLink 2/1 but lie about their length or CRC, and truncated headers."""
+    rnd = random.Random(seed)
+    pool = []
+    for _ in range(512):
+        kind = rnd.random()
+        body = rnd.randbytes(rnd.randint(1, 280))
+        if kind < 0.4:
+            pool.append(body)
+        elif kind < 0.7:
+            pool.append(b"\xfd" + bytes([rnd.randint(0, 255), 0, 0, rnd.randint(0, 255), 1, 1]) + body)
+        elif kind < 0.9:
+            pool.append(b"\xfe" + body)
+        else:
+            pool.append(b"\xfd" + body[:5])
+    return pool
 
 
 @pytest.mark.parametrize("target, port_offset", [("vehicle", 540), ("bridge", 550)])
 def test_garbage_flood_during_a_signed_flight(short_plan, target, port_offset):
-    """10 000 datagrams/s of garbage at the vehicle's API port (or the bridge's): the flight still completes."""
+    """10 000 datagrams/s of garbage for 3 s at the vehicle's API port (or the bridge's): the flight still completes.
+
+    In virtual time, on the flight's in-process network: every datagram arrives (no socket buffer to overflow), and
+    the verdict does not depend on the machine's load. Parsing garbage costs CPU, not mission time, so this checks
+    what the flood must not do (redirect a link, swallow a frame, stop a vehicle), not how fast a core keeps up."""
     rate, seconds = 10_000.0, 3.0
     port = ports_of(0, port_offset)["api_local" if target == "vehicle" else "api_remote"]
+    pool = _garbage_pool(9)
 
     async def flood(fleet, backends):
         # start once the vehicles are in the air, so the flood overlaps take-off, the timeline and landing
         while not fleet.vehicles[0].state.armed:
             await asyncio.sleep(0.05)
-        proc = await asyncio.create_subprocess_exec(sys.executable, "-c", _FLOOD, str(port), str(rate), str(seconds), "9",
-                                                    stdout=asyncio.subprocess.PIPE)
+        sender, _ = await fleet.create_endpoint(asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0))
+        loop = asyncio.get_running_loop()
+        t0, sent, tick_s = loop.time(), 0, 0.005
         try:
-            out, _ = await asyncio.wait_for(proc.communicate(), seconds + 20)
-        except asyncio.CancelledError:
-            proc.kill()
-            await proc.wait()
-            raise
-        sent_s, wall_s = out.decode().split()[-2:]
-        return int(sent_s), float(wall_s)
-
-    async def flood_then_wait(fleet, backends):
-        fleet.flood = await flood(fleet, backends)
+            while (now := loop.time()) - t0 < seconds:
+                while sent < min(int((now - t0 + tick_s) * rate), int(rate * seconds)):
+                    sender.sendto(pool[sent % len(pool)], ("127.0.0.1", port))
+                    sent += 1
+                await asyncio.sleep(tick_s)
+        finally:
+            sender.close()
+        fleet.flood = (sent, loop.time() - t0)
         await asyncio.Event().wait()
 
-    data, fleet, backends, _ = _run(_fly_signed(short_plan, port_offset, during=flood_then_wait))
-    _check_flown(data, rms_m=REALTIME_RMS_M)
+    data, fleet, backends, _ = _run(_fly_signed(short_plan, port_offset, during=flood, virtual=True), virtual=True)
+    _check_flown(data)
     sent, wall_s = fleet.flood
-    assert sent >= 0.9 * rate * seconds and sent / wall_s >= 9_000
+    assert sent == int(rate * seconds) and sent / wall_s >= 9_900  # mission seconds: exactly the rate asked for
     v, b = fleet.vehicles[0], backends[0]
     junk_seen = v.drops.total() if target == "vehicle" else b.link.codec.bad_data + b.signing_drops.refused()
-    # The kernel drops what a busy receiver's socket buffer cannot hold: with two busy loops beside the suite the
-    # bridge saw 44 % of the flood (the vehicle's side more), so this only checks that the flood really hit it.
-    assert junk_seen > 0.1 * sent
+    assert junk_seen >= 0.5 * sent  # every datagram reaches the parser (mostly one refusal each)
     print(json.dumps({"flood": {"target": target, "datagrams": sent, "rate_hz": round(sent / wall_s),
                                 "vehicle_drops": v.drops.as_dict() if target == "vehicle" else None,
                                 "bridge_bad_data": b.link.codec.bad_data, "bridge_refused": b.signing_drops.as_dict(),
