@@ -93,7 +93,7 @@ class Route:
 @dataclass(frozen=True)
 class TaskResult:
     task: Task
-    where: str  # "local" or "uav<i>"
+    uav: int | None  # the UAV whose server ran it; None: the user's device
     start_s: float  # when it was (re)started — later than release for rerouted tasks
     finish_s: float
     rate_bps: float = 0.0
@@ -101,6 +101,11 @@ class TaskResult:
     compute_energy_j: float = 0.0
     rerouted: bool = False
     proof: str = ""  # set by executors that really ran a payload
+
+    @property
+    def where(self) -> str:
+        """``"local"`` or ``"uav<i>"``, as jobs.csv writes it."""
+        return "local" if self.uav is None else f"uav{self.uav}"
 
     @property
     def delay_s(self) -> float:
@@ -114,7 +119,7 @@ class TaskResult:
     def state(self) -> JobState:
         if not self.met_deadline:
             return JobState.MISSED_DEADLINE
-        return JobState.DONE_LOCAL if self.where == "local" else JobState.DONE_UAV
+        return JobState.DONE_LOCAL if self.uav is None else JobState.DONE_UAV
 
 
 def tasks_from_plan(plan: Plan) -> list[Task]:
@@ -145,7 +150,9 @@ class Executor(Protocol):
         ...
 
 
-class MissionClock(Protocol):
+class DispatchClock(Protocol):
+    """What the dispatcher needs of a clock: mission time and a sleep until a mission time."""
+
     def now(self) -> float: ...
 
     async def sleep_until(self, t_s: float) -> None: ...
@@ -154,7 +161,7 @@ class MissionClock(Protocol):
 class EmulatedExecutor:
     """Device and UAV-server emulation; results are a pure function of seed, routes and positions."""
 
-    def __init__(self, plan: Plan, positions: PositionSource, clock: MissionClock, seed: int = 0,
+    def __init__(self, plan: Plan, positions: PositionSource, clock: DispatchClock, seed: int = 0,
                  fading: bool = True, shadowing: bool = True) -> None:
         self.scenario = plan.scenario
         self.plan = plan
@@ -178,7 +185,7 @@ class EmulatedExecutor:
             f_user = s.users.cpu_hz
             start, finish, self._devices[task.user] = admit(self._devices.get(task.user, QueueState()), f_user, now_s,
                                                             f_user, task.work_cycles)
-            return TaskResult(task, "local", now_s, finish, queue_wait_s=start - now_s, rerouted=route.rerouted)
+            return TaskResult(task, None, now_s, finish, queue_wait_s=start - now_s, rerouted=route.rerouted)
         m = route.uav
         pos = self.positions(m, now_s)
         if pos is None:
@@ -194,7 +201,7 @@ class EmulatedExecutor:
                                                 task.work_cycles)
         energy = s.uav.switched_capacitance * share**2 * task.work_cycles
         self._pending.setdefault(m, {})[task.task_id] = (task, finish)
-        return TaskResult(task, f"uav{m}", now_s, finish, rate, start - uploaded, energy, route.rerouted)
+        return TaskResult(task, m, now_s, finish, rate, start - uploaded, energy, route.rerouted)
 
     def queue_length(self, uav: int, now_s: float) -> int:
         return sum(1 for _, finish in self._pending.get(uav, {}).values() if finish > now_s)
@@ -229,7 +236,7 @@ class DaskExecutor(EmulatedExecutor):
     is not the UAV's), and each result carries the worker's proof of execution.
     """
 
-    def __init__(self, plan: Plan, positions: PositionSource, clock: MissionClock, client, seed: int = 0,
+    def __init__(self, plan: Plan, positions: PositionSource, clock: DispatchClock, client, seed: int = 0,
                  fading: bool = True, shadowing: bool = True) -> None:
         super().__init__(plan, positions, clock, seed, fading, shadowing)
         self.client = client
@@ -287,7 +294,7 @@ class Ledger:
             "delay_s": float(sum(r.delay_s for r in done)),
             "compute_energy_j": float(compute),
             "uav_energy_j": float(compute + (flown_energy_j or 0.0)),
-            "offloaded_bits": float(sum(r.task.bits for r in done if r.where != "local")),
+            "offloaded_bits": float(sum(r.task.bits for r in done if r.uav is not None)),
             "deadline_misses": sum(not r.met_deadline for r in done),
         }
 
@@ -307,13 +314,13 @@ class Ledger:
                 writer.writerow([task.task_id, task.slot, task.user, task.bits, task.deadline_s, planned,
                                  f"{task.planned_delay_s:.6f}", r.where, f"{r.delay_s:.6f}", r.met_deadline,
                                  r.state.value, r.rerouted, f"{r.rate_bps:.1f}",
-                                 task.planned_cpu_hz if r.where != "local" else "", f"{r.queue_wait_s:.6f}"])
+                                 task.planned_cpu_hz if r.uav is not None else "", f"{r.queue_wait_s:.6f}"])
 
 
 class Dispatcher:
     """Routes each slot's tasks on the mission clock; reroutes when a UAV is lost."""
 
-    def __init__(self, plan: Plan, executor: Executor, clock: MissionClock,
+    def __init__(self, plan: Plan, executor: Executor, clock: DispatchClock,
                  on_result: Callable[[TaskResult], None] | None = None) -> None:
         self.plan = plan
         self.executor = executor

@@ -118,8 +118,8 @@ class MissionObserver(FlightObserver):
         rec = self.recorder
         if not rec.enabled:
             return
-        if result.where != "local":
-            m = int(result.where[3:])
+        if result.uav is not None:
+            m = result.uav
             rec.log_link(result.task.user, m, result.start_s)
             rec.log_link(result.task.user, None, result.start_s + result.task.bits / max(result.rate_bps, 1.0))
             if self.executor is not None:
