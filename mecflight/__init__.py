@@ -32,8 +32,8 @@ _API = {
     "plan": ("mecflight.app", "plan"),
     "evaluate": ("mecflight.app", "check_plan"),
     "load_plan": ("planner.plan", "read_plan"),
-    "compare": ("mecflight.experiments", "compare"),
-    "sweep": ("mecflight.experiments", "sweep"),
+    "compare": ("mecflight.sweeps", "compare"),
+    "sweep": ("mecflight.sweeps", "sweep"),
     "fly": ("mecflight.flying", "fly"),
     "FlyReport": ("mecflight.flying", "FlyReport"),
 }

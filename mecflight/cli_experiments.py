@@ -1,4 +1,4 @@
-"""`mecflight compare` and `mecflight sweep`: parse, call :mod:`mecflight.experiments`, print."""
+"""`mecflight compare` and `mecflight sweep`: parse, call :mod:`mecflight.sweeps`, print."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from rich.table import Table
 from planner.errors import InputError
 from planner.experiments import METRICS, SWEEPS, Summary, paired_difference
 
-from mecflight import experiments
+from mecflight import sweeps
 
 __all__ = ["add_parsers", "cmd_compare", "cmd_sweep"]
 
@@ -82,7 +82,7 @@ class _Bar:
         self.progress.stop()
 
 
-def _report(result: experiments.ExperimentResult) -> int:
+def _report(result: sweeps.ExperimentResult) -> int:
     for row in result.failed:
         where = f", value {row['value']:g}" if "value" in row else ""
         sys.stderr.write(f"warning: {row['method']}, seed {row['seed']}{where}: no plan (NaN row)\n")
@@ -109,7 +109,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     seeds = _int_arg("--seeds", args.seeds)
     workers = None if args.workers is None else _int_arg("--workers", args.workers)
     with _Bar("compare") as bar:
-        result = experiments.compare(args.scenario, seeds, args.out, methods=args.methods, workers=workers,
+        result = sweeps.compare(args.scenario, seeds, args.out, methods=args.methods, workers=workers,
                                      cluster=args.cluster, fresh=args.fresh, progress=bar,
                                      connect_timeout_s=_seconds(args.connect_timeout))
     table = Table(title=f"compare: mean ± 95 % interval over {seeds} seeds")
@@ -133,9 +133,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     seeds = _int_arg("--seeds", args.seeds)
     workers = None if args.workers is None else _int_arg("--workers", args.workers)
-    spec = experiments.get_sweep(args.name)
+    spec = sweeps.get_sweep(args.name)
     with _Bar(f"sweep {spec.name}") as bar:
-        result = experiments.sweep(spec.name, args.scenario, args.values, seeds, args.out, methods=args.methods,
+        result = sweeps.sweep(spec.name, args.scenario, args.values, seeds, args.out, methods=args.methods,
                                    workers=workers, cluster=args.cluster, fresh=args.fresh, progress=bar,
                                      connect_timeout_s=_seconds(args.connect_timeout))
     values = sorted({s.value for s in result.summary})

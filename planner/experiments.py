@@ -1,7 +1,7 @@
 """The paper's evaluation (§V-B) as data: sweeps, cells, and their aggregation.
 
 Numerics only — no files, no processes, no Dask (those are in
-``mecflight.experiments``). A *cell* is one (method, seed, swept value) on one
+``mecflight.sweeps``). A *cell* is one (method, seed, swept value) on one
 scenario; :func:`run_cell` is a pure function of it (deterministic: the
 instance is drawn from the seed, ROJRATC's randomness is derived from it, the
 solvers are deterministic), so cells can run in any order, on any machine, and

@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from mecflight import experiments
+from mecflight import sweeps as experiments
 from planner.experiments import SWEEPS, get_sweep
 
 

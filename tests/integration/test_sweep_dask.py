@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from mecflight import experiments
+from mecflight import sweeps as experiments
 from mecflight.cli import main
 from planner.scenario import Scenario
 

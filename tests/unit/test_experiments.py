@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mecflight import experiments
+from mecflight import sweeps as experiments
 from mecflight.cli import main
 from planner.errors import InputError
 from planner.experiments import (
