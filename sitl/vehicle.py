@@ -16,7 +16,6 @@ counted (``drops.internal_error``) and dropped.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import math
 import time
@@ -26,7 +25,8 @@ from typing import Optional
 import pymap3d
 
 from . import model
-from .codec import DropCounters, Encoder, FrameParser, mavlink
+from .codec import DropCounters, mavlink
+from .link import Link
 from .config import Personality, VehicleConfig
 from .wire import ports_of
 from .model import Mode, Outcome, Result, StepInputs, VehicleState
@@ -41,7 +41,7 @@ from .personality import (
     flight_sw_version,
 )
 
-__all__ = ["Vehicle", "Link", "API_RATES_HZ", "GCS_RATES_HZ"]
+__all__ = ["Vehicle", "Link", "API_RATES_HZ", "GCS_RATES_HZ"]  # Link lives in sitl.link
 
 log = logging.getLogger("sitl")
 
@@ -77,130 +77,11 @@ _GLOBAL_IDS = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_
                          M.MAVLINK_MSG_ID_VFR_HUD})
 _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
             | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
-_MAX_DATAGRAM = 1400
-_MIN_INTERVAL_S = 0.001
 _LOCAL_NED = 1
 _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
 _MISSION_ACCEPTED, _MISSION_NO_SPACE, _MISSION_INVALID_SEQUENCE = 0, 4, 13
-
-
-class Link(asyncio.DatagramProtocol):
-    """One UDP endpoint of a vehicle, with its own streams, sequence and partner.
-
-    ``remote`` is the configured partner (PX4's ``mavlink start -o PORT``): the
-    link sends there from the start and nothing ever changes it, so a stray
-    sender cannot take a vehicle's telemetry away. ``remote=None`` is PX4's
-    mode without ``-o``: the link is silent until the first valid frame and
-    then keeps that sender for good (with signing, only a signed frame counts).
-    """
-
-    def __init__(self, vehicle: "Vehicle", name: str, local: tuple[str, int],
-                 remote: Optional[tuple[str, int]], rates_hz: dict[int, float],
-                 signing_key: Optional[bytes], link_id: int) -> None:
-        self.vehicle = vehicle
-        self.name = name
-        self.local = local
-        self.remote = remote
-        self.transport: Optional[asyncio.DatagramTransport] = None
-        self.encoder = Encoder(vehicle.sysid, 1, signing_key, link_id)
-        self.parser = FrameParser(vehicle.drops, signing_key)
-        self.default_rates_hz = dict(rates_hz)
-        self.streams: dict[int, list[float]] = {}  # msgid -> [interval_s, next_due_s]
-        for msgid, hz in rates_hz.items():
-            self.streams[msgid] = [1.0 / hz, 0.0]
-        self.next_due_s = 0.0
-        self.out: list[bytes] = []
-        self.frames_sent = 0
-        self.frames_received = 0
-
-    # asyncio protocol -------------------------------------------------
-    def connection_made(self, transport) -> None:  # type: ignore[override]
-        self.transport = transport
-
-    def datagram_received(self, data: bytes, addr) -> None:  # type: ignore[override]
-        vehicle = self.vehicle
-        try:
-            msgs = self.parser.parse(data)
-        except Exception:  # pragma: no cover - the parser is written not to raise
-            vehicle.drops.internal_error += 1
-            log.exception("sitl: parser failure")
-            return
-        if not msgs:
-            return
-        if self.remote is None and (self.parser.key is None or any(_signed(m) for m in msgs)):
-            self.remote = (addr[0], addr[1])  # learnt once, as PX4's get_client_source_initialized()
-        self.frames_received += len(msgs)
-        for msg in msgs:
-            try:
-                vehicle.handle(self, msg)
-            except Exception:
-                vehicle.drops.internal_error += 1
-                log.debug("sitl: handler failure on %s", msg.get_type(), exc_info=True)
-        self.flush()
-
-    def error_received(self, exc) -> None:  # type: ignore[override]
-        self.vehicle.drops.send_error += 1
-
-    # sending -----------------------------------------------------------
-    def emit(self, msg) -> None:
-        self.out.append(self.encoder.pack(msg))
-
-    def flush(self) -> None:
-        if not self.out:
-            return
-        out, self.out = self.out, []
-        transport = self.transport
-        if transport is None or transport.is_closing() or self.remote is None:
-            return
-        self.frames_sent += len(out)
-        chunk: list[bytes] = []
-        size = 0
-        try:
-            for frame in out:
-                if size + len(frame) > _MAX_DATAGRAM and chunk:
-                    transport.sendto(b"".join(chunk), self.remote)
-                    chunk, size = [], 0
-                chunk.append(frame)
-                size += len(frame)
-            if chunk:
-                transport.sendto(b"".join(chunk), self.remote)
-        except OSError:
-            self.vehicle.drops.send_error += 1
-
-    # streams -----------------------------------------------------------
-    def set_interval(self, msgid: int, interval_us: float) -> None:
-        if interval_us < 0:
-            self.streams.pop(msgid, None)
-        elif interval_us == 0:
-            hz = self.default_rates_hz.get(msgid)
-            if hz is None:
-                self.streams.pop(msgid, None)
-            else:
-                self.streams[msgid] = [1.0 / hz, self.vehicle.now_s()]
-        else:
-            self.streams[msgid] = [max(interval_us * 1e-6, _MIN_INTERVAL_S), self.vehicle.now_s()]
-        self.next_due_s = min((s[1] for s in self.streams.values()), default=math.inf)
-
-    def interval_us(self, msgid: int) -> int:
-        s = self.streams.get(msgid)
-        return -1 if s is None else int(round(s[0] * 1e6))
-
-    def collect_due(self, t_s: float, due: list) -> None:
-        """Append ``(link, msgid)`` for every stream due at ``t_s``; schedule the next."""
-        if t_s < self.next_due_s:
-            return
-        nxt = math.inf
-        for msgid, s in self.streams.items():
-            if s[1] <= t_s:
-                due.append((self, msgid))
-                s[1] += s[0]
-                if s[1] <= t_s:
-                    s[1] = t_s + s[0]
-            if s[1] < nxt:
-                nxt = s[1]
-        self.next_due_s = nxt
 
 
 class Vehicle:
@@ -787,11 +668,6 @@ class Vehicle:
         return self._link_in_use or self.links[0]
 
     _link_in_use: Optional[Link] = None
-
-
-def _signed(msg) -> bool:
-    buf = msg.get_msgbuf()
-    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
 
 
 def _as_int(value: float, lo: int, hi: int) -> Optional[int]:
