@@ -20,8 +20,8 @@ from planner.model import overload_warning
 
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.bridge.link import read_signing_key
-from mecflight.flying import BACKENDS, PERSONALITIES, FlyReport, check_virtual, fly
-from mecflight.mission import planned_vs_realized
+from mecflight.flying import BACKENDS, PERSONALITIES, FlyOptions, check_virtual, fly
+from mecflight.report import FlyReport, planned_vs_realized
 
 __all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]
 
@@ -103,30 +103,30 @@ def _fmt(x, digits: int = 2) -> str:
 
 
 def report_table(report: FlyReport) -> Table:
-    d = report.data
-    timing = (d.get("clock") or {}).get("setpoint_timing", "wall")
-    table = Table(title=f"flight: {d['method']} plan, seed {d['seed']}, {d['backend']}, {_speed(d['speedup'])}",
+    d = report.report
+    timing = d.clock.setpoint_timing if d.clock is not None else "wall"
+    table = Table(title=f"flight: {d.method} plan, seed {d.seed}, {d.backend}, {_speed(d.speedup)}",
                   caption=f"tracking at slot boundaries; energy over the horizon; jitter of setpoint sends ({timing} ms)")
     # Short headers so the table fits 80 columns: autopilot, tracking RMS/max (m), energy planned/flown (kJ),
     # achieved setpoint rate (mission Hz), inter-send jitter p99 (wall ms).
     for col in ("uav", "ap", "rms m", "max m", "plan kJ", "flown kJ", "sp Hz", "p99 ms", "landed", "lost"):
         table.add_column(col, justify="right")
-    for u in d["uavs"]:
-        kj = [None if u[k] is None else u[k] / 1e3 for k in ("planned_energy_j", "flown_energy_j")]
-        lost = "[red]yes[/red]" if u["lost"] else "no"
-        table.add_row(str(u["id"]), _fmt(u["autopilot"]), _fmt(u["tracking_rms_m"]), _fmt(u["tracking_max_m"]),
-                      _fmt(kj[0]), _fmt(kj[1]), _fmt(u["setpoint_rate_hz"]), _fmt(u["setpoint_jitter_p99_ms"]),
-                      _fmt(u["landed"]), lost)
+    for u in d.uavs:
+        kj = [None if e is None else e / 1e3 for e in (u.planned_energy_j, u.flown_energy_j)]
+        lost = "[red]yes[/red]" if u.lost else "no"
+        table.add_row(str(u.id), _fmt(u.autopilot), _fmt(u.tracking_rms_m), _fmt(u.tracking_max_m),
+                      _fmt(kj[0]), _fmt(kj[1]), _fmt(u.setpoint_rate_hz), _fmt(u.setpoint_jitter_p99_ms),
+                      _fmt(u.landed), lost)
     return table
 
 
 def jobs_table(report: FlyReport) -> Table:
-    jobs = report.data["jobs"]
+    jobs = report.report.jobs
     table = Table(title="edge jobs: planned vs realised (sampled channel, flown positions, server queues)",
-                  caption=", ".join(f"{k} {v}" for k, v in jobs.items()))
+                  caption=", ".join(f"{k} {v}" for k, v in jobs.to_json().items()))
     for col in ("metric", "planned", "realised", "ratio"):
         table.add_column(col, justify="right")
-    for key, planned, realized, ratio in planned_vs_realized(report.data):
+    for key, planned, realized, ratio in planned_vs_realized(report.report):
         table.add_row(key, _fmt(planned, 1) if planned is not None else "-", _fmt(realized, 1) if realized is not None else "-",
                       f"{ratio:.3f}" if ratio is not None else "-")
     return table
@@ -163,23 +163,25 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
     err.print(f"flying on {where} {'in' if args.speedup == 'max' else 'at'} {_speed(args.speedup)}{', MAVLink 2 signed' if signing else ''}; Ctrl-C lands the vehicles")
-    report = fly(args.source, connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
-                 method=args.method, seed=args.seed, personality=args.personality,
-                 sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
-                 on_plan=on_plan, rerun=args.rerun, edge_executor=args.edge_executor,
-                 link_faults=args.link_faults, link_loss_s=args.link_loss_s, give_up_s=args.give_up_s,
-                 say=lambda line: err.print(line, markup=False), **signing)
+    options = FlyOptions(connect=args.connect, speedup=args.speedup, out_dir=args.out, backend=args.backend,
+                         method=args.method, seed=args.seed, personality=args.personality,
+                         sitl_port_offset=args.sitl_port_offset, progress=_progress, plan_progress=plan_progress,
+                         on_plan=on_plan, rerun=args.rerun, edge_executor=args.edge_executor,
+                         link_faults=args.link_faults, link_loss_s=args.link_loss_s, give_up_s=args.give_up_s,
+                         say=lambda line: err.print(line, markup=False), **signing)
+    report = fly(args.source, options)
     out.print(report_table(report))
-    if report.data.get("jobs"):
+    doc = report.report
+    if doc.jobs:
         out.print(jobs_table(report))
-    out.print(f"wrote {report.path} and {len(report.data['uavs'])} tlog(s) in {report.path.parent}")
-    if report.data.get("jobs"):
+    out.print(f"wrote {report.path} and {len(doc.uavs)} tlog(s) in {report.path.parent}")
+    if doc.jobs:
         out.print(f"wrote {report.path.parent / 'jobs.csv'}")
-        if report.data["jobs"]["lost"]:
-            sys.stderr.write(f"{report.data['jobs']['lost']} task(s) lost\n")
-    if report.data["error"]:
-        sys.stderr.write(f"flight failed: {report.data['error']}\n")
-    for u in report.data["uavs"]:
-        if u["lost"] or not u["landed"]:
-            sys.stderr.write(f"uav{u['id']}: {'lost' if u['lost'] else 'did not land'}\n")
+        if doc.jobs.lost:
+            sys.stderr.write(f"{doc.jobs.lost} task(s) lost\n")
+    if doc.error:
+        sys.stderr.write(f"flight failed: {doc.error}\n")
+    for u in doc.uavs:
+        if u.lost or not u.landed:
+            sys.stderr.write(f"uav{u.id}: {'lost' if u.lost else 'did not land'}\n")
     return 0 if report.ok else 1

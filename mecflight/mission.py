@@ -11,9 +11,8 @@ error, offload links and queues to the recorder (a no-op without ``--rerun``).
 from __future__ import annotations
 
 import asyncio
-import math
 import re
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -21,7 +20,6 @@ from mecflight.bridge.flight import FlightObserver, VehicleRun
 from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor, Ledger, TaskResult
 from mecflight.setpoints import Setpoints
 from planner.errors import InputError
-from planner.model import objective_weights
 from planner.plan import Plan
 
 __all__ = ["MissionObserver", "OffsetClock", "parse_edge_executor"]
@@ -147,32 +145,3 @@ class MissionObserver(FlightObserver):
                 await self._task
             except (asyncio.CancelledError, Exception):  # noqa: BLE001 — shutting down
                 pass
-
-
-def jobs_report(ledger: Ledger | None, plan: Plan, uavs: list[dict[str, Any]]) -> dict[str, Any]:
-    """The report's ``jobs`` and ``realized`` blocks (None when no task was dispatched)."""
-    if ledger is None:
-        return {"jobs": None, "realized": None}
-    flown = [u.get("flown_energy_j") for u in uavs]
-    flown_j = float(sum(f for f in flown if f is not None)) if any(f is not None for f in flown) else None
-    realized = ledger.realized(flown_j)
-    if flown_j is None:
-        realized["uav_energy_j"] = None
-        realized["objective"] = None
-    else:
-        # ρ of what happened, with the plan's own weights: methods compare by outcome, not by promise.
-        w = objective_weights(plan.scenario, plan.instance)
-        realized["objective"] = (w.delay_per_s * realized["delay_s"] + w.energy_per_j * realized["uav_energy_j"]
-                                 - w.bits_per_bit * realized["offloaded_bits"])
-    return {"jobs": ledger.summary(), "realized": realized}
-
-
-def planned_vs_realized(report: dict[str, Any]) -> list[tuple[str, float | None, float | None, float | None]]:
-    """Rows (metric, planned, realised, realised/planned) for the printed table."""
-    planned, realized = report.get("planned") or {}, report.get("realized") or {}
-    rows = []
-    for key in ("objective", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses"):
-        p, r = planned.get(key), realized.get(key)
-        ratio = r / p if (p not in (None, 0) and r is not None and math.isfinite(p)) else None
-        rows.append((key, p, r, ratio))
-    return rows

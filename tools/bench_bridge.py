@@ -216,8 +216,8 @@ async def _run(args) -> dict:
     for r in (r_bridge, r_mavsdk):
         if r.error is not None:
             raise RuntimeError(f"flight failed: {r.error}")
-    return {"bridge": (r_bridge, build_report(r_bridge, "pymavlink", [])),
-            "mavsdk": (r_mavsdk, build_report(r_mavsdk, "mavsdk", [])), "own_window": own_window}
+    return {"bridge": (r_bridge, build_report(r_bridge, "pymavlink", []).to_json()),
+            "mavsdk": (r_mavsdk, build_report(r_mavsdk, "mavsdk", []).to_json()), "own_window": own_window}
 
 
 def rerun_overhead(speedup: float, repeats: int, port_offset: int) -> int:

@@ -41,7 +41,7 @@ from mecflight.bridge.clock import MissionClock
 from mecflight.bridge.common import ConnectionFactory
 
 __all__ = ["VIRTUAL_INSTANCES", "LoopTimer", "NetworkStats", "VirtualMissionClock", "VirtualNetwork", "VirtualTimeLoop",
-           "clock_block", "virtual_loop"]
+           "virtual_loop"]
 
 # Built-in SITL instances a virtual-time flight uses, in UAV order: PX4's port layout without instance 10, whose
 # API port 14540+10 is every vehicle's GCS port 14550 (and instances from 40 on send to instance 0's own port).
@@ -131,30 +131,6 @@ class LoopTimer:
 
     def __call__(self) -> float:
         return 0.0 if self._time is None else self._time()
-
-
-def clock_block(clock: MissionClock, net: "VirtualNetwork | None", wall_s: float) -> dict[str, Any]:
-    """The report's ``clock`` block (and ``speedup: "max"`` when virtual).
-
-    ``kind`` "virtual" or "wall"; ``setpoint_timing`` says which clock ``setpoint_rate_hz`` and
-    ``setpoint_jitter_*_ms`` are measured on ("mission" in virtual time, where jitter is the scheduling error in
-    mission time, "wall" otherwise); ``unix_epoch_us`` what mission time 0 is in the tlogs' Unix stamps (µs);
-    ``mission_s`` how long the flight took on the mission clock (take-off to landing and the checks
-    around them), ``wall_s`` on the wall clock. Virtual runs add the loop's ``jumps`` and the
-    in-process network's datagram counts.
-    """
-    virtual = clock.kind == "virtual"
-    block: dict[str, Any] = {"kind": clock.kind, "setpoint_timing": "mission" if virtual else "wall",
-                             "unix_epoch_us": clock.unix_us(0.0), "mission_s": round(clock.now(), 3),
-                             "wall_s": round(wall_s, 3)}
-    out: dict[str, Any] = {"clock": block}
-    if virtual:
-        loop = asyncio.get_running_loop()
-        block["jumps"] = getattr(loop, "jumps", None)
-        if net is not None:
-            block["datagrams"] = net.stats.as_dict()
-        out["speedup"] = "max"
-    return out
 
 
 @dataclass(slots=True)

@@ -72,7 +72,7 @@ async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: b
         if side is not None:
             side.cancel()
             side_out = await asyncio.gather(side, return_exceptions=True)
-        return build_report(result, "pymavlink", urls), fleet, backends, side_out
+        return build_report(result, "pymavlink", urls).to_json(), fleet, backends, side_out
     finally:
         if side is not None and not side.done():
             side.cancel()

@@ -90,10 +90,10 @@ def test_full_flight_both_dialects(plan, tmp_path):
         assert counts["SET_POSITION_TARGET_LOCAL_NED"] == run.sent + run.prime_count
         assert counts["HEARTBEAT"] > 2 and counts["LOCAL_POSITION_NED"] > 10 and counts["COMMAND_ACK"] >= 4
     report = build_report(result, "pymavlink", ["fake:0", "fake:1"])
-    for u in report["uavs"]:
-        assert u["slots_tracked"] == plan.scenario.time.n_slots
-        assert u["tracking_rms_m"] < 3.0  # the fake jumps onto each setpoint; slack for a loaded machine
-        assert u["setpoint_rate_hz"] == pytest.approx(20.0, rel=0.02)
+    for u in report.uavs:
+        assert u.slots_tracked == plan.scenario.time.n_slots
+        assert u.tracking_rms_m < 3.0  # the fake jumps onto each setpoint; slack for a loaded machine
+        assert u.setpoint_rate_hz == pytest.approx(20.0, rel=0.02)
 
 
 def test_sequence_order_px4(plan):
@@ -186,7 +186,7 @@ def test_lost_vehicle_is_reported_and_the_rest_land(plan):
     assert result.vehicles[0].landed and not result.vehicles[0].lost
     assert result.vehicles[1].lost and not result.vehicles[1].landed
     report = build_report(result, "pymavlink", ["fake:0", "fake:1"])
-    assert report["uavs"][1]["lost"] is True and report["uavs"][1]["slots_tracked"] < plan.scenario.time.n_slots
+    assert report.uavs[1].lost is True and report.uavs[1].slots_tracked < plan.scenario.time.n_slots
 
 
 def test_cancel_lands_every_vehicle(plan):

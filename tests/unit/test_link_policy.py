@@ -117,7 +117,7 @@ def test_outage_is_ridden_out_and_offboard_retaken(plan):  # noqa: F811
     after = [(t, m) for t, m in vehicles["fake:1"].setpoints if t > t_resume]
     assert after and abs(after[0][1].time_boot_ms / 1000 - (t_resume - result.t0_s)) < 0.5
     report = build_report(result, "pymavlink", ["fake:0", "fake:1"])
-    assert report["uavs"][1]["link_gaps"][0]["resumed"] and report["uavs"][1]["resumes"] == 1
+    assert report.uavs[1].link_gaps[0].resumed and report.uavs[1].resumes == 1
 
 
 def test_outage_past_give_up_is_lost_and_the_other_lands(plan):  # noqa: F811

@@ -1,0 +1,571 @@
+"""The flight report (docs/design.md §11.3): typed, frozen, and serialised to ``report.json`` (``mecflight.flight/1``).
+
+:class:`FlightReport` is the document; :meth:`FlightReport.to_json` gives the JSON object (keys in the
+documented order, absent blocks left out) and :meth:`FlightReport.from_json` reads one back, so
+``FlightReport.from_json(d).to_json() == d``. :func:`build_report` makes it from a
+:class:`~mecflight.bridge.flight.FlightResult`; :func:`jobs_records` adds the task ledger's ``jobs`` and
+``realized``; :func:`clock_record` the ``clock`` block. ``jobs`` counts the tasks' terminal states and
+``realized`` puts the flown mission's delay, UAV energy (compute + flown), offloaded bits, deadline misses and
+their ρ with the plan's weights (``objective``) next to ``planned``. Per UAV (:class:`UavReport`):
+
+``tracking_rms_m`` / ``tracking_max_m``  horizontal distance between the flown
+    position (LOCAL_POSITION_NED, mapped to the area frame through the
+    vehicle's measured home) and the plan's position at every slot boundary
+    n = 0 … N−1. Flown positions are interpolated (cubic Hermite with the
+    reported velocity) at the slot times; the vehicle's time_boot_ms is mapped
+    onto the mission clock by a linear fit against arrival times, shifted to
+    the fastest arrivals (the latency floor).
+``planned_energy_j``  the plan's propulsion energy of this UAV, Σ_n P(‖v_n‖)·dt
+    (as the planner's ``flight_energy_j`` counts it);
+``flown_energy_j``  battery energy (BATTERY_STATUS.energy_consumed) used over the
+    same horizon T from slot 0; ``flown_energy_total_j`` the whole flight;
+``setpoint_rate_hz``  achieved timeline setpoint rate in mission Hz;
+``setpoint_jitter_p99_ms``  99th percentile of |interval − nominal| between
+    consecutive timeline setpoint sends, in wall-clock ms (mission ms in virtual time);
+``landed``  the end action finished with the vehicle on the ground;
+``lost``  its HEARTBEAT stopped for ``give_up_s`` during the mission (the
+    dispatcher re-routed its work; the end action was commanded best effort);
+``link_gaps``  every outage the bridge declared (:class:`LinkGapReport`, HEARTBEAT older than
+    ``link_loss_s``): ``start_s``/``end_s`` the vehicle's silence (last message
+    before, first after), ``duration_s``, ``heartbeat_gap_s``, ``detected_s``,
+    ``mode_on_return`` (e.g. ``AUTO.LOITER`` after the autopilot's own
+    offboard-loss failsafe), ``resumed``/``resumed_s`` (OFFBOARD/GUIDED taken
+    back), ``gave_up``; ``resumes`` counts the re-entries.
+
+Times in ``link_gaps`` and in ``--link-faults blackout=START+DURATION`` are
+*mission time*: seconds from slot 0 of the plan (the dispatcher's and the
+recording's zero); before slot 0 (take-off, transit) mission time is negative.
+
+``link`` (:class:`LinkReport`, with link faults): the faults injected, the policy's timeouts and each fault
+proxy's counts per direction (``up`` vehicle → bridge, ``down`` bridge → vehicle): forwarded, dropped, duplicated.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, fields
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
+
+import numpy as np
+
+from planner.model import objective_weights, propulsion_power_w
+from planner.plan import Plan
+
+from mecflight.bridge.flight import FlightResult, VehicleRun
+
+if TYPE_CHECKING:
+    from mecflight.bridge.clock import MissionClock
+    from mecflight.bridge.virtual import VirtualNetwork
+    from mecflight.dispatch import Ledger
+    from mecflight.faults import FaultProxy, LinkFaults
+
+__all__ = ["REPORT_SCHEMA", "ClockReport", "EventRecord", "FlightReport", "FlyReport", "JobsSummary", "LinkGapReport",
+           "LinkReport", "ProxyCounts", "Realized", "SetpointsReport", "SpeedCheckReport", "UavReport", "build_report",
+           "clock_record", "jobs_records", "link_record", "planned_vs_realized"]
+
+REPORT_SCHEMA = "mecflight.flight/1"
+
+
+class _Record:
+    """Flat records: ``to_json`` is the fields in order; ``from_json`` the inverse (nested records override)."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}  # type: ignore[arg-type]
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]):
+        return cls(**{f.name: d[f.name] for f in fields(cls)})  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class LinkGapReport(_Record):
+    """One outage, mission seconds from slot 0 (see the module docstring)."""
+
+    start_s: float | None
+    end_s: float | None
+    duration_s: float | None
+    heartbeat_gap_s: float | None
+    detected_s: float | None
+    mode_on_return: str | None
+    resumed: bool
+    resumed_s: float | None
+    gave_up: bool
+
+
+@dataclass(frozen=True)
+class EventRecord(_Record):
+    """A step of the sequence at mission-clock time ``t_s``."""
+
+    t_s: float | None
+    event: str
+
+
+@dataclass(frozen=True)
+class UavReport:
+    """One vehicle's entry of ``uavs`` (fields in report order)."""
+
+    id: int
+    name: str
+    url: str | None
+    autopilot: str | None  # "px4" / "ardupilot"
+    sysid: int | None
+    home_area_m: tuple[float, float, float] | None
+    clock_rate: float | None
+    tracking_rms_m: float | None
+    tracking_max_m: float | None
+    slots_tracked: int
+    planned_energy_j: float | None
+    flown_energy_j: float | None
+    flown_energy_total_j: float | None
+    setpoint_rate_hz: float | None
+    setpoint_jitter_p99_ms: float | None
+    setpoint_jitter_p50_ms: float | None
+    setpoints_sent: int
+    timeline_setpoints: int
+    prime_setpoints: int
+    landed: bool
+    lost: bool
+    left_offboard: str | None
+    link_gaps: tuple[LinkGapReport, ...]
+    resumes: int
+    error: str | None
+    tlog: str
+    events: tuple[EventRecord, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["home_area_m"] = None if self.home_area_m is None else list(self.home_area_m)
+        d["link_gaps"] = [g.to_json() for g in self.link_gaps]
+        d["events"] = [e.to_json() for e in self.events]
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "UavReport":
+        values = {f.name: d[f.name] for f in fields(cls)}
+        values["home_area_m"] = None if d["home_area_m"] is None else tuple(d["home_area_m"])
+        values["link_gaps"] = tuple(LinkGapReport.from_json(g) for g in d["link_gaps"])
+        values["events"] = tuple(EventRecord.from_json(e) for e in d["events"])
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class SpeedCheckReport(_Record):
+    ok: bool
+    min_m_s: float | None
+    max_m_s: float | None
+    low_m_s: float
+    high_m_s: float
+    detail: str
+
+
+@dataclass(frozen=True)
+class SetpointsReport:
+    """The flown timeline: rate, samples, its mission window and the in-mission speed check."""
+
+    rate_hz: float
+    samples: int
+    duration_s: float | None
+    mission_start_s: float | None
+    mission_end_s: float | None
+    takeoff_alt_m: float
+    speed_check: SpeedCheckReport
+
+    def to_json(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["speed_check"] = self.speed_check.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "SetpointsReport":
+        values = {f.name: d[f.name] for f in fields(cls)}
+        values["speed_check"] = SpeedCheckReport.from_json(d["speed_check"])
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class JobsSummary(_Record):
+    """Tasks by terminal state (``lost``: never finished; 0 in a complete run)."""
+
+    total: int
+    done_local: int
+    done_uav: int
+    missed_deadline: int
+    rerouted: int
+    lost: int
+
+
+@dataclass(frozen=True)
+class Realized(_Record):
+    """What the flown mission achieved, the plan's metrics' counterparts (``uav_energy_j`` = compute + flown).
+
+    ``uav_energy_j`` and ``objective`` (ρ with the plan's weights, E20) are None when no flown energy is known.
+    """
+
+    delay_s: float
+    compute_energy_j: float
+    uav_energy_j: float | None
+    offloaded_bits: float
+    deadline_misses: int
+    objective: float | None
+
+
+@dataclass(frozen=True)
+class DatagramCounts(_Record):
+    sent: int
+    delivered: int
+    no_endpoint: int
+
+
+@dataclass(frozen=True)
+class ClockReport:
+    """The ``clock`` block; ``jumps`` and ``datagrams`` only in virtual time."""
+
+    kind: str  # "virtual" / "wall"
+    setpoint_timing: str  # "mission" / "wall": the clock setpoint rate and jitter are measured on
+    unix_epoch_us: int  # mission time 0 in the tlogs' Unix stamps
+    mission_s: float
+    wall_s: float
+    jumps: int | None = None
+    datagrams: DatagramCounts | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"kind": self.kind, "setpoint_timing": self.setpoint_timing,
+                             "unix_epoch_us": self.unix_epoch_us, "mission_s": self.mission_s, "wall_s": self.wall_s}
+        if self.kind == "virtual":  # written even when the loop had none to count (null)
+            d["jumps"] = self.jumps
+        if self.datagrams is not None:
+            d["datagrams"] = self.datagrams.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "ClockReport":
+        return cls(d["kind"], d["setpoint_timing"], d["unix_epoch_us"], d["mission_s"], d["wall_s"], d.get("jumps"),
+                   DatagramCounts.from_json(d["datagrams"]) if "datagrams" in d else None)
+
+
+@dataclass(frozen=True)
+class ProxyCounts(_Record):
+    """One fault proxy's datagrams per direction (``up``/``down``)."""
+
+    uav: int
+    forwarded: Mapping[str, int]
+    dropped: Mapping[str, int]
+    duplicated: Mapping[str, int]
+
+
+@dataclass(frozen=True)
+class LinkReport:
+    """The ``link`` block: the faults as given (``LinkFaults`` fields), the policy's timeouts, the proxies' counts."""
+
+    faults: Mapping[str, Any]
+    time: str
+    link_loss_s: float
+    give_up_s: float
+    proxies: tuple[ProxyCounts, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"faults": dict(self.faults), "time": self.time, "link_loss_s": self.link_loss_s,
+                "give_up_s": self.give_up_s, "proxies": [p.to_json() for p in self.proxies]}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "LinkReport":
+        return cls(d["faults"], d["time"], d["link_loss_s"], d["give_up_s"],
+                   tuple(ProxyCounts.from_json(p) for p in d["proxies"]))
+
+
+@dataclass(frozen=True)
+class FlightReport:
+    """``report.json``. ``planned`` is the plan's ``metrics`` (docs/design.md §11.2) as the plan writes them.
+
+    ``clock`` None, ``link`` None and ``dispatch_events`` None are left out of the JSON; ``jobs`` and
+    ``realized`` None are written as null (no task was dispatched).
+    """
+
+    method: str
+    seed: int
+    backend: str
+    speedup: float | str  # "max" in virtual time
+    end_action: str
+    uavs: tuple[UavReport, ...]
+    planned: Mapping[str, Any]
+    setpoints: SetpointsReport | None
+    error: str | None
+    interrupted: bool
+    clock: ClockReport | None = None
+    jobs: JobsSummary | None = None
+    realized: Realized | None = None
+    link: LinkReport | None = None
+    dispatch_events: tuple[str, ...] | None = None
+    schema: str = REPORT_SCHEMA
+
+    @property
+    def ok(self) -> bool:
+        """Flown to the end: no failed step, not interrupted, every UAV landed and none lost."""
+        return self.error is None and not self.interrupted and all(u.landed and not u.lost for u in self.uavs)
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"schema": self.schema, "method": self.method, "seed": self.seed, "backend": self.backend,
+                             "speedup": self.speedup, "end_action": self.end_action,
+                             "uavs": [u.to_json() for u in self.uavs], "planned": dict(self.planned),
+                             "setpoints": None if self.setpoints is None else self.setpoints.to_json(),
+                             "error": self.error, "interrupted": self.interrupted}
+        if self.clock is not None:
+            d["clock"] = self.clock.to_json()
+        d["jobs"] = None if self.jobs is None else self.jobs.to_json()
+        d["realized"] = None if self.realized is None else self.realized.to_json()
+        if self.link is not None:
+            d["link"] = self.link.to_json()
+        if self.dispatch_events is not None:
+            d["dispatch_events"] = list(self.dispatch_events)
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "FlightReport":
+        return cls(d["method"], d["seed"], d["backend"], d["speedup"], d["end_action"],
+                   tuple(UavReport.from_json(u) for u in d["uavs"]), d["planned"],
+                   None if d["setpoints"] is None else SetpointsReport.from_json(d["setpoints"]), d["error"],
+                   d["interrupted"], None if "clock" not in d else ClockReport.from_json(d["clock"]),
+                   None if d.get("jobs") is None else JobsSummary.from_json(d["jobs"]),
+                   None if d.get("realized") is None else Realized.from_json(d["realized"]),
+                   None if "link" not in d else LinkReport.from_json(d["link"]),
+                   None if "dispatch_events" not in d else tuple(d["dispatch_events"]), d["schema"])
+
+    def dumps(self) -> str:
+        """The text of ``report.json``."""
+        return json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n"
+
+    def write(self, out_dir: Path) -> Path:
+        """Write ``out_dir/report.json`` atomically (temporary file, then rename)."""
+        path = out_dir / "report.json"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(self.dumps(), encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+
+@dataclass(frozen=True, eq=False)
+class FlyReport:
+    """What a flight produced: the typed report, where it was written, and the raw result.
+
+    ``data`` is the report as the JSON object in ``report.json`` (for callers that read keys).
+    """
+
+    report: FlightReport
+    path: Path
+    result: FlightResult
+
+    @cached_property
+    def data(self) -> dict[str, Any]:
+        return self.report.to_json()
+
+    @property
+    def ok(self) -> bool:
+        return self.report.ok
+
+
+def planned_vs_realized(report: FlightReport) -> list[tuple[str, float | None, float | None, float | None]]:
+    """Rows (metric, planned, realised, realised/planned) for the printed table."""
+    planned = report.planned or {}
+    rows = []
+    for key in ("objective", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses"):
+        p = planned.get(key)
+        r = None if report.realized is None else getattr(report.realized, key)
+        ratio = r / p if (p not in (None, 0) and r is not None and math.isfinite(p)) else None
+        rows.append((key, p, r, ratio))
+    return rows
+
+
+# ---------------------------------------------------------------------------
+# building it
+
+
+def _num(x: float | None, digits: int = 6) -> float | None:
+    """JSON-safe float (NaN/inf become null)."""
+    if x is None or not math.isfinite(x):
+        return None
+    return round(float(x), digits)
+
+
+def _boot_to_clock(local: np.ndarray) -> tuple[float, float] | None:
+    """(slope, intercept) mapping vehicle boot seconds to mission-clock seconds: arrival-time fit, latency floor."""
+    if len(local) < 2:
+        return None
+    recv, boot = local[:, 0], local[:, 1]
+    slope, intercept = np.polyfit(boot, recv, 1)
+    resid = recv - (slope * boot + intercept)
+    return float(slope), float(intercept + np.percentile(resid, 5))
+
+
+def _hermite(t: np.ndarray, p: np.ndarray, v: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation of positions p (n, d) with velocities v at sorted times t, queried at tq."""
+    i = np.clip(np.searchsorted(t, tq) - 1, 0, len(t) - 2)
+    h = t[i + 1] - t[i]
+    s = np.where(h > 0, (tq - t[i]) / np.where(h > 0, h, 1.0), 0.0)[:, None]
+    h = h[:, None]
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    return h00 * p[i] + h10 * h * v[i] + h01 * p[i + 1] + h11 * h * v[i + 1]
+
+
+def _tracking(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    sp, plan = result.setpoints, result.plan
+    out: dict[str, Any] = {"tracking_rms_m": None, "tracking_max_m": None, "slots_tracked": 0}
+    local = np.asarray(run.telemetry.local, dtype=float).reshape(-1, 8)
+    if sp is None or result.t0_s is None or run.frame is None or len(local) < 2:
+        return out
+    fit = _boot_to_clock(local)
+    t_flown = fit[0] * local[:, 1] + fit[1] - result.t0_s  # timeline seconds
+    order = np.argsort(t_flown, kind="stable")
+    t_flown, local = t_flown[order], local[order]
+    keep = np.concatenate([[True], np.diff(t_flown) > 0])
+    t_flown, local = t_flown[keep], local[keep]
+    t_slots = sp.slot_times_s()
+    covered = (t_slots >= t_flown[0]) & (t_slots <= t_flown[-1])
+    if not covered.any() or len(t_flown) < 2:
+        return out
+    ned = _hermite(t_flown, local[:, 2:5], local[:, 5:8], t_slots[covered])
+    flown = run.frame.to_area(ned)[:, :2]
+    planned = plan.decisions.pos_m[run.index][covered]
+    err = np.linalg.norm(flown - planned, axis=1)
+    out.update(tracking_rms_m=_num(float(np.sqrt(np.mean(err**2))), 4), tracking_max_m=_num(float(err.max()), 4),
+               slots_tracked=int(covered.sum()))
+    return out
+
+
+def _energy(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    plan, sp = result.plan, result.setpoints
+    s = plan.scenario
+    speed = np.linalg.norm(plan.decisions.vel_m_s[run.index], axis=1)
+    planned = float(propulsion_power_w(speed, s.propulsion).sum() * s.time.slot_s)
+    out: dict[str, Any] = {"planned_energy_j": _num(planned, 3), "flown_energy_j": None, "flown_energy_total_j": None}
+    bat = np.asarray(run.telemetry.battery, dtype=float).reshape(-1, 4)
+    bat = bat[np.isfinite(bat[:, 1])] if len(bat) else bat
+    if len(bat) == 0:
+        return out
+    out["flown_energy_total_j"] = _num(float(bat[-1, 1]), 3)
+    if sp is None or result.t0_s is None:
+        return out
+    t = bat[:, 0] - result.t0_s
+    start, end = sp.mission_start_s, sp.mission_start_s + s.time.horizon_s
+    if t[0] <= start and t[-1] >= end:
+        e0, e1 = np.interp([start, end], t, bat[:, 1])
+        out["flown_energy_j"] = _num(float(e1 - e0), 3)
+    return out
+
+
+def _setpoint_timing(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
+    rows = np.asarray(run.telemetry.setpoints, dtype=float).reshape(-1, 3)
+    timeline = rows[rows[:, 2] >= 0]
+    out: dict[str, Any] = {"setpoint_rate_hz": None, "setpoint_jitter_p99_ms": None, "setpoint_jitter_p50_ms": None,
+                           "setpoints_sent": int(len(rows)), "timeline_setpoints": int(len(timeline)),
+                           "prime_setpoints": int(len(rows) - len(timeline))}
+    if len(timeline) < 3 or result.setpoints is None:
+        return out
+    wall = timeline[:, 0]
+    k = result.config.speedup
+    span = wall[-1] - wall[0]
+    if span > 0:
+        out["setpoint_rate_hz"] = _num((len(wall) - 1) / (span * k), 4)
+    jitter = np.abs(np.diff(wall) - 1.0 / (result.setpoints.rate_hz * k)) * 1e3
+    out["setpoint_jitter_p50_ms"] = _num(float(np.percentile(jitter, 50)), 4)
+    out["setpoint_jitter_p99_ms"] = _num(float(np.percentile(jitter, 99)), 4)
+    return out
+
+
+def _gaps(run: VehicleRun, result: FlightResult) -> tuple[LinkGapReport, ...]:
+    """The run's link gaps in mission seconds from slot 0 (clock seconds when the timeline never started)."""
+    zero = 0.0
+    if result.t0_s is not None and result.setpoints is not None:
+        zero = result.t0_s + result.setpoints.mission_start_s
+
+    def t(x: float | None) -> float | None:
+        return None if x is None else _num(x - zero, 3)
+
+    return tuple(LinkGapReport(start_s=t(g.start_s), end_s=t(g.end_s), duration_s=_num(g.duration_s, 3),
+                               heartbeat_gap_s=_num(g.heartbeat_gap_s, 3), detected_s=t(g.detected_s),
+                               mode_on_return=g.mode_on_return, resumed=g.resumed, resumed_s=t(g.resumed_s),
+                               gave_up=g.gave_up) for g in run.link_gaps)
+
+
+def _uav(run: VehicleRun, result: FlightResult, urls: Sequence[str]) -> UavReport:
+    home = run.frame.home_area_m.tolist() if run.frame is not None else None
+    return UavReport(
+        id=run.index, name=run.name, url=urls[run.index] if run.index < len(urls) else None,
+        autopilot=run.info.autopilot.value if run.info else None, sysid=run.info.sysid if run.info else None,
+        home_area_m=tuple(round(x, 3) for x in home) if home else None, clock_rate=_num(run.clock_rate, 4),
+        **_tracking(run, result), **_energy(run, result), **_setpoint_timing(run, result),
+        landed=bool(run.landed), lost=bool(run.lost), left_offboard=run.left_offboard, link_gaps=_gaps(run, result),
+        resumes=run.resumes, error=run.error, tlog=f"uav{run.index}.tlog",
+        events=tuple(EventRecord(_num(t, 3), e) for t, e in run.telemetry.events))
+
+
+def build_report(result: FlightResult, backend: str, urls: Sequence[str], interrupted: bool = False) -> FlightReport:
+    """The report of ``result`` without the clock, jobs and link blocks (``dataclasses.replace`` adds them)."""
+    plan, sp = result.plan, result.setpoints
+    setpoints = None
+    if sp is not None:
+        speed = SpeedCheckReport(ok=sp.speed.ok, min_m_s=_num(sp.speed.min_m_s, 4), max_m_s=_num(sp.speed.max_m_s, 4),
+                                 low_m_s=sp.speed.low_m_s, high_m_s=sp.speed.high_m_s, detail=sp.speed.describe())
+        setpoints = SetpointsReport(rate_hz=sp.rate_hz, samples=int(len(sp.t_s)), duration_s=_num(sp.duration_s, 3),
+                                    mission_start_s=_num(sp.mission_start_s, 3), mission_end_s=_num(sp.mission_end_s, 3),
+                                    takeoff_alt_m=sp.takeoff_alt_m, speed_check=speed)
+    return FlightReport(
+        method=plan.method, seed=plan.instance.seed, backend=backend, speedup=result.config.speedup,
+        end_action=result.config.end_action, uavs=tuple(_uav(run, result, urls) for run in result.vehicles),
+        planned=plan.metrics.to_dict(), setpoints=setpoints,
+        error=str(result.error) if result.error is not None else None,
+        interrupted=bool(interrupted or result.interrupted))
+
+
+def jobs_records(ledger: "Ledger | None", plan: Plan, uavs: Sequence[UavReport]) -> dict[str, Any]:
+    """``{"jobs": JobsSummary, "realized": Realized}`` for ``dataclasses.replace`` (None when nothing was dispatched)."""
+    if ledger is None:
+        return {"jobs": None, "realized": None}
+    flown = [u.flown_energy_j for u in uavs]
+    flown_j = float(sum(f for f in flown if f is not None)) if any(f is not None for f in flown) else None
+    r = ledger.realized(flown_j)
+    if flown_j is None:
+        uav_energy_j, objective = None, None
+    else:
+        # ρ of what happened, with the plan's own weights: methods compare by outcome, not by promise.
+        w = objective_weights(plan.scenario, plan.instance)
+        uav_energy_j = r["uav_energy_j"]
+        objective = w.delay_per_s * r["delay_s"] + w.energy_per_j * uav_energy_j - w.bits_per_bit * r["offloaded_bits"]
+    realized = Realized(delay_s=r["delay_s"], compute_energy_j=r["compute_energy_j"], uav_energy_j=uav_energy_j,
+                        offloaded_bits=r["offloaded_bits"], deadline_misses=r["deadline_misses"], objective=objective)
+    return {"jobs": JobsSummary(**ledger.summary()), "realized": realized}
+
+
+def clock_record(clock: "MissionClock", net: "VirtualNetwork | None", wall_s: float) -> dict[str, Any]:
+    """``{"clock": ClockReport}`` (and ``speedup: "max"`` when virtual) for ``dataclasses.replace``.
+
+    ``kind`` "virtual" or "wall"; ``setpoint_timing`` says which clock ``setpoint_rate_hz`` and
+    ``setpoint_jitter_*_ms`` are measured on ("mission" in virtual time, where jitter is the scheduling error in
+    mission time, "wall" otherwise); ``unix_epoch_us`` what mission time 0 is in the tlogs' Unix stamps (µs);
+    ``mission_s`` how long the flight took on the mission clock (take-off to landing and the checks
+    around them), ``wall_s`` on the wall clock. Virtual runs add the loop's ``jumps`` and the
+    in-process network's datagram counts. Call it on the flight's running loop.
+    """
+    virtual = clock.kind == "virtual"
+    jumps, datagrams = None, None
+    if virtual:
+        jumps = getattr(asyncio.get_running_loop(), "jumps", None)
+        if net is not None:
+            datagrams = DatagramCounts(**net.stats.as_dict())
+    block = ClockReport(kind=clock.kind, setpoint_timing="mission" if virtual else "wall",
+                        unix_epoch_us=clock.unix_us(0.0), mission_s=round(clock.now(), 3), wall_s=round(wall_s, 3),
+                        jumps=jumps, datagrams=datagrams)
+    return {"clock": block, "speedup": "max"} if virtual else {"clock": block}
+
+
+def link_record(faults: "LinkFaults", link_loss_s: float, give_up_s: float, proxies: "Sequence[FaultProxy]") -> LinkReport:
+    """The ``link`` block: the faults (blackouts as [start_s, duration_s] lists), the policy, each proxy's counts."""
+    spec = dataclasses.asdict(faults)
+    spec["blackouts"] = [list(w) for w in faults.blackouts]
+    return LinkReport(faults=spec, time="mission seconds from slot 0", link_loss_s=link_loss_s, give_up_s=give_up_s,
+                      proxies=tuple(ProxyCounts(uav=i, forwarded=dict(p.stats.forwarded), dropped=dict(p.stats.dropped),
+                                                duplicated=dict(p.stats.duplicated)) for i, p in enumerate(proxies)))
