@@ -10,7 +10,8 @@ Each vehicle task runs docs/design.md §8's sequence; two rendezvous tie them to
    or GUIDED (ArduPilot);
 4. *all in offboard*: the timeline's t = 0 is fixed for every vehicle;
 5. follow: setpoint k is sent at t0 + k / rate, under the link-loss policy
-   (:func:`link_step`): a HEARTBEAT older than ``link_loss_s`` marks the link
+   (:class:`~mecflight.bridge.follow.Follower`, a pure step on the mission clock's time, built on
+   :func:`link_step`): a HEARTBEAT older than ``link_loss_s`` marks the link
    *down* — setpoints keep streaming, on the clock; when HEARTBEATs return and
    the autopilot fell back to a hold mode (its own offboard-loss failsafe,
    e.g. PX4 COM_OF_LOSS_T → Hold), the bridge asks for OFFBOARD/GUIDED again
@@ -30,7 +31,6 @@ exits. The result keeps everything recorded so far.
 from __future__ import annotations
 
 import asyncio
-import enum
 import gc
 import math
 from dataclasses import dataclass, field
@@ -42,6 +42,7 @@ from planner.errors import InputError
 from planner.plan import Plan
 
 from mecflight.bridge.common import Autopilot, FlightError, Timeouts, VehicleBackend, VehicleInfo, mode_name
+from mecflight.bridge.follow import Follower, Heard, LinkGap, LinkState, LinkWatch, Verdict, link_step
 from mecflight.frames import Geodetic, VehicleFrame
 from mecflight.setpoints import TAKEOFF_ALT_M, Phase, Setpoints, generate_setpoints
 
@@ -79,73 +80,6 @@ class ProgressEvent:
     vehicle: str | None
     step: str
     detail: str = ""
-
-
-class LinkState(enum.Enum):
-    UP = "up"
-    DOWN = "down"  # HEARTBEAT older than link_loss_s: still streaming, waiting for it
-    LOST = "lost"  # HEARTBEAT older than give_up_s: given up
-
-
-@dataclass(frozen=True)
-class LinkWatch:
-    """The link-loss policy's state for one vehicle (mission-clock seconds)."""
-
-    state: LinkState = LinkState.UP
-    last_heard_s: float = math.nan  # when DOWN/LOST: the last message from the vehicle before the outage
-    detected_s: float = math.nan  # when the outage was declared
-    outage_since_offboard: bool = False  # an outage happened since OFFBOARD/GUIDED was last seen
-
-
-def link_step(watch: LinkWatch, now_s: float, last_heard_s: float, link_loss_s: float,
-              give_up_s: float) -> tuple[LinkWatch, str | None]:
-    """One look at the link: ``(new state, transition)`` with transition ``"down"``, ``"back"``, ``"lost"`` or None.
-
-    Pure: the age of the last thing heard from the vehicle (its HEARTBEAT or any other of its messages)
-    against ``link_loss_s`` (down / back) and ``give_up_s`` (lost, counted from the last thing heard, never
-    shorter than ``link_loss_s``). LOST is final.
-    """
-    if watch.state is LinkState.LOST:
-        return watch, None
-    age = now_s - last_heard_s
-    if watch.state is LinkState.UP:
-        if age > link_loss_s:
-            watch = LinkWatch(LinkState.DOWN, last_heard_s, now_s, True)
-            if age > max(give_up_s, link_loss_s):
-                return LinkWatch(LinkState.LOST, last_heard_s, now_s, True), "lost"
-            return watch, "down"
-        return watch, None
-    if age <= link_loss_s:  # DOWN, and the vehicle spoke again
-        return LinkWatch(LinkState.UP, outage_since_offboard=True), "back"
-    if now_s - watch.last_heard_s > max(give_up_s, link_loss_s):
-        return LinkWatch(LinkState.LOST, watch.last_heard_s, watch.detected_s, True), "lost"
-    return watch, None
-
-
-# Where an autopilot's own failsafe parks a vehicle that lost its offboard stream; the bridge may take it back.
-HOLD_MODES = frozenset({"AUTO.LOITER", "POSCTL", "ALTCTL", "LOITER", "BRAKE", "POSHOLD", "ALT_HOLD"})
-
-
-@dataclass
-class LinkGap:
-    """One outage of a vehicle's link, mission-clock seconds.
-
-    ``start_s``/``end_s``: the vehicle's silence (its last message before, its first after; ``end_s`` None when
-    given up); ``heartbeat_gap_s``: between its HEARTBEATs either side; ``detected_s``: when ``link_loss_s`` ran out.
-    """
-
-    start_s: float
-    detected_s: float | None  # None: shorter than link_loss_s (seen only because the autopilot's failsafe fired)
-    end_s: float | None = None
-    heartbeat_gap_s: float | None = None
-    mode_on_return: str | None = None
-    resumed: bool = False  # OFFBOARD/GUIDED re-entered by the bridge after this gap
-    resumed_s: float | None = None
-    gave_up: bool = False
-
-    @property
-    def duration_s(self) -> float | None:
-        return None if self.end_s is None else self.end_s - self.start_s
 
 
 @dataclass
@@ -258,271 +192,27 @@ class Flight:
             raise InputError("--connect", "", f"the plan has {n} UAVs but {len(backends)} vehicles were given")
         self.plan, self.backends, self.clock, self.config, self.progress = plan, backends, clock, config, progress
         self.observer = observer or FlightObserver()
+        self.say: Callable[[ProgressEvent], None] = progress or (lambda event: None)
+        self.origin = Geodetic.from_origin(plan.scenario.origin)
         self.result = FlightResult(plan, config, [VehicleRun(i, b.name, b) for i, b in enumerate(backends)])
 
+    # --- the fleet ------------------------------------------------------------------------------------------
     async def run(self) -> FlightResult:
-        plan, backends, clock, config, progress = self.plan, self.backends, self.clock, self.config, self.progress
-        result = self.result
-        runs = result.vehicles
-        scenario = plan.scenario
-        n = scenario.uav.count
-        origin = Geodetic.from_origin(scenario.origin)
-        timeouts = config.timeouts
-        say = progress or (lambda event: None)
-        observer = self.observer
-        t0_holder: dict[str, float] = {}
-
-        def timeline_t() -> float:
-            return clock.now() - t0_holder["t0"] if "t0" in t0_holder else math.nan
-
-        def event(run: VehicleRun | None, step: str, detail: str = "", set_step: bool = True) -> None:
-            if run is not None:
-                if set_step:
-                    run.step = step
-                run.telemetry.events.append((clock.now(), step + (f": {detail}" if detail else "")))
-            say(ProgressEvent(timeline_t(), run.name if run else None, step, detail))
-            observer.on_event(run, step, detail, clock.now())
-
-        def make_setpoints(frames: list[VehicleFrame]) -> Setpoints:
-            homes = np.array([f.home_area_m for f in frames])
-            start = np.column_stack([homes[:, :2], homes[:, 2] + config.takeoff_alt_m])
-            sp = generate_setpoints(plan, start_pos_m=start, rate_hz=config.setpoint_rate_hz,
-                                    takeoff_alt_m=config.takeoff_alt_m)
-            result.setpoints = sp
-            for run, frame in zip(runs, frames):
-                i = run.index
-                run.ned = (frame.to_local_ned(sp.pos_m[i]), frame.vector_to_ned(sp.vel_m_s[i]), frame.vector_to_ned(sp.acc_m_s2[i]))
-            return sp
-
-        def fix_t0(_: list) -> float:
-            rate = result.setpoints.rate_hz
-            t0 = clock.now() + 2.0 / rate
-            t0_holder["t0"] = t0
-            result.t0_s = t0
-            observer.on_timeline(t0, result.setpoints, runs)
-            return t0
-
-        home_gate = _Rendezvous(n, make_setpoints)
-        offboard_gate = _Rendezvous(n, fix_t0)
-
-        async def prime(run: VehicleRun, sp: Setpoints, started: asyncio.Future) -> None:
-            """Stream the first setpoint until the timeline starts; ``started`` gets the first send's time."""
-            pos, vel, acc = run.ned
-            period = 1.0 / sp.rate_hz
-            t = clock.now()
-            while "t0" not in t0_holder or t < t0_holder["t0"] - 0.5 * period:
-                await run.backend.send_setpoint(t, -1, pos[0], vel[0], acc[0])
-                if not started.done():
-                    started.set_result(clock.now())
-                run.prime_count += 1
-                t += period
-                await clock.sleep_until(t)
-
-        def mode_of(run: VehicleRun) -> str:
-            return mode_name(run.info.autopilot if run.info else None, run.telemetry.custom_mode)
-
-        def failsafe_evidence(run: VehicleRun, watch: LinkWatch, since_s: float) -> bool:
-            """Did the vehicle lose us since ``since_s``: an outage, a silence, or a failsafe STATUSTEXT?"""
-            tel = run.telemetry
-            return (watch.outage_since_offboard or any(b_s > since_s for _, b_s in tel.silences[-8:])
-                    or any(t >= since_s and "failsafe" in text.lower() for t, _, text in tel.statustext[-8:]))
-
-        async def follow(run: VehicleRun, sp: Setpoints, t0: float) -> None:
-            """Stream the timeline under the link-loss policy (module docstring, :func:`link_step`)."""
-            pos, vel, acc = run.ned
-            tel, b = run.telemetry, run.backend
-            rate, n = sp.rate_hz, len(sp.t_s)
-            give_up = max(timeouts.give_up_s, timeouts.link_loss_s)
-            watch = LinkWatch()
-            offboard_seen_s = clock.now()
-            resume_task: asyncio.Task | None = None
-            mission_logged = False
-            hb_before = -math.inf  # the last HEARTBEAT before the current outage
-            fresh_after = -math.inf  # HEARTBEATs from before this (the last outage's end) carry a stale mode
-            gap_open: LinkGap | None = None  # back, waiting for the first HEARTBEAT to say the mode
-            is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
-            what = "GUIDED" if is_ardupilot else "OFFBOARD"
-
-            async def resume(gap: LinkGap | None) -> bool:
-                try:
-                    await b.start_offboard(timeouts.offboard_s)
-                except FlightError as exc:
-                    event(run, "resume failed", exc.problem, set_step=False)
-                    return False
-                run.resumes += 1
-                now_s = clock.now()
-                if gap is not None:
-                    gap.resumed, gap.resumed_s = True, now_s
-                event(run, "resumed", f"{what} again; the plan goes on at timeline t = {now_s - t0:.1f} s", set_step=False)
-                return True
-
-            k = 0
-            try:
-                while k < n or watch.state is LinkState.DOWN:  # past the timeline's end: hold its last sample
-                    kd = min(k, n - 1)
-                    t_k = t0 + (sp.t_s[k] if k < n else sp.t_s[-1] + (k - n + 1) / rate)
-                    await clock.sleep_until(t_k)
-                    now = clock.now()
-                    before = watch
-                    watch, change = link_step(watch, now, tel.last_message_t, timeouts.link_loss_s, give_up)
-                    if change in ("down", "lost") and before.state is LinkState.UP:
-                        run.link_gaps.append(LinkGap(start_s=watch.last_heard_s, detected_s=now))
-                        hb_before = tel.last_heartbeat_t
-                        if change == "down":
-                            event(run, "link down", f"nothing heard for {now - tel.last_message_t:.1f} s; streaming on, "
-                                  f"giving up after {give_up:g} s", set_step=False)
-                    if change == "lost":
-                        gap = run.link_gaps[-1]
-                        gap.gave_up = True
-                        run.lost = True
-                        event(run, "lost", f"nothing heard for {now - tel.last_message_t:.1f} s")
-                        return
-                    if change == "back":
-                        gap = run.link_gaps[-1]
-                        gap.end_s = next((b_s for a, b_s in reversed(tel.silences) if a <= gap.start_s + 1e-9), now)
-                        gap_open = gap
-                        fresh_after = gap.end_s
-                        event(run, "link back", f"silent {gap.duration_s:.1f} s", set_step=False)
-                    if gap_open is not None and tel.last_heartbeat_t >= fresh_after:
-                        gap_open.heartbeat_gap_s = tel.last_heartbeat_t - hb_before
-                        gap_open.mode_on_return = mode_of(run)  # the first HEARTBEAT after the gap
-                        gap_open = None
-                    # The mode is only looked at when a HEARTBEAT newer than the last outage says it.
-                    if watch.state is LinkState.UP and tel.last_heartbeat_t >= fresh_after:
-                        if b.in_offboard():
-                            offboard_seen_s = tel.last_heartbeat_t
-                            watch = LinkWatch()
-                            if resume_task is not None and resume_task.done():
-                                resume_task = None
-                        elif resume_task is None or resume_task.done():
-                            mode = mode_of(run)
-                            if (mode in HOLD_MODES and failsafe_evidence(run, watch, offboard_seen_s)
-                                    and now - offboard_seen_s <= give_up + timeouts.offboard_s):
-                                gap = run.link_gaps[-1] if run.link_gaps and run.link_gaps[-1].end_s is not None and \
-                                    run.link_gaps[-1].end_s >= offboard_seen_s else None
-                                silence = next((w for w in reversed(tel.silences) if w[1] > offboard_seen_s), None)
-                                if gap is None and silence is not None:  # shorter than link_loss_s, long enough for the failsafe
-                                    gap = LinkGap(start_s=silence[0], detected_s=None, end_s=silence[1], mode_on_return=mode)
-                                    run.link_gaps.append(gap)
-                                if resume_task is None:
-                                    event(run, "failsafe", f"autopilot in {mode} after losing the link; asking for "
-                                          f"{what} again", set_step=False)
-                                resume_task = asyncio.create_task(resume(gap), name=f"{run.name}-resume")
-                            else:
-                                run.left_offboard = getattr(b, "mode", lambda: mode)()
-                                event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
-                                return
-                    await b.send_setpoint(sp.t_s[kd], kd, pos[kd], vel[kd], acc[kd])
-                    if k < n:
-                        run.sent += 1
-                        observer.on_setpoint(run, kd, sp.t_s[kd])
-                    if not mission_logged and k < n and sp.phase[run.index, k] == Phase.MISSION:
-                        mission_logged = True
-                        event(run, "mission", f"slot 0 at t = {sp.t_s[k]:.1f} s", set_step=False)
-                    k += 1
-            finally:
-                if resume_task is not None and not resume_task.done():
-                    resume_task.cancel()
-
-        def land_timeout(run: VehicleRun) -> float:
-            if timeouts.land_s is not None:
-                return timeouts.land_s
-            extra = 0.0
-            if config.end_action == "rtl" and run.ned is not None:
-                extra = float(np.linalg.norm(run.ned[0][-1, :2] - run.frame.home_local_ned_m[:2])) / 5.0
-            return 60.0 + 2.0 * scenario.uav.altitude_m + extra
-
-        async def end_safely(run: VehicleRun) -> None:
-            """Best effort on the way out: command the end action, bounded."""
-            try:
-                await asyncio.wait_for(run.backend.end(config.end_action, timeouts.command_s), clock.wall_s(timeouts.command_s) + 1.0)
-                event(run, config.end_action, "commanded on abort")
-            except (FlightError, asyncio.TimeoutError, OSError) as exc:
-                event(run, config.end_action, f"could not command on abort: {exc}")
-
-        async def vehicle(run: VehicleRun) -> None:
-            b = run.backend
-            try:
-                event(run, "heartbeat")
-                run.info = await b.connect(timeouts.heartbeat_s)
-                event(run, "connected", f"sysid {run.info.sysid}, {run.info.autopilot.value}")
-                run.step = "stream rates"
-                await b.set_streams(config.stream_rates_hz, timeouts.streams_s)
-                run.step = "clock"
-                run.clock_rate = await check_clock(run, clock, config)
-                run.step = "home"
-                home, home_local = await b.request_home(timeouts.home_s)
-                run.frame = VehicleFrame.from_home(origin, home, home_local)
-                x, y, _ = run.frame.home_area_m
-                event(run, "home", f"({x:.1f}, {y:.1f}) m in the area")
-                sp = await home_gate.arrive(run.index, run.frame)
-                run.step = "arm"
-                run.armed_once = True  # from here on, leaving means landing
-                await b.arm(timeouts.arm_s)
-                event(run, "armed")
-                run.step = "takeoff"
-                await b.takeoff(config.takeoff_alt_m, home, scenario.flight.takeoff_timeout_s)
-                event(run, "airborne", f"{config.takeoff_alt_m:g} m")
-                run.step = "offboard"
-                started = asyncio.get_running_loop().create_future()
-                primer = asyncio.create_task(prime(run, sp, started), name=f"{run.name}-prime")
-                try:
-                    await clock.sleep_until(await started + config.prime_s)
-                    await b.start_offboard(timeouts.offboard_s)
-                    event(run, "offboard")
-                    t0 = await offboard_gate.arrive(run.index)
-                    await primer
-                finally:
-                    primer.cancel()
-                run.step = "follow"
-                await follow(run, sp, t0)
-                if run.lost:
-                    await end_safely(run)
-                    return
-                event(run, config.end_action)
-                await b.end(config.end_action, timeouts.command_s * 2)
-                await b.wait_landed(land_timeout(run), clock)
-                run.landed = True
-                event(run, "landed")
-            except BaseException as exc:
-                if isinstance(exc, FlightError):
-                    run.error = str(exc)
-                if run.armed_once and not run.landed:
-                    await asyncio.shield(end_safely(run))
-                raise
-
-        async def status() -> None:
-            interval = max(1.0, clock.wall_s(config.progress_interval_s))
-            while True:
-                await asyncio.sleep(interval)
-                parts = []
-                for run in runs:
-                    detail = run.step
-                    if run.step == "follow" and result.setpoints is not None and run.sent:
-                        k = run.sent - 1
-                        ph = Phase(result.setpoints.phase[run.index, k]).name.lower()
-                        tk = result.setpoints.t_s[k]
-                        if ph == "mission":
-                            ph = f"slot {int((tk - result.setpoints.mission_start_s) // result.setpoints.slot_s)}"
-                        err = ""
-                        if run.telemetry.local:
-                            flown = np.array(run.telemetry.local[-1][2:5])
-                            err = f", {np.linalg.norm(flown[:2] - run.ned[0][k, :2]):.1f} m off"
-                        detail = f"{ph}{err}"
-                    parts.append(f"{run.name} {detail}")
-                say(ProgressEvent(timeline_t(), None, "status", " | ".join(parts)))
-
+        result, backends = self.result, self.backends
         for b in backends:
             await b.open()
         # Everything alive now (imports, the plan, numpy, the dialect tables) goes to the permanent generation, so a
         # full collection during the flight walks only what the flight allocated: measured, a gen-2 pass over an
         # unfrozen heap holding the planner's imports stalls the loop for ~70 ms, all setpoint streams at once.
         _freeze_heap()
-        status_task = asyncio.create_task(status(), name="fleet-status")
+        n = len(result.vehicles)
+        self._home_gate = _Rendezvous(n, self._make_setpoints)
+        self._offboard_gate = _Rendezvous(n, self._fix_t0)
+        status_task = asyncio.create_task(self._status(), name="fleet-status")
         try:
             async with asyncio.TaskGroup() as group:
-                for run in runs:
-                    group.create_task(vehicle(run), name=f"{run.name}-flight")
+                for run in result.vehicles:
+                    group.create_task(self._vehicle(run), name=f"{run.name}-flight")
         except BaseExceptionGroup as group_error:
             leaves = _leaves(group_error)
             bad_input = [e for e in leaves if isinstance(e, InputError)]
@@ -544,6 +234,209 @@ class Flight:
                 except Exception:  # noqa: BLE001 - closing is best effort
                     pass
         return result
+
+    def _timeline_t(self) -> float:
+        t0 = self.result.t0_s
+        return math.nan if t0 is None else self.clock.now() - t0
+
+    def _event(self, run: VehicleRun | None, step: str, detail: str = "", set_step: bool = True) -> None:
+        now = self.clock.now()
+        if run is not None:
+            if set_step:
+                run.step = step
+            run.telemetry.events.append((now, step + (f": {detail}" if detail else "")))
+        self.say(ProgressEvent(self._timeline_t(), run.name if run else None, step, detail))
+        self.observer.on_event(run, step, detail, now)
+
+    def _make_setpoints(self, frames: list[VehicleFrame]) -> Setpoints:
+        """All homes in: the fleet's setpoints from the measured homes, mapped into each vehicle's LOCAL_NED."""
+        config = self.config
+        homes = np.array([f.home_area_m for f in frames])
+        start = np.column_stack([homes[:, :2], homes[:, 2] + config.takeoff_alt_m])
+        sp = generate_setpoints(self.plan, start_pos_m=start, rate_hz=config.setpoint_rate_hz,
+                                takeoff_alt_m=config.takeoff_alt_m)
+        self.result.setpoints = sp
+        for run, frame in zip(self.result.vehicles, frames):
+            i = run.index
+            run.ned = (frame.to_local_ned(sp.pos_m[i]), frame.vector_to_ned(sp.vel_m_s[i]), frame.vector_to_ned(sp.acc_m_s2[i]))
+        return sp
+
+    def _fix_t0(self, _: list) -> float:
+        """All in offboard: the timeline's t = 0, two samples from now, for every vehicle."""
+        result = self.result
+        t0 = self.clock.now() + 2.0 / result.setpoints.rate_hz
+        result.t0_s = t0
+        self.observer.on_timeline(t0, result.setpoints, result.vehicles)
+        return t0
+
+    # --- one vehicle -----------------------------------------------------------------------------------------
+    async def _vehicle(self, run: VehicleRun) -> None:
+        b, clock, config, timeouts = run.backend, self.clock, self.config, self.config.timeouts
+        event = self._event
+        try:
+            event(run, "heartbeat")
+            run.info = await b.connect(timeouts.heartbeat_s)
+            event(run, "connected", f"sysid {run.info.sysid}, {run.info.autopilot.value}")
+            run.step = "stream rates"
+            await b.set_streams(config.stream_rates_hz, timeouts.streams_s)
+            run.step = "clock"
+            run.clock_rate = await check_clock(run, clock, config)
+            run.step = "home"
+            home, home_local = await b.request_home(timeouts.home_s)
+            run.frame = VehicleFrame.from_home(self.origin, home, home_local)
+            x, y, _ = run.frame.home_area_m
+            event(run, "home", f"({x:.1f}, {y:.1f}) m in the area")
+            sp = await self._home_gate.arrive(run.index, run.frame)
+            run.step = "arm"
+            run.armed_once = True  # from here on, leaving means landing
+            await b.arm(timeouts.arm_s)
+            event(run, "armed")
+            run.step = "takeoff"
+            await b.takeoff(config.takeoff_alt_m, home, self.plan.scenario.flight.takeoff_timeout_s)
+            event(run, "airborne", f"{config.takeoff_alt_m:g} m")
+            run.step = "offboard"
+            started = asyncio.get_running_loop().create_future()
+            primer = asyncio.create_task(self._prime(run, sp, started), name=f"{run.name}-prime")
+            try:
+                await clock.sleep_until(await started + config.prime_s)
+                await b.start_offboard(timeouts.offboard_s)
+                event(run, "offboard")
+                t0 = await self._offboard_gate.arrive(run.index)
+                await primer
+            finally:
+                primer.cancel()
+            run.step = "follow"
+            await self._follow(run, sp, t0)
+            if run.lost:
+                await self._end_safely(run)
+                return
+            event(run, config.end_action)
+            await b.end(config.end_action, timeouts.command_s * 2)
+            await b.wait_landed(self._land_timeout(run), clock)
+            run.landed = True
+            event(run, "landed")
+        except BaseException as exc:
+            if isinstance(exc, FlightError):
+                run.error = str(exc)
+            if run.armed_once and not run.landed:
+                await asyncio.shield(self._end_safely(run))
+            raise
+
+    async def _prime(self, run: VehicleRun, sp: Setpoints, started: asyncio.Future) -> None:
+        """Stream the first setpoint until the timeline starts; ``started`` gets the first send's time."""
+        clock = self.clock
+        pos, vel, acc = run.ned
+        period = 1.0 / sp.rate_hz
+        t = clock.now()
+        while self.result.t0_s is None or t < self.result.t0_s - 0.5 * period:
+            await run.backend.send_setpoint(t, -1, pos[0], vel[0], acc[0])
+            if not started.done():
+                started.set_result(clock.now())
+            run.prime_count += 1
+            t += period
+            await clock.sleep_until(t)
+
+    def _heard(self, run: VehicleRun, resume_task: asyncio.Task | None) -> Heard:
+        tel = run.telemetry
+        return Heard(last_message_s=tel.last_message_t, last_heartbeat_s=tel.last_heartbeat_t,
+                     in_offboard=run.backend.in_offboard(),
+                     mode=mode_name(run.info.autopilot if run.info else None, tel.custom_mode),
+                     silences=tel.silences, statustext=tel.statustext,
+                     resuming=resume_task is not None and not resume_task.done())
+
+    async def _follow(self, run: VehicleRun, sp: Setpoints, t0: float) -> None:
+        """Stream the timeline; before each setpoint the :class:`Follower` applies the link-loss policy."""
+        clock, b, timeouts = self.clock, run.backend, self.config.timeouts
+        pos, vel, acc = run.ned
+        rate, n = sp.rate_hz, len(sp.t_s)
+        is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
+        what = "GUIDED" if is_ardupilot else "OFFBOARD"
+        follower = Follower(timeouts, clock.now(), run.link_gaps, what)
+        resume_task: asyncio.Task | None = None
+        mission_logged = False
+
+        async def resume(gap: LinkGap | None) -> None:
+            try:
+                await b.start_offboard(timeouts.offboard_s)
+            except FlightError as exc:
+                self._event(run, "resume failed", exc.problem, set_step=False)
+                return
+            run.resumes += 1
+            now_s = clock.now()
+            if gap is not None:
+                gap.resumed, gap.resumed_s = True, now_s
+            self._event(run, "resumed", f"{what} again; the plan goes on at timeline t = {now_s - t0:.1f} s", set_step=False)
+
+        k = 0
+        try:
+            while k < n or follower.down:  # past the timeline's end: hold its last sample
+                kd = min(k, n - 1)
+                await clock.sleep_until(t0 + (sp.t_s[k] if k < n else sp.t_s[-1] + (k - n + 1) / rate))
+                heard = self._heard(run, resume_task)
+                step = follower.step(clock.now(), heard)
+                for name, detail in step.events:
+                    self._event(run, name, detail, set_step=name == "lost")
+                if step.verdict is Verdict.LOST:
+                    run.lost = True
+                    return
+                if step.verdict is Verdict.LEFT:
+                    run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
+                    self._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
+                    return
+                if step.resume:
+                    resume_task = asyncio.create_task(resume(step.gap), name=f"{run.name}-resume")
+                await b.send_setpoint(sp.t_s[kd], kd, pos[kd], vel[kd], acc[kd])
+                if k < n:
+                    run.sent += 1
+                    self.observer.on_setpoint(run, kd, sp.t_s[kd])
+                if not mission_logged and k < n and sp.phase[run.index, k] == Phase.MISSION:
+                    mission_logged = True
+                    self._event(run, "mission", f"slot 0 at t = {sp.t_s[k]:.1f} s", set_step=False)
+                k += 1
+        finally:
+            if resume_task is not None and not resume_task.done():
+                resume_task.cancel()
+
+    def _land_timeout(self, run: VehicleRun) -> float:
+        timeouts = self.config.timeouts
+        if timeouts.land_s is not None:
+            return timeouts.land_s
+        extra = 0.0
+        if self.config.end_action == "rtl" and run.ned is not None:
+            extra = float(np.linalg.norm(run.ned[0][-1, :2] - run.frame.home_local_ned_m[:2])) / 5.0
+        return 60.0 + 2.0 * self.plan.scenario.uav.altitude_m + extra
+
+    async def _end_safely(self, run: VehicleRun) -> None:
+        """Best effort on the way out: command the end action, bounded."""
+        action, command_s = self.config.end_action, self.config.timeouts.command_s
+        try:
+            await asyncio.wait_for(run.backend.end(action, command_s), self.clock.wall_s(command_s) + 1.0)
+            self._event(run, action, "commanded on abort")
+        except (FlightError, asyncio.TimeoutError, OSError) as exc:
+            self._event(run, action, f"could not command on abort: {exc}")
+
+    async def _status(self) -> None:
+        """A fleet status line every ``progress_interval_s`` (at least 1 s wall)."""
+        result = self.result
+        interval = max(1.0, self.clock.wall_s(self.config.progress_interval_s))
+        while True:
+            await asyncio.sleep(interval)
+            parts = []
+            for run in result.vehicles:
+                detail = run.step
+                if run.step == "follow" and result.setpoints is not None and run.sent:
+                    k = run.sent - 1
+                    ph = Phase(result.setpoints.phase[run.index, k]).name.lower()
+                    tk = result.setpoints.t_s[k]
+                    if ph == "mission":
+                        ph = f"slot {int((tk - result.setpoints.mission_start_s) // result.setpoints.slot_s)}"
+                    err = ""
+                    if run.telemetry.local:
+                        flown = np.array(run.telemetry.local[-1][2:5])
+                        err = f", {np.linalg.norm(flown[:2] - run.ned[0][k, :2]):.1f} m off"
+                    detail = f"{ph}{err}"
+                parts.append(f"{run.name} {detail}")
+            self.say(ProgressEvent(self._timeline_t(), None, "status", " | ".join(parts)))
 
 
 _frozen_flights = 0  # flights running in this process; the heap thaws when the last one ends
