@@ -1,4 +1,9 @@
-"""The bridge's state machine against the in-process fake vehicle: sequence, frames, every timeout, loss, Ctrl-C."""
+"""The bridge's state machine against the in-process fake vehicle: sequence, frames, every timeout, loss, Ctrl-C.
+
+Every flight here runs on a virtual-time loop (:class:`~mecflight.bridge.virtual.VirtualTimeLoop`): the mission
+clock is the loop's time × ``SPEEDUP`` and the loop jumps to its next timer whenever nothing can run, so a flight
+takes its CPU time, never sleeps, and does not depend on how loaded the machine is.
+"""
 
 import asyncio
 import dataclasses
@@ -14,12 +19,12 @@ from mecflight.app import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.link import mavlink
+from mecflight.bridge.virtual import virtual_loop
 from mecflight.flying import build_report
 from mecflight.frames import Geodetic, VehicleFrame, geodetic_from_area
 
-SPEEDUP = 25.0
-# Generous in mission seconds (at x25 one mission second is 40 ms of wall time), so a loaded machine does not
-# turn an event-loop stall into a timeout; the timeout tests take half a second each all the same.
+SPEEDUP = 25.0  # mission seconds per loop second: the vehicle clock check and the reports see a x25 flight
+# In mission seconds; in virtual time a timeout costs no wall time, it is a jump of the loop's clock.
 TIMEOUTS = Timeouts(heartbeat_s=10, command_s=6, streams_s=10, home_s=10, arm_s=10, offboard_s=10, link_loss_s=20, land_s=40)
 
 
@@ -40,7 +45,7 @@ def _home(plan, i, shift=(0.0, 0.0)) -> Geodetic:
 def _fly(plan, tmp_path=None, faults=(set(), set()), autopilots=(Autopilot.PX4, Autopilot.ARDUPILOT), clock_rate=1.0,
          shifts=((0, 0), (0, 0)), home_local=((0, 0, 0), (0, 0, 0)), cancel_after_setpoints=None, timeouts=TIMEOUTS):
     async def main():
-        clock = MissionClock(SPEEDUP)
+        clock = loop_clock()
         vehicles = {f"fake:{i}": FakeVehicle(i + 1, _home(plan, i, shifts[i]), clock, autopilot=autopilots[i],
                                              faults=faults[i], clock_rate=clock_rate, home_local_ned_m=home_local[i])
                     for i in range(2)}
@@ -53,7 +58,7 @@ def _fly(plan, tmp_path=None, faults=(set(), set()), autopilots=(Autopilot.PX4, 
                 return await asyncio.wait_for(flight.run(), 30), vehicles, flight
             task = asyncio.create_task(flight.run())
             while sum(r.sent for r in flight.result.vehicles) < cancel_after_setpoints:
-                await asyncio.sleep(0.01)
+                await asyncio.sleep(0.01)  # loop (virtual) seconds
                 assert not task.done()
             task.cancel()
             with pytest.raises(asyncio.CancelledError):
@@ -62,7 +67,18 @@ def _fly(plan, tmp_path=None, faults=(set(), set()), autopilots=(Autopilot.PX4, 
         finally:
             await net.stop()
 
-    return asyncio.run(main())
+    return run_virtual(main())
+
+
+def loop_clock() -> MissionClock:
+    """The mission clock at ``SPEEDUP`` × the running loop's (virtual) time."""
+    return MissionClock(SPEEDUP, timer=asyncio.get_running_loop().time)
+
+
+def run_virtual(coro):
+    """Run ``coro`` on a virtual-time loop."""
+    with asyncio.Runner(loop_factory=virtual_loop) as runner:
+        return runner.run(coro)
 
 
 def _commands(vehicle: FakeVehicle) -> list[tuple[float, int, float]]:
@@ -92,7 +108,7 @@ def test_full_flight_both_dialects(plan, tmp_path):
     report = build_report(result, "pymavlink", ["fake:0", "fake:1"])
     for u in report.uavs:
         assert u.slots_tracked == plan.scenario.time.n_slots
-        assert u.tracking_rms_m < 3.0  # the fake jumps onto each setpoint; slack for a loaded machine
+        assert u.tracking_rms_m < 0.5  # the fake jumps onto each setpoint
         assert u.setpoint_rate_hz == pytest.approx(20.0, rel=0.02)
 
 

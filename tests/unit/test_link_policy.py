@@ -1,4 +1,5 @@
-"""The link-loss policy: the pure state machine, and the bridge riding out an outage against the fake vehicle."""
+"""The link-loss policy: the pure state machines (:func:`link_step`, :class:`Follower` driven by hand with plain
+mission times), and the bridge riding out an outage against the fake vehicle in virtual time."""
 
 import asyncio
 import dataclasses
@@ -6,13 +7,14 @@ import dataclasses
 import pytest
 from hypothesis import given, strategies as st
 
-from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, PymavlinkBackend
+from mecflight.bridge import Autopilot, Flight, FlightConfig, PymavlinkBackend, Timeouts
 from mecflight.bridge.common import PX4_MAIN_AUTO, PX4_SUB_LOITER, px4_custom_mode
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.flight import LinkState, LinkWatch, link_step
+from mecflight.bridge.follow import Follower, Heard, Verdict
 from mecflight.flying import build_report
 
-from tests.unit.test_bridge import SPEEDUP, TIMEOUTS, _home, plan  # noqa: F401 - the fixture
+from tests.unit.test_bridge import SPEEDUP, TIMEOUTS, _home, loop_clock, plan, run_virtual  # noqa: F401 - the fixture
 
 LOSS, GIVE_UP = 3.0, 10.0
 
@@ -51,6 +53,122 @@ def test_lost_exactly_when_silent_past_give_up(steps):
     assert (w.state is LinkState.LOST) == (longest > GIVE_UP)
 
 
+POLICY = Timeouts(link_loss_s=LOSS, give_up_s=GIVE_UP, offboard_s=5.0)
+RATE_HZ = 20.0
+
+
+class _Vehicle:
+    """A hand-driven vehicle as the follow step sees it: what was heard when, its mode, its silences."""
+
+    def __init__(self) -> None:
+        self.last_message_s = self.last_heartbeat_s = 0.0
+        self.mode, self.silences, self.statustext, self.resuming = "OFFBOARD", [], [], False
+
+    def hear(self, t_s: float, heartbeat: bool = True, mode: str | None = None) -> None:
+        if t_s - self.last_message_s > 0.5:
+            self.silences.append((self.last_message_s, t_s))
+        self.last_message_s = t_s
+        if heartbeat:
+            self.last_heartbeat_s = t_s
+        if mode is not None:
+            self.mode = mode
+
+    def heard(self) -> Heard:
+        return Heard(self.last_message_s, self.last_heartbeat_s, self.mode == "OFFBOARD", self.mode, self.silences,
+                     self.statustext, self.resuming)
+
+
+def _drive(follower: Follower, vehicle: _Vehicle, t0_s: float, t1_s: float, talks=lambda t: True, mode=None):
+    """Step the follower at the setpoint rate over [t0_s, t1_s); the vehicle talks (a HEARTBEAT each step) when
+    ``talks(t)``. Returns the steps (t_s, FollowStep), stopping at the first that is not FOLLOW."""
+    out = []
+    for k in range(int(round((t1_s - t0_s) * RATE_HZ))):
+        t = t0_s + k / RATE_HZ
+        if talks(t):
+            vehicle.hear(t, mode=mode(t) if mode else None)
+        step = follower.step(t, vehicle.heard())
+        out.append((t, step))
+        if step.verdict is not Verdict.FOLLOW:
+            break
+    return out
+
+
+def _events(steps) -> list[str]:
+    return [name for _, step in steps for name, _ in step.events]
+
+
+def test_follower_rides_out_an_outage_and_asks_for_offboard_again():
+    """Silent from 10 s to 14 s; the autopilot's failsafe parked it in AUTO.LOITER: down, back, one resume."""
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    steps = _drive(follower, vehicle, 0.0, 20.0, talks=lambda t: not 10.0 < t < 14.0,
+                   mode=lambda t: "AUTO.LOITER" if t >= 14.0 else "OFFBOARD")
+    assert all(step.verdict is Verdict.FOLLOW for _, step in steps) and len(steps) == 400
+    assert _events(steps) == ["link down", "link back", "failsafe"]
+    t_down = next(t for t, step in steps if step.events and step.events[0][0] == "link down")
+    assert t_down == pytest.approx(10.0 + LOSS, abs=1.5 / RATE_HZ)
+    [gap] = follower.gaps
+    assert gap.start_s == pytest.approx(10.0) and gap.end_s == pytest.approx(14.0) and gap.detected_s == t_down
+    assert gap.mode_on_return == "AUTO.LOITER" and gap.heartbeat_gap_s == pytest.approx(4.0)
+    resumes = [(t, step) for t, step in steps if step.resume]
+    assert resumes[0][0] == pytest.approx(14.0) and resumes[0][1].gap is gap
+    # Every step while it sits in hold and no request is in flight asks again, but says "failsafe" once.
+    assert len(resumes) == len(steps) - round(14.0 * RATE_HZ)
+    vehicle.hear(20.0, mode="OFFBOARD")  # the autopilot took OFFBOARD: back to following, nothing more to do
+    step = follower.step(20.0, vehicle.heard())
+    assert step == type(step)() and not follower.resume_requested and follower.offboard_seen_s == 20.0
+
+
+def test_follower_waits_while_a_resume_is_in_flight():
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    _drive(follower, vehicle, 0.0, 10.0)
+    _drive(follower, vehicle, 14.0, 14.05, mode=lambda t: "AUTO.LOITER")  # back from a 4 s silence, in hold
+    vehicle.resuming = True
+    steps = _drive(follower, vehicle, 14.05, 16.0)
+    assert not any(step.resume or step.events for _, step in steps)
+
+
+def test_follower_leaves_a_vehicle_an_operator_took_over():
+    """A mode change with no outage, no silence and no failsafe text is the operator's: stop following."""
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    steps = _drive(follower, vehicle, 0.0, 10.0, mode=lambda t: "POSCTL" if t >= 5.0 else "OFFBOARD")
+    assert steps[-1][0] == pytest.approx(5.0) and steps[-1][1].verdict is Verdict.LEFT
+    assert follower.gaps == []
+    # The same hold mode after a "failsafe" STATUSTEXT is the autopilot's own: take it back.
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    _drive(follower, vehicle, 0.0, 5.0)
+    vehicle.statustext.append((5.0, 4, "Failsafe: offboard signal lost"))
+    steps = _drive(follower, vehicle, 5.0, 6.0, mode=lambda t: "POSCTL")
+    assert steps[0][1].resume and steps[0][1].gap is None and _events(steps[:1]) == ["failsafe"]
+
+
+def test_follower_credits_a_short_silence_the_failsafe_caught():
+    """1.5 s of silence (below link_loss_s), then hold: no outage declared, yet a gap without detected_s."""
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    steps = _drive(follower, vehicle, 0.0, 12.0, talks=lambda t: not 10.0 < t < 11.5,
+                   mode=lambda t: "AUTO.LOITER" if t >= 11.5 else "OFFBOARD")
+    assert _events(steps) == ["failsafe"]
+    [gap] = follower.gaps
+    assert gap.detected_s is None and gap.start_s == pytest.approx(10.0) and gap.end_s == pytest.approx(11.5)
+
+
+def test_follower_gives_up_and_too_late_is_left():
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    steps = _drive(follower, vehicle, 0.0, 30.0, talks=lambda t: t <= 10.0)
+    assert steps[-1][1].verdict is Verdict.LOST and _events(steps) == ["link down", "lost"]
+    assert steps[-1][0] == pytest.approx(10.0 + GIVE_UP, abs=1.5 / RATE_HZ)
+    [gap] = follower.gaps
+    assert gap.gave_up and gap.end_s is None
+    # Hold reported long after OFFBOARD was last seen (more than give_up_s + offboard_s): not ours to take back.
+    vehicle, follower = _Vehicle(), Follower(POLICY, 0.0)
+    vehicle.statustext.append((0.0, 4, "failsafe"))
+    steps = _drive(follower, vehicle, 0.0, 1.0, mode=lambda t: "AUTO.LOITER")
+    assert steps[0][1].resume  # just after entering OFFBOARD: take it back
+    late = Follower(POLICY, 0.0)
+    step = late.step(GIVE_UP + POLICY.offboard_s + 1.0, Heard(16.0, 16.0, False, "AUTO.LOITER",
+                                                               statustext=[(0.0, 4, "failsafe")]))
+    assert step.verdict is Verdict.LEFT
+
+
 class _Blackout:
     """A connection factory that drops everything both ways over a window, and parks the vehicle in Hold meanwhile
     (what the SITL's offboard-loss failsafe does)."""
@@ -86,7 +204,7 @@ class _Blackout:
 
 def _fly_blackout(plan, length_s, timeouts):
     async def main():
-        clock = MissionClock(SPEEDUP)
+        clock = loop_clock()
         vehicles = {f"fake:{i}": FakeVehicle(i + 1, _home(plan, i), clock, autopilot=Autopilot.PX4) for i in range(2)}
         net = FakeNetwork(vehicles)
         blackout = _Blackout(net, vehicles["fake:1"], clock, 120, length_s)
@@ -97,7 +215,7 @@ def _fly_blackout(plan, length_s, timeouts):
         finally:
             await net.stop()
 
-    return asyncio.run(main())
+    return run_virtual(main())
 
 
 def test_outage_is_ridden_out_and_offboard_retaken(plan):  # noqa: F811
