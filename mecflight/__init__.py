@@ -10,7 +10,8 @@ From Python (a notebook or a script) the four jobs are one import away::
     plan.save("plan.json")                                   # mecflight.load_plan("plan.json") reads it back
     check = mecflight.evaluate(plan)                         # recomputed metrics and every constraint
     table = mecflight.compare(scenario, seeds=3, out="results")
-    report = mecflight.fly(plan, speedup="max", out_dir="flight")
+    report = mecflight.fly(plan, speedup="max", out_dir="flight")  # or fly(plan, mecflight.FlyOptions(...))
+    report.report.realized.objective, report.report.uavs[0].tracking_rms_m   # the typed report.json
 
 The CLI calls these same functions. The names are bound on first use, so
 ``import mecflight`` stays cheap (the CLI imports it for its version).
@@ -35,7 +36,9 @@ _API = {
     "compare": ("mecflight.experiments", "compare"),
     "sweep": ("mecflight.experiments", "sweep"),
     "fly": ("mecflight.flying", "fly"),
-    "FlyReport": ("mecflight.flying", "FlyReport"),
+    "FlyOptions": ("mecflight.flying", "FlyOptions"),
+    "FlyReport": ("mecflight.report", "FlyReport"),
+    "FlightReport": ("mecflight.report", "FlightReport"),
 }
 
 __all__ = ["__version__", *_API]
