@@ -7,6 +7,7 @@ takes its CPU time, never sleeps, and does not depend on how loaded the machine 
 
 import asyncio
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.link import mavlink
 from mecflight.bridge.virtual import virtual_loop
 from mecflight.flying import build_report
+from mecflight.report import FlightReport
 from mecflight.frames import Geodetic, VehicleFrame, geodetic_from_area
 
 SPEEDUP = 25.0  # mission seconds per loop second: the vehicle clock check and the reports see a x25 flight
@@ -176,6 +178,10 @@ def test_every_step_times_out_with_a_clear_error(plan, faults, autopilot, step):
     assert isinstance(err, FlightError), err
     assert err.vehicle == "uav1" and err.step == step
     assert str(err).startswith(f"uav1: {step}: ")
+    # A partial report (no setpoints before "home", no tracking before "follow") reads back as it was written.
+    report = build_report(result, "pymavlink", ["fake:0", "fake:1"])
+    assert report.error == str(err) and not report.ok
+    assert FlightReport.from_json(json.loads(report.dumps())) == report
     healthy = result.vehicles[0]
     if healthy.armed_once and step != "land":
         # The other vehicle was airborne or arming: it was told to land on the way out.
