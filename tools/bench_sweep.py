@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  workers={count} {name:>10}: {cells[name]:4d} cells, {wall[count][name]:7.1f} s", flush=True)
     print(f"load average after:  {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print()
-    header = f"| sweep | cells | " + " | ".join(f"{c} worker{'s' if c > 1 else ''} (s)" for c in counts) + " |"
+    header = "| sweep | cells | " + " | ".join(f"{c} worker{'s' if c > 1 else ''} (s)" for c in counts) + " |"
     print(header)
     print("|" + "---|" * (2 + len(counts)))
     for name in names:

@@ -52,6 +52,6 @@ def test_mavsdk_backend_flies_px4_and_ardupilot_fakes(plan, tmp_path):
         assert msg.coordinate_frame == 1 and msg.type_mask & 0x1FF == 0  # LOCAL_NED, pos + vel + acc used
         log = mavutil.mavlink_connection(str(tmp_path / f"{run.name}.tlog"))
         n = 0
-        while (m := log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+        while log.recv_match(type="SET_POSITION_TARGET_LOCAL_NED") is not None:
             n += 1
         assert n == len(vehicle.setpoints)

@@ -2,7 +2,6 @@
 
 import asyncio
 import csv
-import dataclasses
 import time
 
 import pytest
@@ -11,7 +10,6 @@ from hypothesis import strategies as st
 
 from mecflight.app import make_plan
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
-from planner.model import Decisions
 from planner.scenario import Scenario
 
 
