@@ -37,7 +37,7 @@ from mecflight.bridge.virtual import VIRTUAL_INSTANCES, LoopTimer, VirtualMissio
 from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, ProgressEvent
 from mecflight.bridge.link import parse_url, udp_factory
-from mecflight.mission import MissionObserver, parse_edge_executor
+from mecflight.observer import MissionObserver, parse_edge_executor
 from mecflight.report import REPORT_SCHEMA, FlightReport, FlyReport, build_report, clock_record, jobs_records, link_record
 from mecflight.setpoints import SpeedCheck, generate_setpoints
 from mecflight.faults import FaultProxy, LinkFaults, parse_link_faults
