@@ -23,8 +23,8 @@ from planner.plan import write_plan
 from planner.scenario import Scenario
 
 from mecflight import __version__
-from mecflight import app
-from mecflight.app import PlanFailed, check_plan
+from mecflight import planning
+from mecflight.planning import PlanFailed, check_plan
 
 __all__ = ["build_parser", "main"]
 
@@ -82,7 +82,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         err.print(f"[{args.method}] outer iteration {iteration}: objective {objective:.6f}", markup=False)
 
     try:
-        plan = app.plan(args.scenario, args.method, args.seed, progress=progress, **options)
+        plan = planning.plan(args.scenario, args.method, args.seed, progress=progress, **options)
     except PlanFailed as exc:
         _error_line(f"no plan: {exc}")
         return 1

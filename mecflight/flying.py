@@ -31,7 +31,7 @@ from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
 from sitl.wire import ports_of
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.virtual import VIRTUAL_INSTANCES, LoopTimer, VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts

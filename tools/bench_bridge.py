@@ -164,7 +164,7 @@ async def _mavsdk_own_stream(url: str, duration_s: float, altitude_m: float) -> 
 
 
 def _plan(n_uav: int, duration_s: float, rate_hz: float, altitude_m: float):
-    from mecflight.app import make_plan
+    from mecflight.planning import make_plan
     from planner.scenario import Scenario
 
     n_slots = max(6, int(round(duration_s / 2.0)))

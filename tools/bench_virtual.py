@@ -49,7 +49,7 @@ def _flight(plan, speedup, port_offset: int = 0) -> dict:
 
 
 def _plan(n_uav: int | None):
-    from mecflight.app import make_plan
+    from mecflight.planning import make_plan
     from planner.scenario import Scenario
 
     if n_uav is None:

@@ -35,7 +35,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from planner.scenario import Scenario
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.viz import NullRecorder, make_recorder
 
 __all__ = ["CallStats", "RateComparison", "compare_setpoint_rates", "measure_call_overhead", "main"]

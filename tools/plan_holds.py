@@ -24,7 +24,7 @@ from pathlib import Path
 from planner.methods import METHODS
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.flying import fly
 
 COLUMNS = ["model", "method", "seed", "planned_objective", "realized_objective", "planned_delay_s", "realized_delay_s",

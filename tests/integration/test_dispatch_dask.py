@@ -4,7 +4,7 @@ import asyncio
 
 import pytest
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor
 from planner.scenario import Scenario
 

@@ -179,7 +179,7 @@ def workdir(tmp_path_factory) -> Path:
     from planner.plan import write_plan
     from planner.scenario import load_scenario
 
-    from mecflight.app import make_plan
+    from mecflight.planning import make_plan
 
     work = tmp_path_factory.mktemp("docs")
     (work / "scenario.toml").write_text(SHORT_SCENARIO)

@@ -23,7 +23,7 @@ from pymavlink import mavutil
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.flying import fly
 
 pytestmark = pytest.mark.integration

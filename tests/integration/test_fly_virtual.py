@@ -9,7 +9,7 @@ import pytest
 
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.flying import fly
 
 from .test_fly import tlog_records, without_wall_clock

@@ -19,7 +19,7 @@ import pytest
 
 from planner.plan import write_plan
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.flying import fly
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.flight import Flight, FlightConfig
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend

@@ -13,7 +13,7 @@ import pytest
 
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.flying import FlyOptions, fly
 from mecflight.report import FlightReport, planned_vs_realized
 

@@ -88,7 +88,7 @@ async def test_four_uav_homes_are_the_plans_start_points(port_offset, tmp_path):
     import numpy as np
     import pymap3d
 
-    from mecflight.app import make_plan
+    from mecflight.planning import make_plan
 
     scenario = tmp_path / "s.toml"
     scenario.write_text("[uav]\ncount = 4\n")

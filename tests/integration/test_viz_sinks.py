@@ -16,7 +16,7 @@ from planner.errors import InputError
 from planner.plan import write_plan
 
 from mecflight import viz
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.viz import make_recorder
 from tests.support.rrd import read_rrd
 

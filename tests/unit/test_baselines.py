@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.app import check_plan, make_plan
+from mecflight.planning import check_plan, make_plan
 from planner.baselines.plans import equal_allocate, matching_costs, matching_step, nearest_step, random_step
 from planner.baselines.routes import racetrack_loop, users_circle
 from planner.baselines.rules import (

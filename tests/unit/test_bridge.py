@@ -16,7 +16,7 @@ from pymavlink import mavutil
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.link import mavlink

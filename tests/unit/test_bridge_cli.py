@@ -10,7 +10,7 @@ import pytest
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.cli import main
 
 

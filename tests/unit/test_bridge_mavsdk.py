@@ -8,7 +8,7 @@ from pymavlink import mavutil
 
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, Timeouts
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.mavsdk_backend import MavsdkBackend

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from planner.scenario import Scenario
 

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from mecflight.app import check_plan, make_plan
+from mecflight.planning import check_plan, make_plan
 from planner.plan import write_plan
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from planner.instance import generate_instance
 from planner.model import evaluate, load_factor
 from planner.queueing import QueueState, admit
@@ -139,7 +139,7 @@ def test_a_plan_written_before_the_compute_key_still_evaluates_as_made(tmp_path)
     """Old plan files have no [compute] and no load_factor: they were per-slot plans, and read as such."""
     import json
 
-    from mecflight.app import check_plan
+    from mecflight.planning import check_plan
     from planner.plan import read_plan, write_plan
 
     path = tmp_path / "old.json"

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.setpoints import InfeasibleSegment, Phase, generate_setpoints, sample_segments
 
 

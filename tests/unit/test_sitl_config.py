@@ -79,7 +79,7 @@ def _sitl_args(argv: list[str]) -> argparse.Namespace:
 @pytest.mark.parametrize("count", [1, 2, 3, 4, 6])
 def test_sitl_homes_are_the_plans_start_points(tmp_path, count):
     """Issue: with 4 UAVs and no start_pos_m the SITL put homes 50 m apart; now they are the plan's."""
-    from mecflight.app import make_plan
+    from mecflight.planning import make_plan
 
     path = tmp_path / "s.toml"
     path.write_text(f"[uav]\ncount = {count}\n")

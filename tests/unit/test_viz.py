@@ -9,7 +9,7 @@ import pytest
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.app import make_plan
+from mecflight.planning import make_plan
 from mecflight.cli import main
 from mecflight.viz import (
     TRAIL_SEGMENT_POINTS, USER_LOCAL_COLOR, NullRecorder, Recorder, RecorderError, make_recorder, parse_sink,
