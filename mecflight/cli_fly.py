@@ -19,7 +19,7 @@ from planner.methods import METHODS
 from planner.model import overload_warning
 
 from mecflight.bridge.flight import ProgressEvent
-from mecflight.bridge.link import read_signing_key
+from mecflight.bridge.codec import read_signing_key
 from mecflight.flying import BACKENDS, PERSONALITIES, FlyOptions, check_virtual, fly
 from mecflight.report import FlyReport, planned_vs_realized
 

@@ -23,7 +23,7 @@ from planner.errors import InputError
 from planner.scenario import load_scenario
 from sitl import Fleet, Personality, ports_of
 
-from mecflight.bridge.link import read_signing_key
+from mecflight.bridge.codec import read_signing_key
 from mecflight.vehicles import scenario_with_count, vehicle_configs
 
 __all__ = ["add_parsers", "cmd_sitl", "fleet_from_args"]

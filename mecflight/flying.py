@@ -36,7 +36,7 @@ from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.virtual import VIRTUAL_INSTANCES, LoopTimer, VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, ProgressEvent
-from mecflight.bridge.link import parse_url, udp_factory
+from mecflight.bridge.udp import parse_url, udp_factory
 from mecflight.observer import MissionObserver, parse_edge_executor
 from mecflight.report import REPORT_SCHEMA, FlightReport, FlyReport, build_report, clock_record, jobs_records, link_record
 from mecflight.setpoints import SpeedCheck, generate_setpoints

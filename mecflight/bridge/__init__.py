@@ -11,7 +11,7 @@ The only place in ``mecflight`` that imports pymavlink (and MAVSDK).
 from mecflight.bridge.clock import MissionClock
 from mecflight.bridge.common import Autopilot, FlightError, Telemetry, Timeouts, VehicleBackend, VehicleInfo
 from mecflight.bridge.flight import Flight, FlightConfig, FlightResult, ProgressEvent, VehicleRun, fly_fleet
-from mecflight.bridge.link import parse_url, udp_factory
+from mecflight.bridge.udp import parse_url, udp_factory
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
 from mecflight.bridge.tlog import TlogWriter
 

@@ -33,7 +33,7 @@ from mecflight.bridge.common import (
     VehicleInfo,
     mode_name,
 )
-from mecflight.bridge.link import udp_factory
+from mecflight.bridge.udp import udp_factory
 from mecflight.bridge.pymavlink_backend import home_from_position
 from mecflight.bridge.tap import MavlinkTap
 from mecflight.bridge.tlog import TlogWriter

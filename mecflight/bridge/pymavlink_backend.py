@@ -48,7 +48,9 @@ from mecflight.bridge.common import (
     mode_name,
     px4_custom_mode,
 )
-from mecflight.bridge.link import MavlinkLink, SigningDrops, mavlink, udp_factory
+from mecflight.bridge.codec import SigningDrops, mavlink
+from mecflight.bridge.link import MavlinkLink
+from mecflight.bridge.udp import udp_factory
 from mecflight.bridge.tlog import TlogWriter
 from mecflight.frames import Geodetic
 

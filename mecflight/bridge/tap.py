@@ -15,7 +15,7 @@ import asyncio
 from typing import Any, Callable
 
 from mecflight.bridge.common import ConnectionFactory, Datagrams
-from mecflight.bridge.link import MavlinkCodec
+from mecflight.bridge.codec import MavlinkCodec
 from mecflight.bridge.tlog import TlogWriter
 
 __all__ = ["MavlinkTap"]

@@ -245,7 +245,7 @@ class VirtualNetwork:
 
     def connection_factory(self) -> ConnectionFactory:
         """The bridge's :data:`ConnectionFactory` (``udpin://`` / ``udpout://`` URLs) on this network."""
-        from mecflight.bridge.link import udp_factory_on
+        from mecflight.bridge.udp import udp_factory_on
 
         return udp_factory_on(self.create_datagram_endpoint)
 

@@ -35,7 +35,7 @@ from mecflight.bridge.common import (
     Autopilot,
     px4_custom_mode,
 )
-from mecflight.bridge.link import MavlinkCodec, mavlink
+from mecflight.bridge.codec import MavlinkCodec, mavlink
 from mecflight.frames import Geodetic
 
 __all__ = ["FakeNetwork", "FakeVehicle"]

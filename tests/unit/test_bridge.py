@@ -19,7 +19,7 @@ from planner.scenario import Scenario
 from mecflight.planning import make_plan
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
-from mecflight.bridge.link import mavlink
+from mecflight.bridge.codec import mavlink
 from mecflight.bridge.virtual import virtual_loop
 from mecflight.flying import build_report
 from mecflight.report import FlightReport

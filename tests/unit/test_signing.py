@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from planner.errors import InputError
 
-from mecflight.bridge.link import MavlinkCodec, _UdpPipe, read_signing_key, signing_timestamp
+from mecflight.bridge.codec import MavlinkCodec, read_signing_key, signing_timestamp
+from mecflight.bridge.udp import _UdpPipe
 from mecflight.cli import main
 from sitl.codec import DropCounters, Encoder, FrameParser
 

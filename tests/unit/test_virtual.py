@@ -10,7 +10,7 @@ import time
 import pytest
 
 from mecflight.bridge.clock import MissionClock
-from mecflight.bridge.link import MavlinkCodec, mavlink
+from mecflight.bridge.codec import MavlinkCodec, mavlink
 from mecflight.bridge.virtual import LoopTimer, VirtualMissionClock, VirtualNetwork, VirtualTimeLoop, virtual_loop
 from sitl.clock import LoopClock
 

@@ -1,0 +1,129 @@
+"""pymavlink's MAVLink 2 codec without its file IO, optionally signing; the signing key file.
+
+MAVLink 2 signing (``signing_key``, 32 bytes): every outgoing frame is
+signed (``sha256(key + frame)[:6]``, a 48-bit timestamp in 10 µs since
+2015-01-01 that never goes backwards, our ``link_id``), and only signed
+frames are accepted: unsigned frames of any type — HEARTBEAT included, since
+an unsigned heartbeat could spoof the armed state or mode and keep a dead
+link looking alive — forged signatures and replays are dropped and counted
+in :class:`SigningDrops`. The signature is checked *before* a stream's
+timestamp is advanced (pymavlink's own check does it the other way round, so
+one forged frame with a future timestamp would lock out the real vehicle);
+the check itself is :class:`sitl.wire.SignatureCheck`, the SITL's too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from planner.errors import InputError
+from sitl import wire
+from sitl.wire import SIGNING_KEY_BYTES, SignatureCheck, Verdict, signing_timestamp
+
+__all__ = ["GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "SigningDrops", "mavlink", "read_signing_key",
+           "signing_timestamp"]
+
+GCS_SYSID, GCS_COMPID = 255, 190
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """A 32-byte MAVLink 2 signing key from a file of 64 hex characters (whitespace ignored).
+
+    Raises :class:`InputError` ``F: signing key: what is wrong`` (:func:`sitl.wire.read_signing_key`).
+    """
+    try:
+        return wire.read_signing_key(path)
+    except wire.SigningKeyError as exc:
+        raise InputError(str(path), "signing key", str(exc)) from None
+
+
+@dataclass(slots=True)
+class SigningDrops:
+    """Frames a signing link refused, by reason; ``accepted`` counts the good signatures."""
+
+    accepted: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0  # timestamp not after the stream's last, or a new stream over a minute old
+
+    def refused(self) -> int:
+        return self.unsigned + self.bad_signature + self.replayed
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class MavlinkCodec:
+    """pymavlink's MAVLink 2 encoder/decoder without its file IO, optionally signing.
+
+    With ``signing_key`` every encoded frame is signed and :meth:`decode`
+    returns only frames with a good signature and a fresh timestamp; what it
+    refuses is counted in ``signing_drops``. ``bad_data`` counts datagram
+    parts pymavlink could not decode at all.
+    """
+
+    def __init__(self, sysid: int = GCS_SYSID, compid: int = GCS_COMPID, signing_key: bytes | None = None,
+                 link_id: int = 0) -> None:
+        if signing_key is not None and (not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != SIGNING_KEY_BYTES):
+            raise ValueError(f"signing_key must be {SIGNING_KEY_BYTES} bytes")
+        if not 0 <= link_id <= 255:
+            raise ValueError("link_id must be in 0..255")
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.key = bytes(signing_key) if signing_key is not None else None
+        self.signing_drops = SigningDrops()
+        self.bad_data = 0
+        self._check = SignatureCheck(self.key) if self.key is not None else None
+        if self.key is not None:
+            self._rx = mavlink.MAVLink(None)  # decodes without pymavlink's signature check; ours is in _verify
+            self._rx.robust_parsing = True
+            sign = self.mav.signing
+            sign.secret_key, sign.link_id, sign.sign_outgoing = self.key, link_id, True
+            sign.timestamp = signing_timestamp()
+        else:
+            self._rx = self.mav
+
+    @property
+    def signing(self) -> bool:
+        return self.key is not None
+
+    def decode(self, data: bytes) -> list[Any]:
+        """The acceptable messages in one datagram (a frame never spans datagrams: leftovers are dropped)."""
+        rx = self._rx
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # hostile input: robust parsing should not raise, but never let a datagram kill the link
+            msgs = [None]
+        if rx.buf_len() > 0 or msgs == [None]:
+            self.bad_data += 1  # a truncated frame: forget it, so it cannot swallow the next datagram
+            rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+            msgs = [m for m in msgs if m is not None]
+        good = []
+        for m in msgs:
+            if isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown)):
+                self.bad_data += 1  # an unknown msgid cannot be CRC-checked: for us it is noise, not a frame
+            elif self.key is None or self._verify(bytes(m.get_msgbuf())):
+                good.append(m)
+        return good
+
+    def _verify(self, buf: bytes) -> bool:
+        """sitl.wire's check: signature first, then the stream's timestamp."""
+        verdict = self._check.verify(buf)
+        drops = self.signing_drops
+        if verdict is Verdict.OK:
+            drops.accepted += 1
+            return True
+        setattr(drops, verdict.value, getattr(drops, verdict.value) + 1)
+        return False
+
+    def encode(self, msg: Any) -> bytes:
+        sign = self.mav.signing
+        if sign.sign_outgoing:  # wall clock, never backwards (pymavlink adds 1 per frame)
+            sign.timestamp = max(sign.timestamp, signing_timestamp())
+        buf = bytes(msg.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
