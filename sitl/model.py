@@ -36,12 +36,13 @@ the pack voltage ``U = cells · (4.2 − 0.7·used_fraction)`` V.
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, replace
 from typing import Optional
 
-from .config import Propulsion
+
+from .state import (ACCEPTED, HOLD_LIKE, FlightParams, Mode, Outcome, Result, RtlPhase, Setpoint,
+                    StepInputs, Vec3, VehicleState)
 
 __all__ = [
     "Mode",
@@ -64,9 +65,6 @@ __all__ = [
     "GRAVITY_M_S2",
 ]
 
-Vec3 = tuple[float, float, float]
-OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
-
 GRAVITY_M_S2 = 9.80665
 KP_POS = 1.0  # 1/s, position error → velocity correction (linear region)
 KV = 4.0  # 1/s, velocity error → acceleration
@@ -76,168 +74,6 @@ YAW_RATE_MAX_RAD_S = math.radians(90.0)
 FORCE_DISARM_MAGIC = 21196.0
 _VOLT_FULL_CELL = 4.2
 _VOLT_SAG_CELL = 0.7
-
-
-class Mode(enum.Enum):
-    """Flight modes, personality-neutral (see ``sitl.personality`` for wire numbers)."""
-
-    MANUAL = "manual"  # PX4 MANUAL/STABILIZED, ArduPilot STABILIZE: no RC here → holds
-    ALTCTL = "altctl"  # PX4 ALTCTL, ArduPilot ALT_HOLD: holds
-    POSCTL = "posctl"  # PX4 POSCTL, ArduPilot POSHOLD: holds
-    HOLD = "hold"  # PX4 AUTO.LOITER, ArduPilot LOITER/BRAKE
-    TAKEOFF = "takeoff"  # PX4 AUTO.TAKEOFF (ArduPilot takes off inside GUIDED)
-    LAND = "land"
-    RTL = "rtl"
-    OFFBOARD = "offboard"  # PX4 OFFBOARD, ArduPilot GUIDED
-
-
-HOLD_LIKE = frozenset({Mode.MANUAL, Mode.ALTCTL, Mode.POSCTL, Mode.HOLD})
-
-
-class RtlPhase(enum.Enum):
-    CLIMB = "climb"
-    RETURN = "return"
-    DESCEND = "descend"
-
-
-class Result(enum.IntEnum):
-    """MAV_RESULT values used for command outcomes."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-
-
-@dataclass(frozen=True, slots=True)
-class Outcome:
-    result: Result
-    text: str = ""
-
-    @property
-    def ok(self) -> bool:
-        return self.result is Result.ACCEPTED
-
-
-ACCEPTED = Outcome(Result.ACCEPTED)
-
-
-@dataclass(frozen=True, slots=True)
-class Setpoint:
-    """An offboard setpoint as received; ``None`` marks an ignored field.
-
-    ``t_s`` is the sim time it arrived; it is extrapolated from there.
-    """
-
-    t_s: float
-    pos_ned_m: OptVec3 = (None, None, None)
-    vel_ned_m_s: OptVec3 = (None, None, None)
-    acc_ned_m_s2: OptVec3 = (None, None, None)
-    yaw_rad: Optional[float] = None
-    yaw_rate_rad_s: Optional[float] = None
-
-
-@dataclass(frozen=True, slots=True)
-class FlightParams:
-    """The parameter values ``step`` uses, SI units (built from the param table)."""
-
-    takeoff_alt_m: float = 2.5
-    rtl_alt_m: float = 60.0
-    offboard_loss_s: float = 1.0
-    offboard_loss_action: int = 5
-    disarm_land_s: float = 2.0
-    xy_vel_max_m_s: float = 60.0
-    xy_cruise_m_s: float = 15.0
-    acc_max_m_s2: float = 5.0
-    jerk_max_m_s3: float = 20.0
-    z_vel_up_m_s: float = 5.0
-    z_vel_dn_m_s: float = 3.0
-    takeoff_speed_m_s: float = 3.0
-    land_speed_m_s: float = 1.0
-    land_alt2_m: float = 5.0
-    battery_capacity_mah: float = 10000.0
-    battery_cells: int = 6
-
-    @classmethod
-    def from_values(cls, values: dict[str, float]) -> "FlightParams":
-        """From a key → value dict as held by ``sitl.params``."""
-        return cls(
-            takeoff_alt_m=values["MIS_TAKEOFF_ALT"],
-            rtl_alt_m=values["RTL_RETURN_ALT"],
-            offboard_loss_s=values["COM_OF_LOSS_T"],
-            offboard_loss_action=int(values["COM_OBL_RC_ACT"]),
-            disarm_land_s=values["COM_DISARM_LAND"],
-            xy_vel_max_m_s=values["MPC_XY_VEL_MAX"],
-            xy_cruise_m_s=values["MPC_XY_CRUISE"],
-            acc_max_m_s2=values["MPC_ACC_HOR_MAX"],
-            jerk_max_m_s3=values["MPC_JERK_MAX"],
-            z_vel_up_m_s=values["MPC_Z_VEL_MAX_UP"],
-            z_vel_dn_m_s=values["MPC_Z_VEL_MAX_DN"],
-            takeoff_speed_m_s=values["MPC_TKO_SPEED"],
-            land_speed_m_s=values["MPC_LAND_SPEED"],
-            land_alt2_m=values["MPC_LAND_ALT2"],
-            battery_capacity_mah=values["BAT1_CAPACITY"],
-            battery_cells=int(values["BAT1_N_CELLS"]),
-        )
-
-    @property
-    def battery_energy_j(self) -> float:
-        """Usable pack energy at the nominal 3.7 V per cell."""
-        return self.battery_capacity_mah * 3.6 * 3.7 * self.battery_cells
-
-
-@dataclass(frozen=True, slots=True)
-class StepInputs:
-    """What ``step`` needs besides the state: parameters and airframe."""
-
-    params: FlightParams = FlightParams()
-    propulsion: Propulsion = Propulsion()
-    ardupilot: bool = False
-    """ArduPilot semantics: GUIDED needs no setpoint to enter and only fails
-    safe after a setpoint arrived in it; no arming in RTL/LAND; no switch to
-    Hold after an auto-disarm. PX4 otherwise."""
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleState:
-    """Complete state of one simulated vehicle (local NED about home)."""
-
-    t_s: float = 0.0
-    pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
-    acc_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
-    yaw_rad: float = 0.0
-    yaw_rate_rad_s: float = 0.0
-    armed: bool = False
-    landed: bool = True
-    mode: Mode = Mode.HOLD
-    mode_since_s: float = 0.0
-    hold_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    takeoff_target_alt_m: float = 0.0
-    guided_takeoff: bool = False  # ArduPilot: climbing inside GUIDED after NAV_TAKEOFF
-    rtl_phase: Optional[RtlPhase] = None
-    rtl_alt_m: float = 0.0
-    setpoint: Optional[Setpoint] = None
-    setpoint_in_mode: bool = False  # a setpoint arrived since OFFBOARD/GUIDED was entered
-    landed_since_s: Optional[float] = None
-    energy_used_j: float = 0.0
-    charge_used_c: float = 0.0
-    power_w: float = 0.0
-    failsafe_count: int = 0
-    failsafe_at_s: Optional[float] = None
-
-    @property
-    def altitude_m(self) -> float:
-        return -self.pos_ned_m[2]
-
-    @property
-    def horizontal_speed_m_s(self) -> float:
-        return math.hypot(self.vel_ned_m_s[0], self.vel_ned_m_s[1])
-
-    @property
-    def in_air(self) -> bool:
-        return not self.landed
 
 
 # ---------------------------------------------------------------- helpers
