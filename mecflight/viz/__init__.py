@@ -88,7 +88,8 @@ docs/visualisation.md has the numbers.
 """
 
 from mecflight.viz.blueprint import make_blueprint
-from mecflight.viz.recorder import NullRecorder, Recorder, make_recorder, view_plan
+from mecflight.viz.buffers import NullRecorder
+from mecflight.viz.recorder import Recorder, make_recorder, view_plan
 from mecflight.viz.series import PlanSeries, plan_series
 from mecflight.viz.sinks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, parse_sink
 from mecflight.viz.style import (ITERATION_TIMELINE, RESERVED_METRICS, TIMELINE, TRAIL_SEGMENT_POINTS, UAV_COLORS,

@@ -23,6 +23,7 @@ from planner.errors import InputError
 from planner.plan import Plan
 
 from mecflight.viz.blueprint import make_blueprint
+from mecflight.viz.buffers import NullRecorder, _Buffer, _Group, _take_points, _times, _UavGroup
 from mecflight.viz.series import PlanSeries, _plan_summary, plan_series
 from mecflight.viz.sinks import (DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, _listening, _no_display,
                                  _pick_port, _start_viewer_process, _stop_process, parse_sink)
@@ -30,94 +31,6 @@ from mecflight.viz.style import (AREA_COLOR, ITERATION_TIMELINE, RESERVED_METRIC
                                  USER_IDLE_COLOR, USER_LOCAL_COLOR, _dim, _LOCAL, _light, uav_color)
 
 __all__ = ["NullRecorder", "Recorder", "make_recorder", "view_plan"]
-
-class NullRecorder:
-    """The recorder for "no ``--rerun``": every method does nothing and costs a function call."""
-
-    enabled = False
-    url: str | None = None
-    sink: SinkSpec | None = None
-
-    def log_plan(self, plan: Plan, *, planned_links: bool = True) -> None:
-        pass
-
-    def log_setpoint(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
-        pass
-
-    def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
-        pass
-
-    def log_flown(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
-        pass
-
-    def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
-        pass
-
-    def log_link(self, user: int, uav_id: int | str | None, t_s: float) -> None:
-        pass
-
-    def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
-        pass
-
-    def log_metric(self, name: str, t_s: float, value: float) -> None:
-        pass
-
-    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        pass
-
-    def flush(self) -> None:
-        pass
-
-    def wait(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self) -> "NullRecorder":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class _Buffer:
-    """Pending rows of one entity: times and a flat list of values."""
-
-    __slots__ = ("path", "t", "v")
-
-    def __init__(self, path: str) -> None:
-        self.path = path
-        self.t: list[float] = []
-        self.v: list[float] = []
-
-
-class _Group:
-    """Buffers flushed together on their own schedule; groups are staggered so flushes spread out."""
-
-    __slots__ = ("due", "buffers")
-
-    def __init__(self, due: float, buffers: dict[str, _Buffer]) -> None:
-        self.due = due
-        self.buffers = buffers
-
-
-class _UavGroup(_Group):
-    """A UAV's live streams, and what the link lines need to follow it."""
-
-    __slots__ = ("uav_id", "setpoint", "flown", "tracking", "queue", "recent", "before", "linked_to_s")
-
-    def __init__(self, uav_id: int | str, due: float) -> None:
-        self.uav_id = uav_id
-        self.setpoint = _Buffer(f"world/uav/{uav_id}/setpoint")
-        self.flown = _Buffer(f"world/uav/{uav_id}/flown")
-        self.tracking = _Buffer(f"metrics/tracking_error_m/{uav_id}")
-        self.queue = _Buffer(f"metrics/queue/{uav_id}")
-        super().__init__(due, {})
-        self.recent: list[tuple[np.ndarray, np.ndarray]] = []  # flushed positions not yet seen by the links
-        self.before: np.ndarray | None = None  # the last position before ``recent``
-        self.linked_to_s = -math.inf  # link rows follow this UAV's samples up to here
-
 
 _GOLDEN = 0.6180339887498949
 
@@ -635,27 +548,6 @@ class Recorder(NullRecorder):
             self._rec.disconnect()
             if self._server is not None:
                 _stop_process(self._server)
-
-
-def _times(buf: _Buffer) -> np.ndarray:
-    t = np.asarray(buf.t, dtype=float)
-    if not np.isfinite(t).all():
-        buf.t.clear()
-        buf.v.clear()
-        raise ValueError(f"{buf.path}: mission times must be finite, got {t[~np.isfinite(t)][0]}")
-    return t
-
-
-def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
-    """Empty a position buffer into times (K,) and positions (K, 3)."""
-    t = _times(buf)
-    flat = np.asarray(buf.v, dtype=float)
-    buf.t.clear()
-    buf.v.clear()
-    if flat.size != 3 * t.size:
-        raise ValueError(f"{buf.path}: positions must be (x, y, z) triples; got {flat.size} numbers "
-                         f"for {t.size} samples")
-    return t, flat.reshape(-1, 3)
 
 
 def make_recorder(sink: str | SinkSpec | None, *, layout: Literal["plan", "flight"] = "flight",
