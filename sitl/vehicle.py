@@ -20,12 +20,14 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Optional
 
 import pymap3d
 
 from . import model
 from .codec import DropCounters, mavlink
+from . import services
 from .link import Link
 from .config import Personality, VehicleConfig
 from .wire import ports_of
@@ -81,7 +83,6 @@ _LOCAL_NED = 1
 _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
-_MISSION_ACCEPTED, _MISSION_NO_SPACE, _MISSION_INVALID_SEQUENCE = 0, 4, 13
 
 
 class Vehicle:
@@ -127,13 +128,13 @@ class Vehicle:
             M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
             M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
             M.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
-            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
-            M.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
-            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
-            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request_item,
-            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request_item,
-            M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
-            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: partial(services.mission_request_list, self),
+            M.MAVLINK_MSG_ID_MISSION_COUNT: partial(services.mission_count, self),
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: partial(services.mission_clear_all, self),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: partial(services.mission_request_item, self),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: partial(services.mission_request_item, self),
+            M.MAVLINK_MSG_ID_TIMESYNC: partial(services.timesync, self),
+            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: partial(services.ftp, self),
         }
         self._builders: dict[int, Callable] = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
@@ -359,7 +360,7 @@ class Vehicle:
             uid=uid, uid2=[0] * 18)
 
     # ------------------------------------------------------------ inbound
-    def _for_me(self, target_system: int, target_component: int) -> bool:
+    def for_me(self, target_system: int, target_component: int) -> bool:
         if target_system not in (0, self.sysid) or target_component not in (0, 1):
             self.drops.foreign_target += 1
             return False
@@ -386,7 +387,7 @@ class Vehicle:
                 link.emit(M.MAVLink_statustext_message(_SEV_WARNING, outcome.text.encode("ascii", "replace")[:50]))
 
     def _on_command_long(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         outcome, follow = self.run_command(msg.command, params, None)
@@ -395,7 +396,7 @@ class Vehicle:
             link.emit(builder(link))
 
     def _on_command_int(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
         outcome, follow = self.run_command(msg.command, params, msg.frame)
@@ -528,7 +529,7 @@ class Vehicle:
 
     # setpoints & modes --------------------------------------------------
     def _on_setpoint_local(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         if msg.coordinate_frame != _LOCAL_NED:
             self.drops.unsupported_frame += 1
@@ -542,7 +543,7 @@ class Vehicle:
         self.state = model.accept_setpoint(self.state, sp)
 
     def _on_setpoint_unsupported(self, link: Link, msg) -> None:
-        if self._for_me(msg.target_system, getattr(msg, "target_component", 0)):
+        if self.for_me(msg.target_system, getattr(msg, "target_component", 0)):
             self.drops.unsupported_frame += 1
 
     def _on_set_mode(self, link: Link, msg) -> None:
@@ -567,7 +568,7 @@ class Vehicle:
                                              spec.type, len(self.table), index)
 
     def _on_param_list(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         for k in range(len(self.table)):
             link.emit(self._param_value(k))
@@ -579,7 +580,7 @@ class Vehicle:
         return self._param_index.get(name.rstrip("\x00"))
 
     def _on_param_read(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         k = self._lookup(msg.param_id, msg.param_index)
         if k is None:
@@ -588,7 +589,7 @@ class Vehicle:
         link.emit(self._param_value(k))
 
     def _on_param_set(self, link: Link, msg) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
+        if not self.for_me(msg.target_system, msg.target_component):
             return
         k = self._lookup(msg.param_id, -1)
         if k is None:
@@ -616,51 +617,6 @@ class Vehicle:
         """Wire value of a parameter by wire name (KeyError if unknown)."""
         spec = self.table[self._param_index[name]]
         return self.values[spec.key] * spec.scale
-
-    # missions (none stored) ------------------------------------------------
-    def _on_mission_request_list(self, link: Link, msg) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
-            link.emit(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                      getattr(msg, "mission_type", 0)))
-
-    def _on_mission_count(self, link: Link, msg) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
-            result = _MISSION_ACCEPTED if msg.count == 0 else _MISSION_NO_SPACE
-            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result,
-                                                    getattr(msg, "mission_type", 0)))
-
-    def _on_mission_clear_all(self, link: Link, msg) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
-            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    _MISSION_ACCEPTED, getattr(msg, "mission_type", 0)))
-
-    def _on_mission_request_item(self, link: Link, msg) -> None:
-        if self._for_me(msg.target_system, msg.target_component):
-            link.emit(M.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    _MISSION_INVALID_SEQUENCE, getattr(msg, "mission_type", 0)))
-
-    def _on_timesync(self, link: Link, msg) -> None:
-        if msg.tc1 == 0:
-            link.emit(M.MAVLink_timesync_message(int(self.now_s() * 1e9), msg.ts1))
-
-    def _on_ftp(self, link: Link, msg) -> None:
-        """No file system here: NAK every MAVLink FTP request (ACK session resets),
-        so ground stations fall back to the parameter protocol at once."""
-        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, 1):
-            self.drops.foreign_target += 1
-            return
-        req = bytes(msg.payload[:12])
-        if len(req) < 12:
-            return
-        seq = int.from_bytes(req[0:2], "little")
-        session, opcode = req[2], req[3]
-        if opcode in (1, 2):  # TerminateSession, ResetSessions
-            reply_op, data = 128, b""
-        else:
-            reply_op, data = 129, bytes((10 if opcode in (3, 4, 5, 6, 7, 9) else 7,))  # FileNotFound / UnknownCommand
-        body = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes((session, reply_op, len(data), opcode, 0, 0))
-        payload = list(body + bytes(4) + data) + [0] * (251 - 12 - len(data))
-        link.emit(M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
 
     # the link a command arrived on (SET_MESSAGE_INTERVAL applies per link)
     @property

@@ -132,6 +132,11 @@ def test_mavlink_table_names_existing_handlers():
     sitl_names = {n for r in rows for n in re.findall(r"`(_\w+|run_command|statustext)`", r[2])}
     assert len(sitl_names) > 20
     missing = sorted(f"Vehicle.{n}" for n in sitl_names if not hasattr(Vehicle, n))
+    from sitl import services
+
+    service_names = {n for r in rows for n in re.findall(r"`services\.(\w+)`", r[2])}
+    assert len(service_names) >= 6
+    missing += sorted(f"sitl.services.{n}" for n in service_names if not hasattr(services, n))
     for backend, cls in (("pymavlink", PymavlinkBackend), ("mavsdk", MavsdkBackend)):
         names = {n for r in rows for n in re.findall(backend + r" `(\w+)`", r[3])}
         assert names, backend
