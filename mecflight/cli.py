@@ -90,6 +90,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     warning = overload_warning(plan.metrics)
     if warning is not None:
         _error_line(f"warning: {warning}")
+    infeasible = plan.history["details"].get("infeasible_tasks")
+    if infeasible:
+        _error_line(f"warning: {len(infeasible)} tasks meet their deadline nowhere (hard deadlines); "
+                    f"listed as [slot, user] in the plan's history.details.infeasible_tasks")
     timings = plan.history["timings"]
     out.print(_metrics_table(f"{plan.method} plan, seed {plan.instance.seed} ({plan.status.value})",
                              {"value": plan.metrics.to_dict()}))

@@ -5,7 +5,7 @@ term of ρ and every constraint on (A, F) is per slot or per (slot, UAV): the
 joint problem in (A, F) splits into one problem per slot. Relative to running
 every task locally, a UAV m serving the user set S in slot n costs
 
-    Δ_m(S) = Σ_{u∈S} [w_d·(D_u/R_um + W_u/f_u) + w_e·κ·f_u²·W_u − w_k·D_u − w_d·W_u/f_loc]
+    Δ_m(S) = Σ_{u∈S} [w_d·(D_u/R_um + W_u/f_u) + w_e·κ·f_u²·W_u − w_k·D_u − w_d·W_u/f_loc − w_x·[W_u/f_loc > τ_u]]
 
 at the KKT shares f of S (:func:`planner.allocation.allocate_groups`, deadline
 floors included), +∞ when |S| > S_max or the floors do not fit. A slot's optimum
@@ -58,7 +58,8 @@ class OffloadProblem:
     work_cycles: (n_slot, n_user) W = D·C; floor_hz: (n_slot, n_user, n_uav) deadline floors
     (inf where the deadline cannot be met); pair_cost: (n_slot, n_user, n_uav) the CPU-free
     part of Δ, w_d·D/R − w_k·D − local; ok: (n_slot, n_user, n_uav) pairs that may offload;
-    local: (n_slot, n_user) the local cost w_d·W/f_loc (0 without a task).
+    local: (n_slot, n_user) the local cost w_d·W/f_loc, plus the miss weight where the device
+    misses the deadline (0 without a task).
     """
 
     work_cycles: np.ndarray
@@ -115,9 +116,18 @@ def offload_problem(
     w_delay: float,
     w_energy: float,
     w_bits: float,
+    deadline_s: np.ndarray | None = None,
+    w_miss: float = 0.0,
 ) -> OffloadProblem:
-    """Build the problem; shapes as in :class:`OffloadProblem`, task_bits (n_slot, n_user)."""
-    local = np.where(task_bits > 0, w_delay * work_cycles / user_cpu_hz, 0.0)
+    """Build the problem; shapes as in :class:`OffloadProblem`, task_bits (n_slot, n_user).
+
+    With ``deadline_s`` (n_user,) and ``w_miss``, a task whose device alone misses its deadline
+    costs w_miss more at home; an offloaded task meets it (its floor), so Δ prices the miss exactly.
+    """
+    late = np.zeros_like(work_cycles, dtype=bool)
+    if deadline_s is not None:
+        late = (task_bits > 0) & (work_cycles / user_cpu_hz > np.asarray(deadline_s)[None, :] * (1 + 1e-9))
+    local = np.where(task_bits > 0, w_delay * work_cycles / user_cpu_hz + np.where(late, w_miss, 0.0), 0.0)
     ok = (task_bits[:, :, None] > 0) & (rate_bps > 0) & np.isfinite(floor_hz) & (floor_hz <= cpu_max_hz)
     with np.errstate(divide="ignore", invalid="ignore"):
         pair = w_delay * task_bits[:, :, None] / rate_bps - w_bits * task_bits[:, :, None] - local[:, :, None]

@@ -128,7 +128,8 @@ def kkt_problem(scenario: Scenario, instance: Instance, rate_bps: np.ndarray, w:
     work = instance.task_bits * instance.cycles_per_bit[None, :]
     return offload_problem(instance.task_bits, work, deadline_floor_hz(instance, rate_bps), rate_bps,
                            scenario.uav.tasks_per_slot_max, scenario.uav.cpu_max_hz, scenario.users.cpu_hz,
-                           scenario.uav.switched_capacitance, w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+                           scenario.uav.switched_capacitance, w.delay_per_s, w.energy_per_j, w.bits_per_bit,
+                           instance.deadline_s, w.miss_per_task)
 
 
 def resolve_strategy(scenario: Scenario, strategy: Strategy) -> Strategy:
@@ -166,7 +167,7 @@ def optimal_offload(strategy: Strategy) -> OffloadFn:
         estimate = cpu_estimate(d.offload, d.cpu_hz, scenario.uav.cpu_max_hz)
         costs = offload_costs(instance.task_bits, work, instance.deadline_s, ev.rate_bps, estimate,
                               scenario.users.cpu_hz, scenario.uav.switched_capacitance,
-                              w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+                              w.delay_per_s, w.energy_per_j, w.bits_per_bit, w.miss_per_task)
         result = solve_offloading(costs, scenario.uav.tasks_per_slot_max, strategy,
                                   scenario.solver.rounding_threshold, _lp_solver(scenario))
         if strategy is not Strategy.ASSIGNMENT:
@@ -178,7 +179,7 @@ def optimal_offload(strategy: Strategy) -> OffloadFn:
         marginal = marginal_offload_costs(instance.task_bits, work, instance.deadline_s, ev.rate_bps,
                                           scenario.uav.cpu_max_hz, scenario.uav.tasks_per_slot_max,
                                           scenario.users.cpu_hz, scenario.uav.switched_capacitance,
-                                          w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+                                          w.delay_per_s, w.energy_per_j, w.bits_per_bit, w.miss_per_task)
         second = solve_offloading(marginal, scenario.uav.tasks_per_slot_max, strategy)
         solver_s = result.solver_s + second.solver_s
         best, best_rho, best_cpu = result.offload, np.inf, None

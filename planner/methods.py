@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
+
+import numpy as np
 
 from planner.baselines import plan_erjotc, plan_joract, plan_jorapt, plan_mojratc, plan_nojratc, plan_rojratc
 from planner.errors import InputError
 from planner.instance import Instance
 from planner.jtoratc import plan_jtoratc
 from planner.local import plan_local
+from planner.model import evaluate, infeasible_tasks
 from planner.result import PlanResult
 from planner.scenario import Scenario
 
@@ -30,8 +34,19 @@ METHODS: dict[str, Method] = {
 
 
 def run_method(name: str, scenario: Scenario, instance: Instance, **options: Any) -> PlanResult:
+    """Run a method by name. Under ``objective.deadlines = "hard"`` the plan is still made (the
+    rest is planned as usual) and ``details["infeasible_tasks"]`` lists, as [slot, user], every task
+    that meets its deadline nowhere on the plan's trajectory (:func:`planner.model.infeasible_tasks`);
+    ``details["missed_tasks"]`` lists every task the plan misses (those, and any the fleet had no
+    room for)."""
     try:
         method = METHODS[name]
     except KeyError:
         raise InputError("--method", name, f"unknown method (known: {', '.join(METHODS)})") from None
-    return method(scenario, instance, **options)
+    result = method(scenario, instance, **options)
+    if scenario.objective.deadlines == "hard" and result.decisions is not None:
+        listed = infeasible_tasks(scenario, instance, result.decisions.pos_m)
+        missed = evaluate(scenario, instance, result.decisions).missed
+        result = replace(result, details={**result.details, "infeasible_tasks": listed,
+                                          "missed_tasks": [[int(n), int(u)] for n, u in zip(*np.nonzero(missed))]})
+    return result

@@ -29,6 +29,8 @@ __all__ = [
     "channel_gain",
     "dbm_to_w",
     "evaluate",
+    "HARD_MISS_FACTOR",
+    "infeasible_tasks",
     "load_factor",
     "los_probability",
     "objective_weights",
@@ -111,25 +113,56 @@ def rate_bps(gain: np.ndarray, scenario: Scenario) -> np.ndarray:
     return scenario.channel.bandwidth_hz * np.log2(1.0 + snr)
 
 
+# Under objective.deadlines = "hard" a miss costs HARD_MISS_FACTOR·(1 + w_T + w_E + w_K): more than
+# the normalised terms of a whole plan can move, so no gain elsewhere buys a miss (docs/model.md).
+HARD_MISS_FACTOR = 1e4
+
+
 @dataclass(frozen=True)
 class Weights:
-    """Objective weights in SI units: ρ = delay_per_s·T + energy_per_j·E − bits_per_bit·K."""
+    """Objective weights in SI units: ρ = delay_per_s·T + energy_per_j·E − bits_per_bit·K + miss_per_task·X.
+
+    X is the number of missed deadlines; miss_per_task = 0 is the paper's ρ.
+    """
 
     delay_per_s: float
     energy_per_j: float
     bits_per_bit: float
+    miss_per_task: float = 0.0
 
 
 def objective_weights(scenario: Scenario, instance: Instance) -> Weights:
-    """Weights scaled by the normalisers T_ref (all-local delay), E_ref (hover energy), K_ref (all bits)."""
+    """Weights scaled by the normalisers T_ref (all-local delay), E_ref (hover energy), K_ref (all bits),
+    X_ref (the number of tasks); under ``deadlines = "hard"`` the miss weight is at least the hard penalty."""
     obj = scenario.objective
     if not obj.normalise:
-        return Weights(obj.weight_delay, obj.weight_energy, obj.weight_bits)
-    work = instance.task_bits * instance.cycles_per_bit[None, :]
-    t_ref = float(work.sum() / scenario.users.cpu_hz) or 1.0
-    e_ref = float(scenario.uav.count * scenario.time.horizon_s * propulsion_power_w(0.0, scenario.propulsion)) or 1.0
-    k_ref = float(instance.task_bits.sum()) or 1.0
-    return Weights(obj.weight_delay / t_ref, obj.weight_energy / e_ref, obj.weight_bits / k_ref)
+        w = Weights(obj.weight_delay, obj.weight_energy, obj.weight_bits, obj.weight_miss)
+    else:
+        work = instance.task_bits * instance.cycles_per_bit[None, :]
+        t_ref = float(work.sum() / scenario.users.cpu_hz) or 1.0
+        e_ref = float(scenario.uav.count * scenario.time.horizon_s * propulsion_power_w(0.0, scenario.propulsion)) or 1.0
+        k_ref = float(instance.task_bits.sum()) or 1.0
+        x_ref = float(np.count_nonzero(instance.task_bits > 0)) or 1.0
+        w = Weights(obj.weight_delay / t_ref, obj.weight_energy / e_ref, obj.weight_bits / k_ref,
+                    obj.weight_miss / x_ref)
+    if obj.deadlines == "hard":
+        hard = HARD_MISS_FACTOR * (1.0 + obj.weight_delay + obj.weight_energy + obj.weight_bits)
+        w = Weights(w.delay_per_s, w.energy_per_j, w.bits_per_bit, max(w.miss_per_task, hard))
+    return w
+
+
+def infeasible_tasks(scenario: Scenario, instance: Instance, pos_m: np.ndarray) -> list[list[int]]:
+    """[slot, user] of every task that meets its deadline nowhere on this trajectory (n_uav, n_slot, 2):
+    not on its device (W/f_u > τ) and not on any UAV at the whole f_max (D/R + W/f_max > τ)."""
+    bits = instance.task_bits
+    work = bits * instance.cycles_per_bit[None, :]
+    dist = uav_user_distance_m(pos_m, instance.user_pos_m, scenario.uav.altitude_m)
+    rate = rate_bps(channel_gain(dist, scenario.uav.altitude_m, scenario.channel), scenario)
+    tau = instance.deadline_s[None, :] * (1 + 1e-9)
+    with np.errstate(divide="ignore"):
+        best_uav_s = (bits[:, :, None] / rate).min(axis=2) + work / scenario.uav.cpu_max_hz
+    nowhere = (bits > 0) & (work / scenario.users.cpu_hz > tau) & (best_uav_s > tau)
+    return [[int(n), int(u)] for n, u in zip(*np.nonzero(nowhere))]
 
 
 @dataclass(frozen=True, eq=False)
@@ -224,7 +257,7 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
 
 
 def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, rate_bps_override: np.ndarray | None = None) -> Evaluation:
-    """Totals and the normalised objective of eq. 14, each task counted once.
+    """Totals and the normalised objective of eq. 14 plus the miss penalty, each task counted once.
 
     Under ``compute.occupancy = "queued"`` a task's delay runs from its release
     to its finish on a shared processor (waiting included, past the horizon if
@@ -259,13 +292,15 @@ def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, ra
     delay_total = float(delay.sum())
     w = objective_weights(scenario, instance)
     energy = flight_j + compute_j
-    objective = w.delay_per_s * delay_total + w.energy_per_j * energy - w.bits_per_bit * offloaded_bits
+    misses = int(missed.sum())
+    objective = (w.delay_per_s * delay_total + w.energy_per_j * energy - w.bits_per_bit * offloaded_bits
+                 + w.miss_per_task * misses)
     metrics = Metrics(
         objective=float(objective),
         delay_s=delay_total,
         uav_energy_j=energy,
         offloaded_bits=offloaded_bits,
-        deadline_misses=int(missed.sum()),
+        deadline_misses=misses,
         flight_energy_j=flight_j,
         compute_energy_j=compute_j,
         tasks=int(has_task.sum()),

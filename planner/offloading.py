@@ -5,7 +5,7 @@ Per slot the problem is a bipartite b-matching of users to UAV servers
 (slot, user, UAV) pair the cost is linear in the decision:
 
     c[n,u,m]   = w_d·(D/R + W/f) + w_e·κ f² W − w_k·D     (offload; +∞ if T_off > τ)
-    c_loc[n,u] = w_d·W/f_u                                 (local)
+    c_loc[n,u] = w_d·W/f_u + w_x·[W/f_u > τ]              (local; w_x the miss weight)
 
 ``assignment`` solves it exactly (min-cost assignment on S_max copies of each
 UAV plus one local column per user; the LP is totally unimodular so this is
@@ -30,8 +30,8 @@ from scipy.optimize import linear_sum_assignment
 
 from planner.solvers import SolveStatus, solve_lp
 
-__all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "marginal_offload_costs", "offload_costs",
-           "solve_offloading"]
+__all__ = ["OffloadCosts", "OffloadResult", "Strategy", "cpu_estimate", "local_cost", "marginal_offload_costs",
+           "offload_costs", "solve_offloading"]
 
 _BIG = 1e18  # stands for +∞ in the assignment matrix (scipy rejects rows of all-inf)
 
@@ -93,6 +93,7 @@ def offload_costs(
     w_delay: float,
     w_energy: float,
     w_bits: float,
+    w_miss: float = 0.0,
 ) -> OffloadCosts:
     """Linear costs of each decision; shapes as in the module docstring."""
     D = task_bits[:, :, None]
@@ -101,7 +102,15 @@ def offload_costs(
         t_off = D / rate_bps + W / cpu_hz
     cost = w_delay * t_off + w_energy * kappa * cpu_hz**2 * W - w_bits * D
     ok = (task_bits[:, :, None] > 0) & (cpu_hz > 0) & np.isfinite(t_off) & (t_off <= deadline_s[None, :, None])
-    return OffloadCosts(np.where(ok, cost, np.inf), w_delay * work_cycles / user_cpu_hz)
+    return OffloadCosts(np.where(ok, cost, np.inf), local_cost(work_cycles, deadline_s, user_cpu_hz, w_delay, w_miss))
+
+
+def local_cost(work_cycles: np.ndarray, deadline_s: np.ndarray, user_cpu_hz: float, w_delay: float,
+               w_miss: float = 0.0) -> np.ndarray:
+    """(n_slot, n_user): w_d·W/f_u, plus w_x where the device alone misses the deadline (n_user,); 0 without a task."""
+    local_s = work_cycles / user_cpu_hz
+    late = (work_cycles > 0) & (local_s > deadline_s[None, :] * (1 + 1e-9))
+    return w_delay * local_s + np.where(late, w_miss, 0.0)
 
 
 def marginal_offload_costs(
@@ -116,6 +125,7 @@ def marginal_offload_costs(
     w_delay: float,
     w_energy: float,
     w_bits: float,
+    w_miss: float = 0.0,
 ) -> OffloadCosts:
     """Costs with congestion priced in: the k-th task on a server adds its marginal delay.
 
@@ -134,7 +144,7 @@ def marginal_offload_costs(
         cost = w_delay * (trans + (2 * k - 1) * W / cpu_max_hz) + w_energy * kappa * share**2 * W - w_bits * D
     ok = (D > 0) & np.isfinite(t_off) & (t_off <= deadline_s[None, :, None, None])
     per_copy = np.where(ok, cost, np.inf)
-    return OffloadCosts(per_copy[..., 0], w_delay * work_cycles / user_cpu_hz, per_copy)
+    return OffloadCosts(per_copy[..., 0], local_cost(work_cycles, deadline_s, user_cpu_hz, w_delay, w_miss), per_copy)
 
 
 def _assignment(costs: OffloadCosts, capacity: int) -> tuple[np.ndarray, float]:

@@ -7,8 +7,10 @@ user) and puts each task where its weighted cost is least given everything
 booked before it — its own device, or a UAV server with room in that slot
 (``uav.tasks_per_slot_max``) whose own service time meets the deadline:
 
-    cost = w_T · (finish − release) + w_E · κ f² D C − w_K · D      (offloaded)
-    cost = w_T · (finish − release)                                   (local)
+    cost = w_T · (finish − release) + w_E · κ f² D C − w_K · D + w_X·[late]   (offloaded)
+    cost = w_T · (finish − release) + w_X·[late]                               (local)
+
+where ``late`` is finish − release > τ and w_X the miss weight (``objective.weight_miss``).
 
 with ``finish`` from :func:`planner.queueing.admit`, the discipline the
 evaluation and the dispatcher use, so the step's delays are the plan's. A
@@ -49,6 +51,7 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
     energy_cost = w.energy_per_j * kappa * f_max**2 * work  # (N, U)
     bits_gain = w.bits_per_bit * bits
+    tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
     offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
     cpu_hz = np.zeros((n_slot, n_user, n_uav))
     servers = [QueueState()] * n_uav
@@ -59,12 +62,12 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
         used = np.zeros(n_uav, dtype=int)
         for u in np.nonzero(bits[n] > 0)[0]:
             _, finish, device_after = admit(devices[u], f_user, release, f_user, work[n, u])
-            best_cost, best_m, best_state = w.delay_per_s * (finish - release), -1, device_after
+            best_cost, best_m, best_state = _timed_cost(w, finish - release, tau[u]), -1, device_after
             for m in range(n_uav):
                 if used[m] >= cap or not own_ok[n, u, m]:
                     continue
                 _, finish, server_after = admit(servers[m], f_max, release + trans_s[n, u, m], f_max, work[n, u])
-                cost = w.delay_per_s * (finish - release) + energy_cost[n, u] - bits_gain[n, u]
+                cost = _timed_cost(w, finish - release, tau[u]) + energy_cost[n, u] - bits_gain[n, u]
                 if cost < best_cost:
                     best_cost, best_m, best_state = cost, m, server_after
             if best_m < 0:
@@ -75,3 +78,8 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
                 offload[n, u, best_m] = True
                 cpu_hz[n, u, best_m] = f_max
     return offload, cpu_hz
+
+
+def _timed_cost(w: Weights, delay_s: float, deadline_s: float) -> float:
+    """w_T·delay plus the miss weight when the delay passes the deadline."""
+    return w.delay_per_s * delay_s + (w.miss_per_task if delay_s > deadline_s else 0.0)

@@ -33,6 +33,7 @@ __all__ = [
     "Time",
     "Uav",
     "Users",
+    "DEADLINES",
     "OCCUPANCIES",
     "default_start_positions",
     "load_scenario",
@@ -168,7 +169,12 @@ class Objective:
     weight_delay: float = _bound(1.0, ge=0)
     weight_energy: float = _bound(1.0, ge=0)
     weight_bits: float = _bound(1.0, ge=0)
-    # false: weights apply to raw SI totals (per s, per J, per bit).
+    # Penalty per missed deadline; normalised by the number of tasks (0 = the paper's ρ).
+    weight_miss: float = _bound(0.0, ge=0, doc="penalty per missed deadline, over the task count")
+    # "hard": a miss costs more than any other term can gain (planner.model.HARD_MISS_FACTOR), and a
+    # task that meets its deadline nowhere is listed in the plan's details.infeasible_tasks.
+    deadlines: str = "soft"
+    # false: weights apply to raw SI totals (per s, per J, per bit, per miss).
     normalise: bool = True
 
 
@@ -205,9 +211,11 @@ _SECTIONS = {
 }
 
 OCCUPANCIES = ("per-slot", "queued")
+DEADLINES = ("soft", "hard")
 
 _CHOICES = {
     ("compute", "occupancy"): OCCUPANCIES,
+    ("objective", "deadlines"): DEADLINES,
     ("solver", "backend"): ("clarabel", "osqp", "scs"),  # planner.solvers.BACKENDS; ECOS was never called
     ("flight", "end_action"): ("land", "rtl"),
 }

@@ -142,7 +142,7 @@ def matching_costs(scenario: Scenario, instance: Instance, d: Decisions, ev: Eva
     estimate = cpu_estimate(d.offload, d.cpu_hz, scenario.uav.cpu_max_hz)
     costs = offload_costs(instance.task_bits, work, instance.deadline_s, ev.rate_bps, estimate,
                           scenario.users.cpu_hz, scenario.uav.switched_capacitance,
-                          w.delay_per_s, w.energy_per_j, w.bits_per_bit)
+                          w.delay_per_s, w.energy_per_j, w.bits_per_bit, w.miss_per_task)
     return costs.offload, costs.local, ev.rate_bps
 
 
