@@ -40,7 +40,7 @@ def cmd_pareto(args: argparse.Namespace) -> int:
     default = "not planned" if result.default is None else (
         "on the front" if any(r["point"] == result.default["point"] for r in result.front) else "dominated")
     out.print(f"{len(result.points)} points ({result.computed} run, {result.resumed} resumed): "
-              f"{len(result.front)} on the front, {result.dominated} dominated filtered, {result.failed} without a plan; "
+              f"{len(result.front)} on the front, {result.dominated} dominated filtered, {result.failed} without a flyable plan; "
               f"default-weight plan {default}; hypervolume {result.hypervolume:.4f} (reference {job.REFERENCE} "
               f"on normalised axes)")
     out.print(f"wrote {result.csv_path}, {result.summary_path}" + "".join(f", {p}" for p in result.figures))

@@ -26,6 +26,11 @@ terms, so they are comparable across objectives:
    what is the best delay and energy?"), though no planner heuristic can
    guarantee the points of a non-convex front that no weight supports.
 
+Every plan is put through the setpoint generator ``mecflight fly`` runs first
+(:func:`mecflight.setpoints.generate_setpoints`); one that cannot be flown is
+kept in points.csv with status ``unflyable`` and left out of the front, so
+every row of pareto.csv is a plan that flies.
+
 Points are independent: they run serially, on a process pool, or on a Dask
 cluster (the pool and cluster of :mod:`mecflight.experiments`). Every finished
 point is appended to ``DIR/points.csv`` at once; a re-run skips the points it
@@ -58,6 +63,8 @@ from planner.front import OBJECTIVES, dominated_mask, hypervolume, normalise_fro
     parse_objectives, scan_weights
 from planner.methods import METHODS
 from planner.scenario import Scenario, load_scenario
+
+from mecflight.setpoints import InfeasibleSegment, generate_setpoints
 
 __all__ = ["ParetoResult", "Point", "PointJob", "compare_fronts", "epsilon_bounds", "pareto", "plot_front",
            "read_points", "run_point"]
@@ -96,7 +103,7 @@ class ParetoResult:
     front: list[Row]  # the non-dominated rows, as in pareto.csv
     points: list[Row]  # every finished point, as in points.csv
     dominated: int  # planned points filtered out (dominated or repeating a front point)
-    failed: int  # points whose method gave no plan
+    failed: int  # points whose method gave no plan, or a plan that does not fly (points.csv: "unflyable")
     hypervolume: float
     csv_path: Path
     summary_path: Path
@@ -141,7 +148,12 @@ def run_point(job: PointJob) -> Row:
         Path(job.plan_path).parent.mkdir(parents=True, exist_ok=True)
         plan.save(job.plan_path)
         m = plan.metrics
-        row.update(status=plan.status.value, delay_s=m.delay_s, uav_energy_j=m.uav_energy_j,
+        status = plan.status.value
+        try:
+            generate_setpoints(plan)  # what `mecflight fly` runs first: a front plan must fly
+        except InfeasibleSegment:
+            status = "unflyable"
+        row.update(status=status, delay_s=m.delay_s, uav_energy_j=m.uav_energy_j,
                    offloaded_bits=m.offloaded_bits, deadline_misses=m.deadline_misses, objective=m.objective,
                    plan=job.plan_path)
         return row
@@ -386,7 +398,7 @@ def pareto(scenario: Scenario | str | Path | None = None, points: int = 16, out:
 
 def _summarise(rows: list[Row], chosen: Sequence[str], out: Path, method: str, base: Scenario,
                state: dict, errors: list[Row], figure: bool) -> ParetoResult:
-    planned = [r for r in rows if r["plan"]]
+    planned = [r for r in rows if r["plan"] and r["status"] != "unflyable"]
     values = objective_matrix(planned, chosen)
     mask = dominated_mask(values) if planned else np.zeros(0, bool)
     front = sorted((r for r, d in zip(planned, mask) if not d), key=lambda r: tuple(objective_matrix([r], chosen)[0]))
@@ -403,7 +415,8 @@ def _summarise(rows: list[Row], chosen: Sequence[str], out: Path, method: str, b
     summary = {
         "schema": SCHEMA, "method": method, "objectives": list(chosen), "points": len(rows),
         "planned": len(planned), "front": len(front), "dominated_filtered": int(mask.sum()),
-        "failed": len(rows) - len(planned), "errors": len(errors),
+        "failed": sum(1 for r in rows if not r["plan"]),
+        "unflyable": sum(1 for r in rows if r["status"] == "unflyable"), "errors": len(errors),
         "hypervolume": hv, "reference": [REFERENCE] * len(chosen),
         "normalisation": {"lo": lo.tolist(), "hi": hi.tolist(),
                           "axes": [("−" if OBJECTIVES[o][1] < 0 else "") + OBJECTIVES[o][0] for o in chosen]},
@@ -427,7 +440,8 @@ def compare_fronts(fronts: dict[str, Sequence[Row]], objectives: Sequence[str]) 
     Returns ({name: hypervolume}, lo (d,), hi (d,)).
     """
     chosen = parse_objectives(list(objectives))
-    mats = {name: objective_matrix([r for r in rows if r["plan"]], chosen) for name, rows in fronts.items()}
+    mats = {name: objective_matrix([r for r in rows if r["plan"] and r.get("status") != "unflyable"], chosen)
+            for name, rows in fronts.items()}
     union = np.vstack([m for m in mats.values() if len(m)]) if any(len(m) for m in mats.values()) else np.zeros((0, len(chosen)))
     if len(union) == 0:
         return {name: 0.0 for name in fronts}, np.zeros(len(chosen)), np.ones(len(chosen))

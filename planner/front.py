@@ -9,10 +9,14 @@ Objectives (all minimised here; ``bits`` is negated so more offloaded data is be
 
 Weight points (:func:`scan_weights`) are a deterministic low-discrepancy set on the
 simplex of the chosen objectives: an unscrambled Sobol sequence mapped to the
-simplex by sorting (the spacings of sorted uniforms are uniform on the simplex),
+simplex by stick-breaking with Beta inverse CDFs (one-to-one, and uniform on the
+simplex for uniform input, so the points stay well spread and distinct),
 scaled so the weights sum to the number of chosen objectives (the default
 1, 1, 1 is the centre) and floored at ``WEIGHT_FLOOR`` of that sum so no
-objective is ignored outright. Objectives not chosen get weight 0.
+objective is ignored outright. A term of the paper's ρ (delay, energy, bits)
+that is not chosen keeps that floor weight too — with no weight on energy the
+trajectory step has no reason to fly smoothly, and its plans stop being
+flyable — and ``misses``, not chosen, gets 0 (the paper's ρ).
 
 The hypervolume (:func:`hypervolume`) is exact, by slicing along the last axis
 and recursing (HSO): O(n^(d−1)) for n points in d ≤ 4 dimensions, which at the
@@ -60,18 +64,22 @@ def scan_weights(objectives: Sequence[str], count: int) -> np.ndarray:
     k = len(objectives)
     if count <= 0:
         return np.zeros((0, 4))
-    if k == 1:
-        u = np.zeros((count, 0))
-    else:
+    simplex = np.ones((count, 1))
+    if k > 1:
         from scipy.stats import qmc
 
         # Skip the Sobol origin (a vertex), then take the next points: deterministic and well spread.
-        raw = qmc.Sobol(d=k - 1, scramble=False).random(2 ** math.ceil(math.log2(count + 1)))[1:count + 1]
-        u = np.sort(raw, axis=1)
-    edges = np.concatenate([np.zeros((count, 1)), u, np.ones((count, 1))], axis=1)
-    simplex = np.diff(edges, axis=1)  # (count, k), rows sum to 1
+        u = qmc.Sobol(d=k - 1, scramble=False).random(2 ** math.ceil(math.log2(count + 1)))[1:count + 1]
+        rest = np.ones(count)
+        parts = []
+        for j in range(k - 1):  # the share of what is left, Beta(1, k−1−j) by its inverse CDF
+            share = rest * (1.0 - (1.0 - u[:, j]) ** (1.0 / (k - 1 - j)))
+            parts.append(share)
+            rest = rest - share
+        simplex = np.column_stack([*parts, rest])  # (count, k), rows sum to 1
     simplex = WEIGHT_FLOOR + (1.0 - k * WEIGHT_FLOOR) * simplex
     out = np.zeros((count, 4))
+    out[:, :3] = k * WEIGHT_FLOOR
     for j, name in enumerate(objectives):
         out[:, list(OBJECTIVES).index(name)] = k * simplex[:, j]
     return out
