@@ -211,11 +211,22 @@ def test_the_cli_writes_the_front_and_says_what_it_filtered(tmp_path):
     assert front and all(read_plan(r["plan"]).method == "jtoratc" for r in front)
 
 
-def test_a_plan_that_cannot_be_flown_stays_off_the_front(tmp_path):
-    """2 s slots are too short for the jerk limit (mecflight.setpoints): planned, listed, not on the front."""
-    short = SMALL.replace(time={"n_slots": 20, "horizon_s": 40.0})
-    result = pareto(short, 2, tmp_path, objectives="delay,bits", workers=1, figure=False)
+def test_a_plan_that_cannot_be_flown_stays_off_the_front(tmp_path, monkeypatch):
+    """The setpoint generator refuses the default point's plan (injected): listed, not on the front."""
+    import mecflight.pareto as job
+    from mecflight.setpoints import InfeasibleSegment
+
+    real = job.generate_setpoints
+
+    def refuse_default(plan):
+        if plan.scenario.objective.weight_energy == 1.0:  # only the default point has it
+            raise InfeasibleSegment("plan", 0, 3, "injected")
+        return real(plan)
+
+    monkeypatch.setattr(job, "generate_setpoints", refuse_default)
+    result = pareto(SMALL, 3, tmp_path, objectives="delay,bits", workers=1, figure=False)
     points = read_points(tmp_path / "points.csv")
-    assert [r["status"] for r in points] == ["unflyable", "unflyable"] and all(r["plan"] for r in points)
-    assert result.front == [] and read_points(tmp_path / "pareto.csv") == []
-    assert json.loads((tmp_path / "pareto.json").read_text())["unflyable"] == 2
+    assert points[0]["status"] == "unflyable" and points[0]["plan"]
+    assert all(r["status"] != "unflyable" for r in points[1:])
+    assert 0 not in {r["point"] for r in result.front} and result.front
+    assert json.loads((tmp_path / "pareto.json").read_text())["unflyable"] == 1
