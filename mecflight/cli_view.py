@@ -1,5 +1,7 @@
 """``mecflight view PLAN.json [--rerun spawn|serve|save:PATH.rrd]``: look at a plan in rerun.
 
+A ``DIR/pareto.csv`` argument shows a Pareto front instead (:mod:`mecflight.viz_pareto`).
+
 The sink defaults to ``spawn`` (the native viewer in the rerun-sdk wheel): running
 ``view`` on a plan is asking to see it. Without a display that is a one-line error
 that names ``serve`` and ``save:PATH.rrd``. ``serve`` prints the web viewer's
@@ -23,12 +25,18 @@ SINK_HELP = ("where the recording goes: spawn (native viewer; default), serve (w
 def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     view = subparsers.add_parser("view", help="show a plan in rerun: trajectories, offloads, metrics",
                                  description="Show PLAN.json in rerun. " + SINK_HELP + ".")
-    view.add_argument("plan", help="a plan file written by `mecflight plan`")
+    view.add_argument("plan", help="a plan file written by `mecflight plan`, or a DIR/pareto.csv of `mecflight pareto`")
     view.add_argument("--rerun", default="spawn", metavar="SINK", help=SINK_HELP)
     view.set_defaults(func=cmd_view)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    if str(args.plan).endswith(".csv"):
+        from mecflight.viz_pareto import view_front
+
+        n = view_front(args.plan, args.rerun, announce=lambda line: print(line, flush=True))
+        print(f"logged {args.plan}: {n} front plans on the front_point timeline -> {args.rerun}")
+        return 0
     from mecflight.viz import RecorderError, parse_sink, view_plan
 
     sink = parse_sink(args.rerun)  # bad specs fail before the plan is read
