@@ -283,44 +283,66 @@ def _jobs(points: Sequence[Point], scenario: Scenario, method: str, seed: int, o
     return [PointJob(scenario, method, seed, p, str(out / "plans" / f"p{p.index:03d}.json")) for p in points]
 
 
-def _run(jobs: Sequence[PointJob], workers: int | None, cluster: Any, timeout_s: float):
-    """Rows in completion order: serial, a process pool, or Dask (as :func:`mecflight.experiments.run_cells`)."""
-    if not jobs:
-        return
-    if cluster is not None:
+class _Runner:
+    """Where points run: serially, on one process pool, or on one Dask client, kept for both phases
+    (the scans, then the ε points) so the workers start once (as :func:`mecflight.experiments.run_cells`)."""
+
+    def __init__(self, workers: int | None, cluster: Any, timeout_s: float) -> None:
+        self.workers = (os.cpu_count() or 1) if workers is None else workers
+        if cluster is None and self.workers < 1:
+            raise InputError("--workers", str(workers), "must be at least 1")
+        self.cluster, self.timeout_s = cluster, timeout_s
+        self._pool: Any = None
+        self._client: Any = None
+
+    def __enter__(self) -> "_Runner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._client is not None:
+            self._client.close()
+
+    def run(self, jobs: Sequence[PointJob]):
+        """Rows in completion order."""
+        if not jobs:
+            return
+        if self.cluster is not None:
+            yield from self._dask(jobs)
+        elif self.workers == 1:
+            for job in jobs:
+                yield run_point(job)
+        else:
+            yield from self._processes(jobs)
+
+    def _processes(self, jobs: Sequence[PointJob]):
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from mecflight.experiments import _one_blas_thread
+
+        with _one_blas_thread():
+            if self._pool is None:
+                import multiprocessing
+
+                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"))
+            futures = [self._pool.submit(run_point, job) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
+
+    def _dask(self, jobs: Sequence[PointJob]):
         from distributed import Client
         from distributed import as_completed as dask_completed
 
-        try:
-            client = Client(cluster, timeout=timeout_s, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise InputError("--cluster", str(cluster), f"cannot reach a Dask scheduler: {exc}") from None
-        try:
-            for future in dask_completed([client.submit(run_point, j, pure=False) for j in jobs], loop=client.loop):
-                yield future.result()
-        finally:
-            client.close()
-        return
-    workers = (os.cpu_count() or 1) if workers is None else workers
-    if workers < 1:
-        raise InputError("--workers", str(workers), "must be at least 1")
-    if workers == 1 or len(jobs) == 1:
-        for job in jobs:
-            yield run_point(job)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from mecflight.experiments import _one_blas_thread
-
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=multiprocessing.get_context("spawn"))
-    try:
-        with _one_blas_thread():
-            futures = [pool.submit(run_point, job) for job in jobs]
-        for future in as_completed(futures):
+        if self._client is None:
+            try:
+                self._client = Client(self.cluster, timeout=self.timeout_s, set_as_default=False)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise InputError("--cluster", str(self.cluster), f"cannot reach a Dask scheduler: {exc}") from None
+        futures = [self._client.submit(run_point, j, pure=False) for j in jobs]
+        for future in dask_completed(futures, loop=self._client.loop):
             yield future.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _same_point(row: Row, point: Point) -> bool:
@@ -370,7 +392,7 @@ def pareto(scenario: Scenario | str | Path | None = None, points: int = 16, out:
         state["finished"] += len(batch) - len(todo)
         if progress is not None:
             progress(state["finished"], points)
-        for row in _run(_jobs(todo, base, method, seed, out), workers, cluster, connect_timeout_s):
+        for row in runner.run(_jobs(todo, base, method, seed, out)):
             state["finished"] += 1
             if row["status"] == "error":
                 errors.append(row)
@@ -382,12 +404,13 @@ def pareto(scenario: Scenario | str | Path | None = None, points: int = 16, out:
                 progress(state["finished"], points)
 
     first = first_points(base, chosen, points)
-    run(first)
     eps: list[Point] = []
-    if n_eps:
-        misses = [done[p.index]["deadline_misses"] for p in first if p.index in done]
-        eps = _epsilon_points(base, len(first), epsilon_bounds(misses, n_eps))
-        run(eps)
+    with _Runner(workers, cluster, connect_timeout_s) as runner:
+        run(first)
+        if n_eps:
+            misses = [done[p.index]["deadline_misses"] for p in first if p.index in done]
+            eps = _epsilon_points(base, len(first), epsilon_bounds(misses, n_eps))
+            run(eps)
     if progress is not None:
         progress(points, points)  # ε bounds that coincide are planned once
     wanted = [p for p in first + eps if p.index in done and _same_point(done[p.index], p)]

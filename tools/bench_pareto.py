@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         result = pareto(None, args.points, root / f"w{workers}", method=args.method, workers=workers, fresh=True)
         walls[workers] = time.perf_counter() - start
-        points[workers] = [tuple(r[k] for k in _KEY) for r in result.points]
+        points[workers] = [tuple(repr(r[k]) for k in _KEY) for r in result.points]  # repr: NaN bounds compare equal
         print(f"workers {workers}: {walls[workers]:.1f} s wall for {len(result.points)} points "
               f"({len(result.front)} on the front, hypervolume {result.hypervolume:.4f})")
     same = points[1] == points[args.workers]

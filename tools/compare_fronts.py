@@ -77,22 +77,26 @@ def _figure(runs, names, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 4.4), layout="constrained")
+    fig = Figure(figsize=(15, 4.4), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 2)
-    panels = (("delay", "misses"), ("delay", "bits"))
+    axes = fig.subplots(1, 3)
+    panels = (("delay", "misses"), ("delay", "bits"), ("delay", "energy"))
+    markers = ("o", "s", "^", "D", "v", "P", "X")
     scale = {"delay": 1.0, "energy": 1e-3, "bits": 1e-9, "misses": 1.0}
     label = {"delay": "total delay (s)", "energy": "UAV energy (kJ)", "bits": "offloaded data (Gbit)",
              "misses": "deadline misses"}
-    for d, (_, front, default) in runs.items():
+    for k, (d, (_, front, default)) in enumerate(runs.items()):
         for ax, (a, b) in zip(axes, panels):
             ma, mb = OBJECTIVES[a][0], OBJECTIVES[b][0]
             rows = sorted(front, key=lambda r: r[ma])
-            (line,) = ax.plot([r[ma] * scale[a] for r in rows], [r[mb] * scale[b] for r in rows], "o",
-                              label=names[d], markersize=5, alpha=0.8)
+            # The first run is drawn on top, filled; the others hollow with their own marker, so
+            # fronts that coincide on a panel stay visible.
+            (line,) = ax.plot([r[ma] * scale[a] for r in rows], [r[mb] * scale[b] for r in rows],
+                              markers[k % len(markers)], label=names[d], markersize=8 - k, zorder=10 - k,
+                              markerfacecolor=None if k == 0 else "none", linestyle="none")
             if default is not None and default["plan"]:
-                ax.plot([default[ma] * scale[a]], [default[mb] * scale[b]], marker="*", markersize=14,
-                        color=line.get_color(), markeredgecolor="black", linestyle="none")
+                ax.plot([default[ma] * scale[a]], [default[mb] * scale[b]], marker="*", markersize=15 - 2 * k,
+                        color=line.get_color(), markeredgecolor="black", linestyle="none", zorder=20 - k)
     for ax, (a, b) in zip(axes, panels):
         ax.set_xlabel(label[a])
         ax.set_ylabel(label[b])
