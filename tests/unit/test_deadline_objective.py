@@ -126,3 +126,41 @@ def test_bad_objective_keys_name_the_key(section, message):
     with pytest.raises(InputError) as exc:
         scenario_from_dict({"objective": section}, source="s.toml")
     assert message in str(exc.value) and "s.toml" in str(exc.value)
+
+
+@pytest.mark.parametrize("seed", [1, 4, 7])
+def test_search_prices_the_penalty_like_the_exact_step(seed):
+    """Local search works on the same penalised costs: never better than the exact optimum, a local
+    optimum of them, and its Δ is the true change in ρ of its decision."""
+    from planner.search import best_single_moves, current_cost, local_search
+
+    s = _tight({"weight_miss": 5.0})
+    inst = generate_instance(s, seed)
+    base, ev, w, _ = _all_plans(s, inst)
+    problem = kkt_problem(s, inst, ev.rate_bps, w)
+    exact = exact_offloading(problem)
+    result = local_search(problem, np.zeros(problem.shape, bool))
+    assert np.all(result.delta >= exact.delta - 1e-12)
+    assert np.all(best_single_moves(problem, result.offload) <= 1e-12)
+    off, cpu = feasible_allocation(s, inst, result.offload, ev.rate_bps, w)
+    rho = evaluate(s, inst, Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, off, cpu)).metrics.objective
+    assert rho == pytest.approx(ev.metrics.objective + current_cost(problem, result.offload).sum(), rel=1e-9)
+
+
+def test_the_queued_step_counts_a_late_finish_as_a_miss():
+    """Under the queued model the greedy step prices a miss at the finish it books: with a large
+    weight it never misses more than without."""
+    from planner.queued import queued_offloading
+
+    s0 = Scenario.default().replace(users={"count": 6, "deadline_min_s": 1.0, "deadline_max_s": 10.0})
+    inst = generate_instance(s0, 0)
+    loop = reference_loop(s0)
+    shape = (s0.time.n_slots, s0.users.count, s0.uav.count)
+    base = Decisions(loop.pos_m, loop.vel_m_s, loop.acc_m_s2, np.zeros(shape, bool), np.zeros(shape))
+    rate = evaluate(s0, inst, base).rate_bps
+    misses = []
+    for weight in (0.0, 50.0):
+        s = s0.replace(objective={"weight_miss": weight})
+        off, cpu = queued_offloading(s, inst, rate, objective_weights(s, inst))
+        misses.append(evaluate(s, inst, Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, off, cpu)).metrics.deadline_misses)
+    assert misses[1] < misses[0]
