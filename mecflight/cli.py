@@ -90,6 +90,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
     warning = overload_warning(plan.metrics)
     if warning is not None:
         _error_line(f"warning: {warning}")
+    infeasible = plan.history["details"].get("infeasible_tasks")
+    if infeasible:
+        _error_line(f"warning: {len(infeasible)} tasks meet their deadline nowhere (hard deadlines); "
+                    f"listed as [slot, user] in the plan's history.details.infeasible_tasks")
     timings = plan.history["timings"]
     out.print(_metrics_table(f"{plan.method} plan, seed {plan.instance.seed} ({plan.status.value})",
                              {"value": plan.metrics.to_dict()}))
@@ -177,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Modules that each register their own subcommands via add_parsers(subparsers).
 _COMMAND_MODULES: tuple[str, ...] = ("mecflight.cli_view", "mecflight.cli_experiments", "mecflight.cli_fly",
-                                     "mecflight.cli_sitl")
+                                     "mecflight.cli_sitl", "mecflight.cli_pareto")
 
 
 def _default_method() -> str:
@@ -186,7 +190,7 @@ def _default_method() -> str:
 
 # Library errors name the parameter (``offloading``); the command line names its flag.
 _FLAG_OF = {"method": "--method", "offloading": "--offloading", "values": "--values", "seeds": "--seeds",
-            "methods": "--methods"}
+            "methods": "--methods", "objectives": "--objectives"}
 
 
 def _as_flag(exc: InputError) -> InputError:
