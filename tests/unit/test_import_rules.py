@@ -48,3 +48,10 @@ def test_the_rules_see_real_imports():
     assert "numpy" in _imports("planner")["planner/model.py"]
     assert "pymavlink" in _imports("sitl")["sitl/codec.py"]
     assert {"planner", "sitl"} <= set().union(*_imports("mecflight").values())
+
+
+def test_no_module_is_much_over_600_lines():
+    """A reader should not have to page through a thousand-line module to change one thing."""
+    sizes = {str(p.relative_to(ROOT)): len(p.read_text(encoding="utf-8").splitlines())
+             for pkg in ("planner", "sitl", "mecflight") for p in (ROOT / pkg).rglob("*.py")}
+    assert not {m: n for m, n in sizes.items() if n > 650}, sorted(sizes.items(), key=lambda kv: -kv[1])[:5]
