@@ -26,7 +26,7 @@ from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
-from planner.queued import queued_offloading
+from planner.queued import queued_offloading, queued_share_hz
 from planner.reference import Infeasible, reference_loop
 from planner.search import current_cost, local_search
 from planner.solvers import LP_BACKENDS, conic_backend
@@ -90,16 +90,17 @@ def feasible_allocation(
     Returns (offload, cpu_hz). Where a server's floors exceed f_max, the task
     with the largest floor goes back to its device, until all groups fit.
     Under the queued model (docs/design.md §4.4 E41) a slot's tasks need not
-    share a server at once: without a ``share`` rule each gets the whole
-    f_max and they run one after another, which finishes each no later than
-    sharing would.
+    share a server at once: without a ``share`` rule each gets
+    :func:`planner.queued.queued_share_hz` (f_max at the default weights, so they
+    run one after another) raised to its deadline floor.
     """
     offload = offload & (instance.task_bits[:, :, None] > 0)
     floor = deadline_floor_hz(instance, rate_bps)
     offload = offload & np.isfinite(floor) & (floor <= scenario.uav.cpu_max_hz)
     work = instance.task_bits * instance.cycles_per_bit[None, :]
     if share is None and scenario.compute.occupancy == "queued":
-        return offload, np.where(offload, scenario.uav.cpu_max_hz, 0.0)
+        cpu = np.clip(np.maximum(queued_share_hz(scenario, w), floor), None, scenario.uav.cpu_max_hz)
+        return offload, np.where(offload, cpu, 0.0)
     for _ in range(scenario.users.count + 1):
         floor_sum = np.where(offload, floor, 0.0).sum(axis=1)  # (N, M)
         over = floor_sum > scenario.uav.cpu_max_hz

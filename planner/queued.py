@@ -14,9 +14,11 @@ where ``late`` is finish − release > τ and w_X the miss weight (``objective.w
 
 with ``finish`` from :func:`planner.queueing.admit`, the discipline the
 evaluation and the dispatcher use, so the step's delays are the plan's. A
-server task gets the whole f_max: with FIFO service, one task at full speed
-after another finishes each no later than sharing would (shares only pay off
-in energy, whose weight κ f² makes tiny next to the delay it costs). This is
+server task gets the share that minimises its own delay and energy terms,
+clipped to [its deadline floor, f_max] (:func:`queued_share_hz`): at the
+default weights that is the whole f_max — with FIFO service, one task at full
+speed after another finishes each no later than sharing would — and an
+energy-heavy weighting slows tasks down to save compute energy. This is
 earliest-finish list scheduling: greedy, not an optimum over the horizon, but
 it keeps every processor busy, which is what bounds the queues of an
 overloaded mission. The outer loop keeps it only where it lowers ρ.
@@ -31,7 +33,7 @@ from planner.model import Weights
 from planner.queueing import QueueState, admit
 from planner.scenario import Scenario
 
-__all__ = ["queued_offloading"]
+__all__ = ["queued_offloading", "queued_share_hz"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
@@ -49,7 +51,11 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     with np.errstate(divide="ignore"):
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
-    energy_cost = w.energy_per_j * kappa * f_max**2 * work  # (N, U)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slack = instance.deadline_s[None, :, None] - trans_s
+        floor = np.where(slack > 0, work[:, :, None] / np.where(slack > 0, slack, 1.0), np.inf)
+    share = np.clip(np.maximum(queued_share_hz(scenario, w), floor), None, f_max)  # (N, U, M)
+    energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None]  # (N, U, M)
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
     offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
@@ -66,8 +72,9 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
             for m in range(n_uav):
                 if used[m] >= cap or not own_ok[n, u, m]:
                     continue
-                _, finish, server_after = admit(servers[m], f_max, release + trans_s[n, u, m], f_max, work[n, u])
-                cost = _timed_cost(w, finish - release, tau[u]) + energy_cost[n, u] - bits_gain[n, u]
+                _, finish, server_after = admit(servers[m], f_max, release + trans_s[n, u, m], share[n, u, m],
+                                               work[n, u])
+                cost = _timed_cost(w, finish - release, tau[u]) + energy_cost[n, u, m] - bits_gain[n, u]
                 if cost < best_cost:
                     best_cost, best_m, best_state = cost, m, server_after
             if best_m < 0:
@@ -76,8 +83,23 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
                 servers[best_m] = best_state
                 used[best_m] += 1
                 offload[n, u, best_m] = True
-                cpu_hz[n, u, best_m] = f_max
+                cpu_hz[n, u, best_m] = share[n, u, best_m]
     return offload, cpu_hz
+
+
+def queued_share_hz(scenario: Scenario, w: Weights) -> float:
+    """The share a server task runs at under the queued model, before its deadline floor.
+
+    A task's own terms, w_T·W/f + w_E·κ·f²·W, are least at f* = (w_T / (2·w_E·κ))^(1/3)
+    (E29 with λ = 0); above f_max, or without an energy price, the whole f_max. At the
+    default weights f* ≈ 2 GHz > f_max, so tasks run at full speed one after another;
+    an energy-heavy weighting (a Pareto scan) slows them down to save compute energy.
+    """
+    f_max = scenario.uav.cpu_max_hz
+    price = 2.0 * w.energy_per_j * scenario.uav.switched_capacitance
+    if price <= 0.0 or w.delay_per_s <= 0.0:
+        return f_max if price <= 0.0 else 0.0
+    return min(f_max, (w.delay_per_s / price) ** (1.0 / 3.0))
 
 
 def _timed_cost(w: Weights, delay_s: float, deadline_s: float) -> float:
