@@ -190,7 +190,11 @@ def _default_method() -> str:
 
 # Library errors name the parameter (``offloading``); the command line names its flag.
 _FLAG_OF = {"method": "--method", "offloading": "--offloading", "values": "--values", "seeds": "--seeds",
-            "methods": "--methods", "objectives": "--objectives"}
+            "methods": "--methods", "objectives": "--objectives", "points": "--points", "workers": "--workers",
+            "cluster": "--cluster", "connect_timeout": "--connect-timeout", "backend": "--backend",
+            "connect": "--connect", "speedup": "--speedup", "out_dir": "--out", "personality": "--personality",
+            "signing_key": "--signing-key-file", "link_faults": "--link-faults", "link_loss_s": "--link-loss-s",
+            "give_up_s": "--give-up-s", "edge_executor": "--edge-executor", "rerun": "--rerun"}
 
 
 def _as_flag(exc: InputError) -> InputError:

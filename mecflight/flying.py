@@ -102,7 +102,7 @@ def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | 
         return source
     if isinstance(source, (str, Path)) and str(source).endswith(".json"):
         if method is not None:
-            raise InputError("--method", method, "only applies when flying a scenario; a plan file has its method")
+            raise InputError("method", method, "only applies when flying a scenario; a plan file has its method")
         return read_plan(source)
     scenario = source if isinstance(source, Scenario) else load_scenario(source)
     method = method or default_method()
@@ -145,22 +145,22 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
     opts = dataclasses.replace(options or FlyOptions(), **kwargs)  # an unknown keyword is a TypeError, as before
     backend, connect, speedup = opts.backend, opts.connect, opts.speedup
     if backend not in BACKENDS:
-        raise InputError("--backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
+        raise InputError("backend", backend, f"unknown backend (known: {', '.join(BACKENDS)})")
     if opts.personality not in PERSONALITIES:
-        raise InputError("--personality", opts.personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
+        raise InputError("personality", opts.personality, f"unknown personality (known: {', '.join(PERSONALITIES)})")
     virtual = opts.virtual
     if virtual:
         check_virtual(backend, connect, opts.edge_executor)
     elif isinstance(speedup, bool) or not (isinstance(speedup, (int, float)) and math.isfinite(speedup)
                                            and 0 < speedup <= 1000):
-        raise InputError("--speedup", str(speedup), "must be a number in (0, 1000] or max")
+        raise InputError("speedup", str(speedup), "must be a number in (0, 1000] or max")
     faults = _link_faults(opts.link_faults, connect)
     signing_key = opts.signing_key
     if signing_key is not None:
         if not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != 32:
-            raise InputError("--signing-key-file", "", "the signing key must be 32 bytes")
+            raise InputError("signing_key", "", "the signing key must be 32 bytes")
         if backend == "mavsdk":
-            raise InputError("--backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink")
+            raise InputError("backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink")
         signing_key = bytes(signing_key)
     timeouts = _policy_timeouts(opts.timeouts or Timeouts(), opts.link_loss_s, opts.give_up_s)
     plan = load_plan_source(source, opts.method, opts.seed, opts.plan_progress)
@@ -174,7 +174,7 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
                          "with `mecflight sitl --instance I` for I != 10 and pass --connect")
     if connect:
         if len(connect) != n_uav:
-            raise InputError("--connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
+            raise InputError("connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
         for url in connect:
             parse_url(url)
     # Refuse a plan that breaks the scenario's limits, then an unflyable one, before any vehicle is touched.
@@ -186,7 +186,7 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError("--out", str(out), f"cannot create: {exc.strerror or exc}") from None
+        raise InputError("out_dir", str(out), f"cannot create: {exc.strerror or exc}") from None
     config = FlightConfig(speedup=1.0 if virtual else float(speedup), end_action=plan.scenario.flight.end_action,
                           timeouts=timeouts, clock_check_wall_s=opts.clock_check_wall_s)
     scheduler = parse_edge_executor(opts.edge_executor)
@@ -214,13 +214,13 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
 def check_virtual(backend: str, connect, edge_executor: str | None) -> None:
     """``--speedup max`` needs every party on the one virtual clock: refuse what has its own wall clock."""
     if backend == "mavsdk":
-        raise InputError("--speedup", "max", "virtual time needs --backend pymavlink (MAVSDK's C++ core runs its "
+        raise InputError("speedup", "max", "virtual time needs --backend pymavlink (MAVSDK's C++ core runs its "
                          "own wall-clock timers); pass a number")
     if connect:
-        raise InputError("--speedup", "max", "virtual time needs the built-in SITL (vehicles behind --connect run "
+        raise InputError("speedup", "max", "virtual time needs the built-in SITL (vehicles behind --connect run "
                          "on the wall clock); pass the vehicles' speed-up")
     if parse_edge_executor(edge_executor) is not None:
-        raise InputError("--speedup", "max", "virtual time needs --edge-executor emulated (a Dask cluster runs "
+        raise InputError("speedup", "max", "virtual time needs --edge-executor emulated (a Dask cluster runs "
                          "on the wall clock); pass a number")
 
 
@@ -229,18 +229,18 @@ def _link_faults(spec: str | LinkFaults | None, connect) -> LinkFaults | None:
         return None
     faults = spec if isinstance(spec, LinkFaults) else parse_link_faults(str(spec))
     if connect:
-        raise InputError("--link-faults", str(spec), "injects faults on the built-in SITL's links; drop --connect")
+        raise InputError("link_faults", str(spec), "injects faults on the built-in SITL's links; drop --connect")
     return faults
 
 
 def _policy_timeouts(timeouts: Timeouts, link_loss_s: float | None, give_up_s: float | None) -> Timeouts:
-    for flag, value in (("--link-loss-s", link_loss_s), ("--give-up-s", give_up_s)):
+    for flag, value in (("link_loss_s", link_loss_s), ("give_up_s", give_up_s)):
         if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and 0 < value <= 3600):
             raise InputError(flag, str(value), "must be a number of mission seconds in (0, 3600]")
     changes = {k: float(v) for k, v in (("link_loss_s", link_loss_s), ("give_up_s", give_up_s)) if v is not None}
     timeouts = dataclasses.replace(timeouts, **changes)
     if timeouts.give_up_s < timeouts.link_loss_s:
-        raise InputError("--give-up-s", f"{timeouts.give_up_s:g}", f"must be at least --link-loss-s "
+        raise InputError("give_up_s", f"{timeouts.give_up_s:g}", f"must be at least --link-loss-s "
                          f"({timeouts.link_loss_s:g}): the link is declared down before the vehicle is given up")
     return timeouts
 
@@ -266,7 +266,7 @@ def _dask_client(address: str):
 
         return Client(address, timeout=10)
     except (OSError, TimeoutError) as exc:
-        raise InputError("--edge-executor", address, f"cannot reach the Dask scheduler: {exc}") from None
+        raise InputError("edge_executor", address, f"cannot reach the Dask scheduler: {exc}") from None
 
 
 @dataclass(frozen=True)

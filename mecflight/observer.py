@@ -45,7 +45,7 @@ def parse_edge_executor(spec: str | None) -> str | None:
         return None
     match = re.fullmatch(r"dask://([^:/]+):(\d+)", spec)
     if not match:
-        raise InputError("--edge-executor", spec, "expected emulated or dask://HOST:PORT")
+        raise InputError("edge_executor", spec, "expected emulated or dask://HOST:PORT")
     return f"tcp://{match.group(1)}:{match.group(2)}"
 
 

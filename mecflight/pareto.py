@@ -290,7 +290,7 @@ class _Runner:
     def __init__(self, workers: int | None, cluster: Any, timeout_s: float) -> None:
         self.workers = (os.cpu_count() or 1) if workers is None else workers
         if cluster is None and self.workers < 1:
-            raise InputError("--workers", str(workers), "must be at least 1")
+            raise InputError("workers", str(workers), "must be at least 1")
         self.cluster, self.timeout_s = cluster, timeout_s
         self._pool: Any = None
         self._client: Any = None
@@ -339,7 +339,7 @@ class _Runner:
             try:
                 self._client = Client(self.cluster, timeout=self.timeout_s, set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:
-                raise InputError("--cluster", str(self.cluster), f"cannot reach a Dask scheduler: {exc}") from None
+                raise InputError("cluster", str(self.cluster), f"cannot reach a Dask scheduler: {exc}") from None
         futures = [self._client.submit(run_point, j, pure=False) for j in jobs]
         for future in dask_completed(futures, loop=self._client.loop):
             yield future.result()
@@ -362,9 +362,9 @@ def pareto(scenario: Scenario | str | Path | None = None, points: int = 16, out:
     base = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     chosen = parse_objectives(objectives)
     if method not in METHODS:
-        raise InputError("--method", method, f"unknown method (known: {', '.join(METHODS)})")
+        raise InputError("method", method, f"unknown method (known: {', '.join(METHODS)})")
     if points < 2:
-        raise InputError("--points", str(points), "must be at least 2")
+        raise InputError("points", str(points), "must be at least 2")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     points_path, meta_path = out / "points.csv", out / "pareto.meta.json"

@@ -145,7 +145,7 @@ def _dask(cells: Sequence[Cell], address: Any, timeout_s: float) -> Iterator[Row
     try:
         client = Client(address, timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError("--cluster", str(address), f"cannot reach a Dask scheduler: {exc}") from None
+        raise InputError("cluster", str(address), f"cannot reach a Dask scheduler: {exc}") from None
     try:
         futures = [client.submit(run_cell_safely, cell, pure=False) for cell in _heaviest_first(cells)]
         for future in dask_completed(futures, loop=client.loop):
@@ -163,7 +163,7 @@ def run_cells(cells: Sequence[Cell], *, workers: int | None = None, cluster: Any
         return _dask(cells, cluster, timeout_s)
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
-        raise InputError("--workers", str(workers), "must be at least 1")
+        raise InputError("workers", str(workers), "must be at least 1")
     if workers == 1 or len(cells) == 1:
         return _serial(cells)
     return _processes(cells, min(workers, len(cells)))

@@ -129,7 +129,7 @@ def view_front(csv_path: str | Path, sink: str, *, announce: Callable[[str], Non
     paths = [_plan_path(csv_path, r["plan"]) for r in rows]
     if spec.kind == "spawn" and sys.platform.startswith("linux") and not (
             os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise InputError("--rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
+        raise InputError("rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
                          "are unset); use --rerun serve or --rerun save:PATH.rrd")
     rec = rr.RecordingStream("mecflight", recording_id=uuid.uuid4())
     blueprint = front_blueprint()

@@ -165,7 +165,7 @@ async def check_clock(run: VehicleRun, clock, config: FlightConfig) -> float:
     rate = float(np.polyfit(rows[:, 0] - rows[0, 0], rows[:, 1], 1)[0])
     k = config.speedup
     if not abs(rate / k - 1.0) <= config.speedup_tolerance:
-        raise InputError("--speedup", f"{k:g}", f"{run.name}'s clock (time_boot_ms) runs at {rate:.3g}x wall time; "
+        raise InputError("speedup", f"{k:g}", f"{run.name}'s clock (time_boot_ms) runs at {rate:.3g}x wall time; "
                          f"pass --speedup {rate:.3g} or start the vehicles at {k:g}x")
     return rate
 
@@ -189,7 +189,7 @@ class Flight:
                  progress: Callable[[ProgressEvent], None] | None = None, observer: "FlightObserver | None" = None) -> None:
         n = plan.scenario.uav.count
         if len(backends) != n:
-            raise InputError("--connect", "", f"the plan has {n} UAVs but {len(backends)} vehicles were given")
+            raise InputError("connect", "", f"the plan has {n} UAVs but {len(backends)} vehicles were given")
         self.plan, self.backends, self.clock, self.config, self.progress = plan, backends, clock, config, progress
         self.observer = observer or FlightObserver()
         self.say: Callable[[ProgressEvent], None] = progress or (lambda event: None)

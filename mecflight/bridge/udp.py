@@ -35,13 +35,13 @@ def parse_url(url: str) -> tuple[str, str, int]:
             rest = raw[len(prefix):]
             break
     else:
-        raise InputError("--connect", url, "unsupported URL; use udpin://HOST:PORT or udpout://HOST:PORT")
+        raise InputError("connect", url, "unsupported URL; use udpin://HOST:PORT or udpout://HOST:PORT")
     host, sep, port_s = rest.rpartition(":")
     if not sep or not port_s.isdigit() or not 0 < int(port_s) < 65536:
-        raise InputError("--connect", url, "expected HOST:PORT with a port in 1..65535")
+        raise InputError("connect", url, "expected HOST:PORT with a port in 1..65535")
     host = host or ("0.0.0.0" if mode == "in" else "127.0.0.1")
     if mode == "out" and host == "0.0.0.0":
-        raise InputError("--connect", url, "udpout needs a destination host, not 0.0.0.0")
+        raise InputError("connect", url, "udpout needs a destination host, not 0.0.0.0")
     return mode, host, int(port_s)
 
 
@@ -96,5 +96,5 @@ async def _open_pipe(create_endpoint: Callable[..., Any], url: str, on_datagram:
             _, proto = await create_endpoint(lambda: _UdpPipe(on_datagram, (host, port)),
                                              local_addr=("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
     except OSError as exc:
-        raise InputError("--connect", url, f"cannot open: {exc.strerror or exc}") from None
+        raise InputError("connect", url, f"cannot open: {exc.strerror or exc}") from None
     return proto

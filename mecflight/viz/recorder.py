@@ -93,7 +93,7 @@ class Recorder(NullRecorder):
         blueprint = make_blueprint(self._layout)
 
         if sink.kind == "spawn" and not _listening(DEFAULT_GRPC_PORT) and _no_display():
-            raise InputError("--rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
+            raise InputError("rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
                              "are unset); use --rerun serve or --rerun save:PATH.rrd")
         self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
         if sink.kind == "save":

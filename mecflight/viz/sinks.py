@@ -37,24 +37,24 @@ class SinkSpec:
 def parse_sink(spec: str) -> SinkSpec:
     """``"spawn"``, ``"serve"`` or ``"save:PATH.rrd"``; anything else is an :class:`InputError`."""
     if not isinstance(spec, str):
-        raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
+        raise InputError("rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
     text = spec.strip()
     if text in ("spawn", "serve"):
         return SinkSpec(text)  # type: ignore[arg-type]
     if text.startswith("save:"):
         raw = text[len("save:"):]
         if not raw:
-            raise InputError("--rerun", "save", "needs a path: save:PATH.rrd")
+            raise InputError("rerun", "save", "needs a path: save:PATH.rrd")
         path = Path(raw).expanduser()
         if path.suffix != ".rrd":
-            raise InputError("--rerun", "save", f"{raw}: the recording file must end in .rrd")
+            raise InputError("rerun", "save", f"{raw}: the recording file must end in .rrd")
         parent = path.parent if str(path.parent) else Path(".")
         if not parent.is_dir():
-            raise InputError("--rerun", "save", f"{raw}: directory {parent} does not exist")
+            raise InputError("rerun", "save", f"{raw}: directory {parent} does not exist")
         if path.is_dir():
-            raise InputError("--rerun", "save", f"{raw}: is a directory")
+            raise InputError("rerun", "save", f"{raw}: is a directory")
         return SinkSpec("save", path)
-    raise InputError("--rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
+    raise InputError("rerun", "", f"expected spawn, serve or save:PATH.rrd, got {spec!r}")
 
 
 def _viewer_binary(sink: str) -> str:
@@ -74,7 +74,7 @@ def _viewer_binary(sink: str) -> str:
     found = shutil.which("rerun")
     if found:
         return found
-    raise InputError("--rerun", sink, "no rerun viewer executable found (rerun-sdk without rerun_cli); "
+    raise InputError("rerun", sink, "no rerun viewer executable found (rerun-sdk without rerun_cli); "
                      "use --rerun save:PATH.rrd")
 
 
@@ -132,23 +132,23 @@ def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, s
                                 env=env, start_new_session=True)
     except OSError as exc:
         log.close()
-        raise InputError("--rerun", sink, f"cannot start {binary}: {exc}") from None
+        raise InputError("rerun", sink, f"cannot start {binary}: {exc}") from None
     deadline = time.monotonic() + timeout_s
     try:
         while not all(_listening(p) for p in ports):
             if time.monotonic() > deadline:
-                raise InputError("--rerun", sink, f"the rerun viewer did not listen on 127.0.0.1:{ports[0]} "
+                raise InputError("rerun", sink, f"the rerun viewer did not listen on 127.0.0.1:{ports[0]} "
                                  f"within {timeout_s:.0f} s")
             try:
                 proc.wait(timeout=0.05)
             except subprocess.TimeoutExpired:
                 continue
-            raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
+            raise InputError("rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
         try:
             proc.wait(timeout=settle_s)
         except subprocess.TimeoutExpired:
             return proc
-        raise InputError("--rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
+        raise InputError("rerun", sink, f"the rerun viewer exited: {_last_line(log)}")
     except BaseException:
         if proc.poll() is None:
             proc.kill()

@@ -109,7 +109,7 @@ def test_spawn_with_a_dead_display_reports_the_viewer_error(monkeypatch):
     with pytest.raises(InputError) as err:
         make_recorder("spawn")
     message = str(err.value)
-    assert message.startswith("--rerun: spawn: the rerun viewer exited") and "\n" not in message
+    assert message.startswith("rerun: spawn: the rerun viewer exited") and "\n" not in message
     left = [p for p in psutil.Process().children(recursive=True) if p.pid not in before and p.is_running()
             and p.status() != psutil.STATUS_ZOMBIE]
     assert left == []

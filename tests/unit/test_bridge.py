@@ -198,7 +198,7 @@ def test_home_falls_back_to_position_before_arming(plan):
 def test_clock_mismatch_is_refused(plan):
     with pytest.raises(InputError) as info:
         _fly(plan, clock_rate=0.5)
-    assert str(info.value).startswith("--speedup: 25: ")
+    assert str(info.value).startswith("speedup: 25: ")
     assert "clock (time_boot_ms)" in str(info.value)
 
 
@@ -236,7 +236,7 @@ def test_parse_url(url, expected):
 
 @pytest.mark.parametrize("url", ["serial:/dev/ttyUSB0", "udpin://127.0.0.1", "udpout://0.0.0.0:14550", "tcp://x:1"])
 def test_bad_urls_are_input_errors(url):
-    with pytest.raises(InputError, match="--connect"):
+    with pytest.raises(InputError, match="^connect: "):
         parse_url(url)
 
 

@@ -60,7 +60,7 @@ def test_parse_sink_rejects_bad_specs_with_one_line(spec, problem):
     with pytest.raises(InputError) as err:
         parse_sink(spec)
     assert problem in str(err.value) and "\n" not in str(err.value)
-    assert str(err.value).startswith("--rerun")
+    assert str(err.value).startswith("rerun: ")  # the parameter; `--rerun` on the command line (mecflight.cli)
 
 
 def test_spawn_without_a_display_is_a_clear_input_error(monkeypatch):
