@@ -47,7 +47,6 @@ reference point 1.1 on every axis (:func:`planner.front.hypervolume`, exact).
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import os
@@ -65,6 +64,7 @@ from planner.methods import METHODS
 from planner.scenario import Scenario, load_scenario
 
 from mecflight.setpoints import InfeasibleSegment, generate_setpoints
+from mecflight.sweeps import read_rows, write_rows
 
 __all__ = ["ParetoResult", "Point", "PointJob", "compare_fronts", "epsilon_bounds", "pareto", "plot_front",
            "read_points", "run_point"]
@@ -228,10 +228,6 @@ def _epsilon_points(scenario: Scenario, start: int, bounds: Sequence[float]) -> 
 
 # ---------------------------------------------------------------- CSV
 
-def _format(value: Any) -> str:
-    return repr(value) if isinstance(value, float) else str(value)
-
-
 def _parse(column: str, text: str) -> Any:
     if column in ("kind", "status", "plan"):
         return text
@@ -241,40 +237,12 @@ def _parse(column: str, text: str) -> Any:
 
 
 def read_points(path: Path) -> list[Row]:
-    """Rows of a points.csv or pareto.csv; a different header or a bad line raises InputError."""
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            if header is None:
-                return []
-            if tuple(header) != COLUMNS:
-                raise InputError(str(path), "header", f"expected the columns {','.join(COLUMNS)}")
-            rows = []
-            for lineno, record in enumerate(reader, start=2):
-                if not record:
-                    continue
-                if len(record) != len(COLUMNS):
-                    raise InputError(str(path), f"line {lineno}", f"has {len(record)} fields, expected {len(COLUMNS)}")
-                try:
-                    rows.append({c: _parse(c, v) for c, v in zip(COLUMNS, record)})
-                except ValueError:
-                    raise InputError(str(path), f"line {lineno}", "is not a valid row") from None
-            return rows
-    except FileNotFoundError:
-        raise InputError(str(path), "", "no such file") from None
-    except OSError as exc:
-        raise InputError(str(path), "", f"cannot read: {exc}") from None
+    """Rows of a points.csv or pareto.csv; a missing file, a different header or a bad line raises InputError."""
+    return read_rows(path, COLUMNS, _parse)
 
 
 def _write(path: Path, rows: Sequence[Row]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(COLUMNS)
-        for row in rows:
-            writer.writerow([_format(row[c]) for c in COLUMNS])
-    os.replace(tmp, path)
+    write_rows(path, rows, COLUMNS, sort=False)  # the caller's order: by point index
 
 
 # ---------------------------------------------------------------- running

@@ -188,19 +188,20 @@ def _parse(column: str, text: str) -> Any:
     return float(text)
 
 
-def write_rows(path: Path, rows: Iterable[Row], columns: Sequence[str]) -> None:
-    """Write sorted rows atomically (a crash never leaves half a file)."""
+def write_rows(path: Path, rows: Iterable[Row], columns: Sequence[str], *, sort: bool = True) -> None:
+    """Write the rows (sorted, unless ``sort=False``) atomically (a crash never leaves half a file)."""
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
         writer.writerow(columns)
-        for row in sort_rows(rows):
+        for row in (sort_rows(rows) if sort else rows):
             writer.writerow([_format(row[c]) for c in columns])
     os.replace(tmp, path)
 
 
-def read_rows(path: Path, columns: Sequence[str]) -> list[Row]:
-    """Rows of a CSV this module wrote; a different header or a bad line raises InputError."""
+def read_rows(path: Path, columns: Sequence[str], parse: Callable[[str, str], Any] = _parse) -> list[Row]:
+    """Rows of a CSV written by :func:`write_rows`, each value read by ``parse(column, text)``; a missing file,
+    a different header or a bad line raises InputError."""
     try:
         with path.open(newline="", encoding="utf-8") as fh:
             reader = csv.reader(fh)
@@ -216,10 +217,12 @@ def read_rows(path: Path, columns: Sequence[str]) -> list[Row]:
                 if len(record) != len(columns):
                     raise InputError(str(path), f"line {lineno}", f"has {len(record)} fields, expected {len(columns)}")
                 try:
-                    rows.append({c: _parse(c, v) for c, v in zip(columns, record)})
+                    rows.append({c: parse(c, v) for c, v in zip(columns, record)})
                 except ValueError:
                     raise InputError(str(path), f"line {lineno}", "is not a valid row") from None
             return rows
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
     except OSError as exc:
         raise InputError(str(path), "", f"cannot read: {exc}") from None
 

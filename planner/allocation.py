@@ -19,10 +19,14 @@ slots and UAVs (or over arbitrary small task groups, for :mod:`planner.exact`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["Allocation", "GroupAllocation", "allocate_cpu", "allocate_cpu_bisection", "allocate_groups", "cubic_root_f"]
+if TYPE_CHECKING:
+    from planner.instance import Instance
+
+__all__ = ["Allocation", "GroupAllocation", "allocate_cpu", "allocate_cpu_bisection", "allocate_groups", "cubic_root_f", "deadline_floor_hz"]
 
 
 def cubic_root_f(a: np.ndarray, lam: np.ndarray, b: np.ndarray, iterations: int = 60) -> np.ndarray:
@@ -281,3 +285,12 @@ def allocate_groups(
     f = np.where(feasible[:, None], f, floor * scale[:, None])
     lam = lam_out
     return GroupAllocation(f, lam, feasible, steps)
+
+
+def deadline_floor_hz(instance: "Instance", rate_bps: np.ndarray) -> np.ndarray:
+    """(n_slot, n_user, n_uav): the least CPU that keeps T_off ≤ τ (inf if none can)."""
+    bits = instance.task_bits[:, :, None]
+    work = bits * instance.cycles_per_bit[None, :, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slack = instance.deadline_s[None, :, None] - bits / rate_bps
+        return np.where(slack > 0, work / np.where(slack > 0, slack, 1.0), np.inf)

@@ -20,13 +20,13 @@ from typing import Callable
 
 import numpy as np
 
-from planner.allocation import allocate_cpu
+from planner.allocation import allocate_cpu, deadline_floor_hz
 from planner.exact import OffloadProblem, exact_fits, exact_offloading, offload_problem
 from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
-from planner.queued import queued_offloading, queued_share_hz
+from planner.queued import queued_offloading, queued_shares_hz
 from planner.reference import Infeasible, reference_loop
 from planner.search import current_cost, local_search
 from planner.solvers import LP_BACKENDS, conic_backend
@@ -72,15 +72,6 @@ class Blocks:
     final_offload: bool = False
 
 
-def deadline_floor_hz(instance: Instance, rate_bps: np.ndarray) -> np.ndarray:
-    """(n_slot, n_user, n_uav): the least CPU that keeps T_off ≤ τ (inf if none can)."""
-    bits = instance.task_bits[:, :, None]
-    work = bits * instance.cycles_per_bit[None, :, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slack = instance.deadline_s[None, :, None] - bits / rate_bps
-        return np.where(slack > 0, work / np.where(slack > 0, slack, 1.0), np.inf)
-
-
 def feasible_allocation(
     scenario: Scenario, instance: Instance, offload: np.ndarray, rate_bps: np.ndarray, w: Weights,
     share: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
@@ -99,8 +90,7 @@ def feasible_allocation(
     offload = offload & np.isfinite(floor) & (floor <= scenario.uav.cpu_max_hz)
     work = instance.task_bits * instance.cycles_per_bit[None, :]
     if share is None and scenario.compute.occupancy == "queued":
-        cpu = np.clip(np.maximum(queued_share_hz(scenario, w), floor), None, scenario.uav.cpu_max_hz)
-        return offload, np.where(offload, cpu, 0.0)
+        return offload, np.where(offload, queued_shares_hz(scenario, w, floor), 0.0)
     for _ in range(scenario.users.count + 1):
         floor_sum = np.where(offload, floor, 0.0).sum(axis=1)  # (N, M)
         over = floor_sum > scenario.uav.cpu_max_hz

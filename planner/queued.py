@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.allocation import deadline_floor_hz
 from planner.instance import Instance
 from planner.model import Weights
 from planner.queueing import QueueState, admit
 from planner.scenario import Scenario
 
-__all__ = ["queued_offloading", "queued_share_hz"]
+__all__ = ["queued_offloading", "queued_share_hz", "queued_shares_hz"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
@@ -51,10 +52,7 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     with np.errstate(divide="ignore"):
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slack = instance.deadline_s[None, :, None] - trans_s
-        floor = np.where(slack > 0, work[:, :, None] / np.where(slack > 0, slack, 1.0), np.inf)
-    share = np.clip(np.maximum(queued_share_hz(scenario, w), floor), None, f_max)  # (N, U, M)
+    share = queued_shares_hz(scenario, w, deadline_floor_hz(instance, rate_bps))  # (N, U, M)
     energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None]  # (N, U, M)
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
@@ -85,6 +83,12 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
                 offload[n, u, best_m] = True
                 cpu_hz[n, u, best_m] = share[n, u, best_m]
     return offload, cpu_hz
+
+
+def queued_shares_hz(scenario: Scenario, w: Weights, floor_hz: np.ndarray) -> np.ndarray:
+    """Each server task's share under the queued model: :func:`queued_share_hz` raised to its deadline
+    floor, at most f_max. floor_hz: (n_slot, n_user, n_uav), e.g. :func:`planner.allocation.deadline_floor_hz`."""
+    return np.clip(np.maximum(queued_share_hz(scenario, w), floor_hz), None, scenario.uav.cpu_max_hz)
 
 
 def queued_share_hz(scenario: Scenario, w: Weights) -> float:
