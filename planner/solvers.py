@@ -10,7 +10,7 @@ Which backend a block can use (``solver.backend`` in the scenario):
 block          backends                    with any other backend
 =============  ==========================  =============================================
 LP relaxation  clarabel, osqp, scs         —
-SCA step       clarabel, scs               clarabel (OSQP takes no second-order or power
+SCA step       clarabel, scs               clarabel (OSQP takes no second-order
                                            cones); the plan records what ran
 =============  ==========================  =============================================
 """
@@ -61,14 +61,13 @@ def conic_backend(requested: str) -> str:
 
 
 def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *, n_zero: int, n_nonneg: int,
-                soc_dims=(), pow_alphas=(), backend: str = "clarabel") -> Solution:
-    """min ½xᵀPx + qᵀx s.t. b − Ax in (zero^n_zero × R+^n_nonneg × SOC(d)… × POW(α)…), rows in that order."""
+                soc_dims=(), backend: str = "clarabel") -> Solution:
+    """min ½xᵀPx + qᵀx s.t. b − Ax in (zero^n_zero × R+^n_nonneg × SOC(d)…), rows in that order."""
     if backend == "clarabel":
         import clarabel
 
         cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
         cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
-        cones += [clarabel.PowerConeT(float(a)) for a in pow_alphas]
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.max_iter = 200
@@ -81,7 +80,7 @@ def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *,
         import scs
 
         data = {"P": sp.triu(P, format="csc"), "A": sp.csc_matrix(A), "b": b, "c": q}
-        cone = {"z": int(n_zero), "l": int(n_nonneg), "q": [int(d) for d in soc_dims], "p": [float(a) for a in pow_alphas]}
+        cone = {"z": int(n_zero), "l": int(n_nonneg), "q": [int(d) for d in soc_dims]}
         sol = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000).solve()
         text = sol["info"]["status"]
         status = _SCS.get(text, SolveStatus.FAILED)

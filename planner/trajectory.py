@@ -8,7 +8,9 @@ compile per step) and handed to Clarabel (default) or SCS:
   at the current point), so the tangent R_lb(z) ≤ R(z) is concave in q and
   t ≥ D/R_lb is a rotated second-order cone;
 * induced power Pi·(…)^½ → Pi·y with y⁻² ≤ y_r² + 2y_r(y − y_r) + (2v_rᵀv − ‖v_r‖²)/v0²,
-  a power cone; the parasite term ‖v‖³ is a power cone on the speed epigraph;
+  and the parasite term ‖v‖³ on the speed epigraph, each a tower of two 3-dim
+  second-order cones (symmetric cones, which Clarabel solves to full accuracy
+  where its power-cone steps stalled);
 * V_max, a_max, the acceleration-jump bound and the per-slot distance stay
   exact (SOC); V_min and separation are linearised (inner approximations —
   the paper's eq. 36 sign fixed);
@@ -127,10 +129,9 @@ class _Conic:
 StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
 
 
-def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, pow_alphas, backend):
+def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend):
     """Returns (x or None, solve time in s, StepStatus, the solver's own status text)."""
-    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, pow_alphas=pow_alphas,
-                      backend=backend)
+    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, backend=backend)
     return sol.x, sol.solve_s, sol.status, sol.text
 
 
@@ -156,7 +157,9 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     o_y = o_a + M * (N - 1) * 2
     o_w = o_y + M * N
     o_s = o_w + M * N
-    o_t = o_s + M * N
+    o_u = o_s + M * N
+    o_p = o_u + M * N
+    o_t = o_p + M * N
     o_e = o_t + K
     n_var = o_e + K
     iq = o_q + np.arange(n_q).reshape(M, N, 2)
@@ -165,6 +168,8 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     iy = o_y + np.arange(M * N).reshape(M, N)
     iw = o_w + np.arange(M * N).reshape(M, N)
     i_s = o_s + np.arange(M * N).reshape(M, N)
+    iu = o_u + np.arange(M * N).reshape(M, N)  # induced-power tower: ũ ≥ 1/ỹ
+    ip = o_p + np.arange(M * N).reshape(M, N)  # parasite tower: p̃ ≥ ω²
     it = o_t + np.arange(K)
     ie = o_e + np.arange(K)
 
@@ -258,29 +263,28 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
         con.add(cols, vals, b)
         soc_dims += [3] * K
 
-    # --- power cones.
-    pow_alphas: list[float] = []
+    # --- the two propulsion terms, as towers of 3-dim second-order cones. A power cone states
+    # each in one row triple, but Clarabel's steps on that nonsymmetric cone stall short of full
+    # accuracy at the large sizes (M 6, U 40, N 100 ended AlmostSolved); the symmetric towers solve
+    # to full accuracy, as cvxpy's own canonicalisation of the same terms (planner.cvx_reference) does.
     v0 = prop.induced_velocity_m_s
-    # (y, L(y, v), 1) ∈ K_pow(2/3):  y² L ≥ 1, scaled to ~1 at the current point as y = y_r·ỹ and
-    # L̃ = y_r²·L (y_r² + ‖v_r‖²/v0² = 1/y_r², so ỹ = L̃ = 1 there): (ỹ, L̃, 1) ∈ K_pow(2/3).
+    ones = np.ones((M, N))
+    # Induced power: y² L(y, v) ≥ 1, scaled to ~1 at the current point as y = y_r·ỹ and L̃ = y_r²·L
+    # (y_r² + ‖v_r‖²/v0² = 1/y_r², so ỹ = L̃ = 1 there); with ũ: ũ·ỹ ≥ 1 and ũ² ≤ L̃.
     yr2 = y_r**2
-    cols = np.stack([np.stack([iy, iy, iy], -1), np.stack([iy, iv[..., 0], iv[..., 1]], -1),
-                     np.stack([iy, iy, iy], -1)], axis=2).reshape(-1, 3)
-    vals = np.stack([
-        np.stack([-np.ones((M, N)), np.zeros((M, N)), np.zeros((M, N))], -1),
-        np.stack([-2 * yr2**2, -2 * yr2 * v_r[..., 0] * _V / v0**2, -2 * yr2 * v_r[..., 1] * _V / v0**2], -1),
-        np.zeros((M, N, 3)),
-    ], axis=2).reshape(-1, 3)
-    b = np.stack([np.zeros((M, N)), -yr2 * (yr2 + speed_r**2 / v0**2), np.ones((M, N))], axis=-1).reshape(-1)
-    con.add(cols, vals, b)
-    pow_alphas += [2.0 / 3.0] * (M * N)
-    # (s̃, 1, w/w_c) ∈ K_pow(1/3):  s̃ ≥ (w/w_c)³ with w_c the current speed (≥ 1 m/s); the
-    # parasite term ‖v‖³ is w_c³·s̃.
+    l_const = -yr2 * (yr2 + speed_r**2 / v0**2)
+    l_terms = [(iy, 2 * yr2**2), (iv[..., 0], 2 * yr2 * v_r[..., 0] * _V / v0**2),
+               (iv[..., 1], 2 * yr2 * v_r[..., 1] * _V / v0**2)]
+    _add_cones3(con, _affine(0.0, (iu, ones), (iy, ones)), _affine(2.0), _affine(0.0, (iu, ones), (iy, -ones)))
+    _add_cones3(con, _affine(l_const + 1, *l_terms), _affine(0.0, (iu, 2 * ones)), _affine(l_const - 1, *l_terms))
+    # Parasite power ‖v‖³ = w_c³·s̃ with w_c the current speed (≥ 1 m/s) and ω = w/w_c:
+    # ω³ ≤ s̃ as p̃ ≥ ω² and p̃² ≤ s̃·ω.
     w_c = np.maximum(speed_r, 1.0)
-    cols = np.stack([i_s, i_s, iw], axis=-1).reshape(-1, 1)
-    vals = np.stack([-np.ones((M, N)), np.zeros((M, N)), -_V / w_c], axis=-1).reshape(-1, 1)
-    con.add(cols, vals, np.tile([0.0, 1.0, 0.0], M * N))
-    pow_alphas += [1.0 / 3.0] * (M * N)
+    omega = (iw, _V / w_c)
+    _add_cones3(con, _affine(1.0, (ip, ones)), _affine(0.0, (omega[0], 2 * omega[1])), _affine(-1.0, (ip, ones)))
+    _add_cones3(con, _affine(0.0, (i_s, ones), omega), _affine(0.0, (ip, 2 * ones)),
+                _affine(0.0, (i_s, ones), (omega[0], -omega[1])))
+    soc_dims += [3] * (4 * M * N)
 
     A, b = con.matrix(n_var)
     scale = objective_scale(scenario, w)
@@ -292,7 +296,7 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     p_diag = np.zeros(n_var)
     p_diag[iv.reshape(-1)] = scale * w.energy_per_j * dt * prop.blade_profile_power_w * 3 / prop.tip_speed_m_s**2 * 2 * _V**2
     P = sp.diags(p_diag, format="csc")
-    return (P, qvec, A, b, n_zero, n_nonneg, soc_dims, pow_alphas), (iq, iv, ia)
+    return (P, qvec, A, b, n_zero, n_nonneg, soc_dims), (iq, iv, ia)
 
 
 def objective_scale(scenario: Scenario, w) -> float:
@@ -335,6 +339,31 @@ def _add_difference_cones(con: _Conic, index: np.ndarray, bound: float) -> list[
     vals = np.tile([[0.0, 0.0], [-1.0, 1.0], [-1.0, 1.0]], (count, 1))
     con.add(cols, vals, np.tile([bound, 0.0, 0.0], count))
     return [3] * count
+
+
+def _affine(const, *terms):
+    """An affine expression per UAV-slot, const + Σ coef·x[index] for terms (index, coef) of shape
+    (M, N); returned flat as (cols (n, k), coefs (n, k), const (n,))."""
+    if not terms:
+        return np.zeros((np.size(const), 0), dtype=int), np.zeros((np.size(const), 0)), np.atleast_1d(const)
+    cols = np.stack([np.asarray(i) for i, _ in terms], -1)
+    coefs = np.stack([np.broadcast_to(c, cols.shape[:-1]) for _, c in terms], -1)
+    const = np.broadcast_to(const, cols.shape[:-1])
+    return cols.reshape(-1, len(terms)), coefs.reshape(-1, len(terms)), const.reshape(-1).astype(float)
+
+
+def _add_cones3(con: _Conic, e0, e1, e2) -> None:
+    """The cones ‖(e1, e2)‖ ≤ e0, one per row of the affine expressions (scalar ones broadcast)."""
+    n = max(len(e[2]) for e in (e0, e1, e2))
+    k = max(e[0].shape[1] for e in (e0, e1, e2))
+    cols = np.zeros((n, 3, k), dtype=int)
+    vals = np.zeros((n, 3, k))
+    b = np.zeros((n, 3))
+    for j, (c, v, const) in enumerate((e0, e1, e2)):
+        cols[:, j, :c.shape[1]] = c
+        vals[:, j, :c.shape[1]] = -v  # s = b − A x is the expression
+        b[:, j] = const
+    con.add(cols.reshape(n * 3, k), vals.reshape(n * 3, k), b.reshape(-1))
 
 
 def _unpack(x: np.ndarray, idx, d: Decisions) -> Decisions:

@@ -16,7 +16,8 @@ and where exact fits, JTORATC with ``--offloading search`` alone (gap_search).
 
 Targets (2-core machine, shared): mean gap ≤ 0.1 % on the default scenario
 (seeds 0–9), ≤ 0.5 % at 12 and 16 users; default plan ≤ 0.5 s median wall; the
-large plan (M 6, U 40, N 100) ≤ 6.3 s (1.5 × the 4.2 s before exact offloading),
+large plan (M 6, U 40, N 100) ≤ 6.3 s (1.5 × the 4.2 s before exact offloading), every SCA step
+`Solved` (full accuracy, not `AlmostSolved`),
 gap reported against the search. ``--exact-scaling`` times one exact call per
 size, the figures behind the practical limit stated in :mod:`planner.exact`.
 """
@@ -70,8 +71,9 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
     print(f"\n== {name}: M={s.uav.count}, U={s.users.count}, N={s.time.n_slots}, S_max={s.uav.tasks_per_slot_max}, "
           f"seeds 0-{seeds - 1} ==")
     print(f"{'seed':>4} {'rho':>9} {'rho_ref':>9} {'ref':>6} {'gap_%':>7} {'wall_s':>7} {'outer':>5} {'sca':>4} "
-          f"{'offload':>8} {'rho_assign':>10} {'gap_assign_%':>12} {'wall_assign_s':>13} {'gap_search_%':>12}")
+          f"{'offload':>8} {'solved':>6} {'rho_assign':>10} {'gap_assign_%':>12} {'wall_assign_s':>13} {'gap_search_%':>12}")
     gaps, walls, gaps_assign, walls_assign, gaps_search = [], [], [], [], []
+    steps = solved = 0  # SCA convex solves, and those that ended Solved (full accuracy)
     exact_ref = exact_fits(s.time.n_slots, s.users.count, s.uav.count, s.uav.tasks_per_slot_max)
     for seed in range(seeds):
         inst = generate_instance(s, seed)
@@ -89,10 +91,13 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
             gaps_search.append(gap_s)
         gaps.append(gap)
         walls.append(r.timings.wall_s)
+        steps += len(r.sca_status)
+        solved += r.sca_status.count("solved")
         gaps_assign.append(gap_a)
         walls_assign.append(a.timings.wall_s)
         print(f"{seed:>4} {r.metrics.objective:>9.5f} {rho_ref:>9.5f} {kind:>6} {gap:>7.4f} {r.timings.wall_s:>7.3f} "
               f"{r.outer_iterations:>5} {r.sca_iterations:>4} {r.details['offloading']:>8} "
+              f"{r.sca_status.count('solved'):>3}/{len(r.sca_status):<2} "
               f"{a.metrics.objective:>10.5f} {gap_a:>12.4f} {a.timings.wall_s:>13.3f} {gap_s:>12.4f}")
     ok = True
     print(f"mean gap {statistics.mean(gaps):.4f} % (max {max(gaps):.4f} %); "
@@ -101,6 +106,8 @@ def bench(name: str, scenario: Scenario, seeds: int) -> bool:
         print(f"offloading=search alone: mean gap {statistics.mean(gaps_search):.4f} % (max {max(gaps_search):.4f} %)")
     print(f"wall: median {statistics.median(walls):.3f} s, max {max(walls):.3f} s "
           f"(assignment: median {statistics.median(walls_assign):.3f} s)")
+    print(f"SCA steps Solved to full accuracy: {solved}/{steps}; target all: {'yes' if solved == steps else 'NO'}")
+    ok &= solved == steps
     target = GAP_TARGET[name]
     if target is not None:
         passed = statistics.mean(gaps) <= target

@@ -44,3 +44,13 @@ def test_a_bad_status_is_an_input_error(plan, tmp_path):
     path.write_text(json.dumps(data))
     with pytest.raises(InputError, match="history.sca_status"):
         read_plan(path)
+
+
+def test_every_sca_step_at_the_large_size_solves_to_full_accuracy():
+    # M 6, U 40, N 100 is where power cones for the propulsion terms left the later steps
+    # AlmostSolved (a stalled line search at a gap of ~2e-8); the SOC towers must not.
+    large = Scenario.paper().replace(uav={"count": 6}, users={"count": 40},
+                                     time={"n_slots": 100, "horizon_s": 100.0})
+    result = plan_jtoratc(large, generate_instance(large, 0))
+    assert len(result.sca_status) >= 2
+    assert set(result.sca_status) == {"solved"}
