@@ -10,13 +10,24 @@ terms, so they are comparable across objectives:
 
 1. the *default point*: the scenario's own weights (the paper's 1, 1, 1, and its
    ``weight_miss``), marked in the table and the figure;
-2. *weight scans*: a deterministic low-discrepancy set on the simplex of the
+2. *anchors*, one per chosen objective: nearly all the weight on it
+   (:func:`planner.front.anchor_weights`, each other weight at the 2 % floor).
+   Their plans span the range each objective takes on the front;
+3. *weight scans*: a deterministic low-discrepancy set on the simplex of the
    chosen objectives (:func:`planner.front.scan_weights`: unscrambled Sobol points
-   mapped to the simplex, each weight at least 2 % of the sum); a weighted sum
-   reaches the supported (convex) part of the front;
-3. *ε-constraints on misses* (when ``misses`` is an objective, a quarter of the
-   points): after the scans, bounds ε spread from the fewest misses found up to
-   the most; for each, bisection on ``weight_miss`` (the multiplier of the bound,
+   mapped to the simplex, each weight at least 2 % of the sum), **normalised by
+   those ranges** (:func:`planner.front.range_scales`): ρ's normalisers make
+   its terms about 1 but not their spreads. On the default scenario the UAV
+   energy moves by 2.6 % of E_ref between the anchors and the delay by 12.8 ×
+   T_ref, so an unscaled scan spends almost all its points at one energy. Scaled, equal weights trade equal shares of
+   each objective's range, and a weighted sum reaches the supported (convex)
+   part of the front evenly. With fewer points than anchors need, the scans
+   run unscaled;
+4. *ε-constraints on misses* (when ``misses`` is an objective, a quarter of the
+   points): after the scans, bounds ε spread from the misses of the misses
+   anchor (the fewest found, without anchors) up to the default plan's (to the
+   most found, if the default has fewer); for each,
+   bisection on ``weight_miss`` (the multiplier of the bound,
    the other weights at their defaults) finds the least penalty whose plan
    meets misses ≤ ε. A weighted sum with fixed miss weights jumps over miss
    levels (the count is an integer and the planner's response is a step
@@ -58,16 +69,18 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from planner.errors import InputError
-from planner.front import OBJECTIVES, dominated_mask, hypervolume, normalise_front, objective_matrix, \
-    parse_objectives, scan_weights
+from planner.front import OBJECTIVES, anchor_weights, dominated_mask, hypervolume, normalise_front, \
+    objective_matrix, parse_objectives, range_scales, scan_weights
+from planner.instance import generate_instance
 from planner.methods import METHODS
+from planner.model import objective_weights
 from planner.scenario import Scenario, load_scenario
 
 from mecflight.setpoints import InfeasibleSegment, generate_setpoints
 from mecflight.sweeps import read_rows, write_rows
 
-__all__ = ["ParetoResult", "Point", "PointJob", "compare_fronts", "epsilon_bounds", "pareto", "plot_front",
-           "read_points", "run_point"]
+__all__ = ["ParetoResult", "Point", "PointJob", "compare_fronts", "epsilon_bounds", "first_points", "pareto",
+           "plot_front", "read_points", "run_point", "scan_points", "scan_scales"]
 
 SCHEMA = "mecflight.pareto/1"
 REFERENCE = 1.1  # hypervolume reference point, per normalised axis
@@ -84,7 +97,7 @@ class Point:
     """One point to plan: weights (delay, energy, bits, misses); ``bound`` the ε on misses (ε points)."""
 
     index: int
-    kind: str  # "default", "scan" or "epsilon"
+    kind: str  # "default", "anchor", "scan" or "epsilon"
     weights: tuple[float, float, float, float]
     bound: float | None = None
 
@@ -201,25 +214,65 @@ def _default_weights(scenario: Scenario) -> tuple[float, float, float, float]:
 
 
 def first_points(scenario: Scenario, objectives: Sequence[str], count: int) -> list[Point]:
-    """The default point and the weight scans (everything but the ε points)."""
-    n_eps = epsilon_count(objectives, count)
-    scans = scan_weights(objectives, count - 1 - n_eps)
+    """The default point and the anchors: the points the scans take their scales from."""
+    anchors = anchor_weights(objectives) if _anchor_count(objectives, count) else np.zeros((0, 4))
     return [Point(0, "default", _default_weights(scenario))] + [
-        Point(i + 1, "scan", tuple(float(x) for x in w)) for i, w in enumerate(scans)]  # type: ignore[misc]
+        Point(i + 1, "anchor", tuple(float(x) for x in w)) for i, w in enumerate(anchors)]  # type: ignore[misc]
+
+
+def scan_points(objectives: Sequence[str], count: int, start: int, scales: Sequence[float]) -> list[Point]:
+    """The weight scans, each chosen objective's weight times its range scale (module docstring)."""
+    n_scan = count - 1 - epsilon_count(objectives, count) - _anchor_count(objectives, count)
+    weights = scan_weights(objectives, n_scan)
+    for name, scale in zip(objectives, scales):
+        weights[:, list(OBJECTIVES).index(name)] *= scale
+    return [Point(start + i, "scan", tuple(float(x) for x in w)) for i, w in enumerate(weights)]  # type: ignore[misc]
+
+
+def scan_scales(scenario: Scenario, seed: int, objectives: Sequence[str], rows: Sequence[Row]) -> np.ndarray:
+    """(k,) range scales of the chosen objectives from the planned default and anchor rows (all 1
+    without anchors): :func:`planner.front.range_scales` against ρ's normalisers on this instance."""
+    planned = [r for r in rows if r["plan"]]
+    if not any(r["kind"] == "anchor" for r in planned):
+        return np.ones(len(objectives))
+    unit = scenario.replace(objective={"weight_delay": 1.0, "weight_energy": 1.0, "weight_bits": 1.0,
+                                       "weight_miss": 1.0, "deadlines": "soft"})
+    w = objective_weights(unit, generate_instance(unit, seed))
+    per_unit = {"delay": w.delay_per_s, "energy": w.energy_per_j, "bits": w.bits_per_bit, "misses": w.miss_per_task}
+    refs = np.array([1.0 / per_unit[o] for o in objectives])
+    return range_scales(objective_matrix(planned, objectives), refs)
+
+
+def _anchor_count(objectives: Sequence[str], count: int) -> int:
+    """One anchor per objective, if a scan point is left after them."""
+    k = len(objectives)
+    return k if count - 1 - epsilon_count(objectives, count) - k >= 1 else 0
 
 
 def epsilon_count(objectives: Sequence[str], count: int) -> int:
     return count // 4 if "misses" in objectives and count >= 4 else 0
 
 
-def epsilon_bounds(misses: Sequence[float], count: int) -> list[float]:
-    """``count`` bounds from the fewest misses seen up to (not including) the most; repeats dropped."""
-    finite = [float(x) for x in misses if math.isfinite(float(x))]
-    if count <= 0 or not finite:
+def epsilon_bounds(lo: float, hi: float, count: int) -> list[float]:
+    """``count`` integer bounds spread from ``lo`` up to (not including) ``hi``; repeats dropped."""
+    if count <= 0 or not (math.isfinite(lo) and math.isfinite(hi)):
         return []
-    lo, hi = min(finite), max(finite)
-    levels = [math.floor(x) for x in np.linspace(lo, hi, count + 1)[:-1]]
-    return sorted(set(levels))
+    return sorted({math.floor(x) for x in np.linspace(lo, hi, count + 1)[:-1]})
+
+
+def _epsilon_range(done: dict[int, Row], points: Sequence[Point]) -> tuple[float, float]:
+    """Where the ε bounds go: from the misses of the misses anchor (what the miss penalty reaches; the
+    fewest seen without anchors) up to the default plan's (a bound at or above them gives back the
+    default plan), or up to the most seen if the default has the fewest."""
+    seen = {p.index: done[p.index]["deadline_misses"] for p in points
+            if p.index in done and math.isfinite(done[p.index]["deadline_misses"])}
+    if not seen:
+        return math.nan, math.nan
+    anchors = [p for p in points if p.kind == "anchor" and p.index in seen]
+    lo = seen[max(anchors, key=lambda p: p.weights[3]).index] if anchors else min(seen.values())
+    default = next((seen[p.index] for p in points if p.kind == "default" and p.index in seen), math.nan)
+    hi = default if default > lo else max(seen.values())
+    return lo, hi
 
 
 def _epsilon_points(scenario: Scenario, start: int, bounds: Sequence[float]) -> list[Point]:
@@ -374,21 +427,24 @@ def pareto(scenario: Scenario | str | Path | None = None, points: int = 16, out:
     first = first_points(base, chosen, points)
     eps: list[Point] = []
     with _Runner(workers, cluster, connect_timeout_s) as runner:
-        run(first)
+        run(first)  # the default and the anchors, then the scans scaled by the anchors' ranges
+        scales = scan_scales(base, seed, chosen, [done[p.index] for p in first if p.index in done])
+        scans = scan_points(chosen, points, len(first), scales)
+        run(scans)
         if n_eps:
-            misses = [done[p.index]["deadline_misses"] for p in first if p.index in done]
-            eps = _epsilon_points(base, len(first), epsilon_bounds(misses, n_eps))
+            eps = _epsilon_points(base, len(first) + len(scans),
+                                  epsilon_bounds(*_epsilon_range(done, first + scans), n_eps))
             run(eps)
     if progress is not None:
         progress(points, points)  # ε bounds that coincide are planned once
-    wanted = [p for p in first + eps if p.index in done and _same_point(done[p.index], p)]
+    wanted = [p for p in first + scans + eps if p.index in done and _same_point(done[p.index], p)]
     rows = [done[p.index] for p in wanted]
     _write(points_path, rows)
-    return _summarise(rows, chosen, out, method, base, state, errors, figure)
+    return _summarise(rows, chosen, out, method, base, state, errors, figure, scales)
 
 
 def _summarise(rows: list[Row], chosen: Sequence[str], out: Path, method: str, base: Scenario,
-               state: dict, errors: list[Row], figure: bool) -> ParetoResult:
+               state: dict, errors: list[Row], figure: bool, scales: np.ndarray) -> ParetoResult:
     planned = [r for r in rows if r["plan"] and r["status"] != "unflyable"]
     values = objective_matrix(planned, chosen)
     mask = dominated_mask(values) if planned else np.zeros(0, bool)
@@ -409,6 +465,7 @@ def _summarise(rows: list[Row], chosen: Sequence[str], out: Path, method: str, b
         "failed": sum(1 for r in rows if not r["plan"]),
         "unflyable": sum(1 for r in rows if r["status"] == "unflyable"), "errors": len(errors),
         "hypervolume": hv, "reference": [REFERENCE] * len(chosen),
+        "scan_scales": dict(zip(chosen, (float(x) for x in scales))),
         "normalisation": {"lo": lo.tolist(), "hi": hi.tolist(),
                           "axes": [("−" if OBJECTIVES[o][1] < 0 else "") + OBJECTIVES[o][0] for o in chosen]},
         "default_point": None if default is None else {

@@ -32,8 +32,8 @@ import numpy as np
 
 from planner.errors import InputError
 
-__all__ = ["OBJECTIVES", "WEIGHT_FLOOR", "dominated_mask", "hypervolume", "normalise_front", "objective_matrix",
-           "parse_objectives", "scan_weights"]
+__all__ = ["OBJECTIVES", "WEIGHT_FLOOR", "anchor_weights", "dominated_mask", "hypervolume", "normalise_front",
+           "objective_matrix", "parse_objectives", "range_scales", "scan_weights"]
 
 # objective name -> (metric, sign: +1 minimise, −1 maximise)
 OBJECTIVES: dict[str, tuple[str, float]] = {
@@ -77,12 +77,41 @@ def scan_weights(objectives: Sequence[str], count: int) -> np.ndarray:
             parts.append(share)
             rest = rest - share
         simplex = np.column_stack([*parts, rest])  # (count, k), rows sum to 1
+    return _on_objectives(objectives, simplex)
+
+
+def anchor_weights(objectives: Sequence[str]) -> np.ndarray:
+    """(k, 4) weights, one per chosen objective: all of it on that one but the floors (the simplex's
+    vertices, floored like :func:`scan_weights`). Their plans span each objective's range."""
+    return _on_objectives(objectives, np.eye(len(objectives)))
+
+
+def _on_objectives(objectives: Sequence[str], simplex: np.ndarray) -> np.ndarray:
+    """(n, k) rows on the unit simplex of the chosen objectives -> (n, 4) floored weights summing to k."""
+    k = len(objectives)
     simplex = WEIGHT_FLOOR + (1.0 - k * WEIGHT_FLOOR) * simplex
-    out = np.zeros((count, 4))
+    out = np.zeros((len(simplex), 4))
     out[:, :3] = k * WEIGHT_FLOOR
     for j, name in enumerate(objectives):
         out[:, list(OBJECTIVES).index(name)] = k * simplex[:, j]
     return out
+
+
+def range_scales(values: np.ndarray, refs: np.ndarray) -> np.ndarray:
+    """(k,) factors for the chosen objectives' weights so that equal weights trade equal shares of each
+    objective's range over ``values`` (n, k) instead of equal shares of ρ's normalisers ``refs`` (k,).
+
+    ρ's weight w_i multiplies value_i/ref_i, so w_i ∝ ref_i/range_i gives every range the same
+    pull. Scaled to geometric mean 1; an objective with a flat or unknown range gets 1 before that.
+    """
+    v = np.asarray(values, dtype=float).reshape(-1, len(refs))
+    span = v.max(axis=0) - v.min(axis=0) if len(v) else np.zeros(len(refs))
+    ok = np.isfinite(span) & (span > 0)
+    raw = np.where(ok, np.asarray(refs, dtype=float) / np.where(ok, span, 1.0), np.nan)
+    if not ok.any():
+        return np.ones(len(refs))
+    centre = math.exp(float(np.mean(np.log(raw[ok]))))
+    return np.where(ok, raw / centre, 1.0)
 
 
 def objective_matrix(rows: Sequence[dict], objectives: Sequence[str]) -> np.ndarray:

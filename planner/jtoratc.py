@@ -67,6 +67,9 @@ class Blocks:
     offload_given_always: bool = False
     # Under compute.occupancy = "queued", also propose the backlog-aware A/F of planner.queued.
     sees_queues: bool = False
+    # ... at every concurrency k = 1 … S_max, keeping that step's own shares (JTORATC's allocation,
+    # which JORACT/JORAPT share); unset, the step runs at k = 1 and the method re-shares its A.
+    queued_concurrency: bool = False
     # Re-run P1.1/P1.2 once at the final trajectory (kept if ρ drops), so the plan's (A, F) is the
     # offloading step's answer at its own Q, not at the Q before the last SCA step.
     final_offload: bool = False
@@ -246,12 +249,16 @@ def run_bcd(
             if ev_c.metrics.objective <= rho:
                 current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         if blocks.sees_queues and scenario.compute.occupancy == "queued":
-            offload, _ = queued_offloading(scenario, instance, ev.rate_bps, w)
-            offload, cpu = blocks.allocate(scenario, instance, offload, ev.rate_bps, w)  # a method's own share rule
-            candidate = replace(current, offload=offload, cpu_hz=cpu)
-            ev_c = evaluate(scenario, instance, candidate)
-            if ev_c.metrics.objective < rho:
-                current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+            levels = scenario.uav.tasks_per_slot_max if blocks.queued_concurrency else 1
+            rate = ev.rate_bps
+            for k in range(1, levels + 1):
+                offload, cpu = queued_offloading(scenario, instance, rate, w, concurrency=k)
+                if not blocks.queued_concurrency:
+                    offload, cpu = blocks.allocate(scenario, instance, offload, rate, w)  # its own share rule
+                candidate = replace(current, offload=offload, cpu_hz=cpu)
+                ev_c = evaluate(scenario, instance, candidate)
+                if ev_c.metrics.objective < rho:
+                    current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         # P1.3
         if blocks.optimise_trajectory:
             sca = optimise_trajectory(scenario, instance, current)
@@ -311,7 +318,7 @@ def plan_jtoratc(
     ``rounding`` (the paper's LP relaxation and rounding)."""
     strategy = resolve_strategy(scenario, parse_strategy(offloading))
     blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear,
-                    sees_queues=True)
+                    sees_queues=True, queued_concurrency=True)
     result = run_bcd(scenario, instance, blocks, progress)
     details = {**result.details, "offloading": strategy.value}
     if strategy is Strategy.ROUNDING:

@@ -18,7 +18,16 @@ server task gets the share that minimises its own delay and energy terms,
 clipped to [its deadline floor, f_max] (:func:`queued_share_hz`): at the
 default weights that is the whole f_max — with FIFO service, one task at full
 speed after another finishes each no later than sharing would — and an
-energy-heavy weighting slows tasks down to save compute energy. This is
+energy-heavy weighting slows tasks down to save compute energy.
+
+That share prices a task's own service time only. On a busy server a task
+mostly waits, and the wait is set by the server's throughput, f_max, however
+it is split: k tasks at f_max/k each finish the backlog as early as one after
+another at f_max, for 1/k² of the compute energy per cycle, and pay in the
+order within a group. ``concurrency`` = k caps the share at f_max/k, and the
+planner's loop tries k = 1 … S_max and keeps the lowest ρ (docs/design.md
+§5.1): at the default weights k = 1 wins, and at energy-heavy ones a higher k,
+which is how a ρ-optimal plan reaches the energies of equal shares. This is
 earliest-finish list scheduling: greedy, not an optimum over the horizon, but
 it keeps every processor busy, which is what bounds the queues of an
 overloaded mission. The outer loop keeps it only where it lowers ρ.
@@ -38,10 +47,11 @@ __all__ = ["queued_offloading", "queued_share_hz", "queued_shares_hz"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
-                      w: Weights) -> tuple[np.ndarray, np.ndarray]:
+                      w: Weights, concurrency: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """``(offload, cpu_hz)``, both (n_slot, n_user, n_uav), chosen task by task against the backlog.
 
-    rate_bps: (n_slot, n_user, n_uav) at the current trajectory.
+    rate_bps: (n_slot, n_user, n_uav) at the current trajectory. ``concurrency`` k caps each server
+    task's share at f_max/k (:func:`queued_shares_hz`), so k tasks can run on a server at once.
     """
     n_slot, n_user, n_uav = rate_bps.shape
     bits = instance.task_bits
@@ -52,7 +62,7 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     with np.errstate(divide="ignore"):
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
-    share = queued_shares_hz(scenario, w, deadline_floor_hz(instance, rate_bps))  # (N, U, M)
+    share = queued_shares_hz(scenario, w, deadline_floor_hz(instance, rate_bps), concurrency)  # (N, U, M)
     energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None]  # (N, U, M)
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
@@ -85,10 +95,12 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     return offload, cpu_hz
 
 
-def queued_shares_hz(scenario: Scenario, w: Weights, floor_hz: np.ndarray) -> np.ndarray:
-    """Each server task's share under the queued model: :func:`queued_share_hz` raised to its deadline
-    floor, at most f_max. floor_hz: (n_slot, n_user, n_uav), e.g. :func:`planner.allocation.deadline_floor_hz`."""
-    return np.clip(np.maximum(queued_share_hz(scenario, w), floor_hz), None, scenario.uav.cpu_max_hz)
+def queued_shares_hz(scenario: Scenario, w: Weights, floor_hz: np.ndarray, concurrency: int = 1) -> np.ndarray:
+    """Each server task's share under the queued model: :func:`queued_share_hz`, at most f_max/concurrency,
+    raised to its deadline floor, at most f_max. floor_hz: (n_slot, n_user, n_uav), e.g.
+    :func:`planner.allocation.deadline_floor_hz`."""
+    f_max = scenario.uav.cpu_max_hz
+    return np.clip(np.maximum(min(queued_share_hz(scenario, w), f_max / concurrency), floor_hz), None, f_max)
 
 
 def queued_share_hz(scenario: Scenario, w: Weights) -> float:

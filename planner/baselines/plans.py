@@ -208,7 +208,7 @@ def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None =
         return decisions_from(circle)
 
     blocks = Blocks("joract", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
-                    sees_queues=True)
+                    sees_queues=True, queued_concurrency=True)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 
@@ -223,7 +223,7 @@ def plan_jorapt(scenario: Scenario, instance: Instance, offloading: str | None =
         return decisions_from(track)
 
     blocks = Blocks("jorapt", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
-                    sees_queues=True)
+                    sees_queues=True, queued_concurrency=True)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 

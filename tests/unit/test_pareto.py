@@ -153,8 +153,8 @@ def test_objectives_and_bounds_parse():
         parse_objectives("delay")
     with pytest.raises(InputError, match="unknown objective"):
         parse_objectives("delay,cost")
-    assert epsilon_bounds([40, 31, 52], 3) == [31, 38, 45]
-    assert epsilon_bounds([5, 5], 2) == [5]
+    assert epsilon_bounds(31, 52, 3) == [31, 38, 45]
+    assert epsilon_bounds(5, 5, 2) == [5]
 
 
 def test_compare_fronts_uses_common_axes():
@@ -230,3 +230,38 @@ def test_a_plan_that_cannot_be_flown_stays_off_the_front(tmp_path, monkeypatch):
     assert all(r["status"] != "unflyable" for r in points[1:])
     assert 0 not in {r["point"] for r in result.front} and result.front
     assert json.loads((tmp_path / "pareto.json").read_text())["unflyable"] == 1
+
+
+def test_anchors_come_first_and_the_scans_are_scaled_by_their_ranges(front_dir):
+    from planner.front import anchor_weights, range_scales
+    from planner.instance import generate_instance
+    from planner.model import objective_weights
+
+    out, _ = front_dir
+    points = read_points(out / "points.csv")
+    weights = lambda r: np.array([r["w_delay"], r["w_energy"], r["w_bits"], r["w_miss"]])  # noqa: E731
+    anchors = [r for r in points if r["kind"] == "anchor"]
+    assert [r["point"] for r in anchors] == [1, 2, 3, 4]
+    assert np.allclose([weights(r) for r in anchors], anchor_weights(ALL))
+    assert all(np.argmax(weights(r)) == i for i, r in enumerate(anchors))  # one objective each
+    # the scales: ref_i / range_i over the default and anchor plans, geometric mean 1
+    unit = SMALL.replace(objective={"weight_miss": 1.0})
+    w = objective_weights(unit, generate_instance(unit, 0))
+    refs = 1.0 / np.array([w.delay_per_s, w.energy_per_j, w.bits_per_bit, w.miss_per_task])
+    scales = range_scales(objective_matrix([points[0], *anchors], ALL), refs)
+    summary = json.loads((out / "pareto.json").read_text())
+    assert np.allclose([summary["scan_scales"][o] for o in ALL], scales)
+    scans = [r for r in points if r["kind"] == "scan"]
+    assert scans and np.allclose([weights(r) for r in scans], scan_weights(ALL, len(scans)) * scales)
+
+
+def test_range_scales_give_every_range_the_same_pull():
+    from planner.front import range_scales
+
+    values = np.array([[10.0, 100.0, 5.0], [30.0, 101.0, 5.0]])  # ranges 20, 1 and flat
+    refs = np.array([10.0, 50.0, 7.0])
+    s = range_scales(values, refs)
+    assert s[2] == 1.0  # a flat range keeps its weight
+    assert np.isclose(s[0] * 20 / refs[0], s[1] * 1 / refs[1])  # a unit of weight buys the same share of each range
+    assert np.isclose(np.sqrt(s[0] * s[1]), 1.0)
+    assert np.array_equal(range_scales(np.zeros((0, 3)), refs), np.ones(3))

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mecflight.planning import make_plan
 from planner.instance import generate_instance
-from planner.model import evaluate, load_factor
+from planner.model import evaluate, load_factor, objective_weights
 from planner.queueing import QueueState, admit
 from planner.scenario import Scenario
 
@@ -151,3 +151,36 @@ def test_a_plan_written_before_the_compute_key_still_evaluates_as_made(tmp_path)
     assert plan.scenario.compute.occupancy == "per-slot" and plan.metrics.load_factor > 0
     check = check_plan(path)
     assert check.metrics_match and check.constraints.ok
+
+
+def test_concurrency_caps_the_share_but_never_below_the_deadline_floor():
+    from planner.queued import queued_shares_hz
+
+    s = Scenario.default()
+    inst = generate_instance(s, 0)
+    w = objective_weights(s, inst)
+    f_max = s.uav.cpu_max_hz
+    floor = np.array([0.0, 0.3 * f_max, 0.9 * f_max])
+    assert np.allclose(queued_shares_hz(s, w, floor), f_max)  # f* > f_max at the default weights
+    assert np.allclose(queued_shares_hz(s, w, floor, concurrency=4), [0.25 * f_max, 0.3 * f_max, 0.9 * f_max])
+
+
+def test_an_energy_heavy_plan_runs_tasks_side_by_side_and_beats_one_at_a_time():
+    # On an overloaded server the wait is set by the throughput f_max however it is split, so k tasks at
+    # f_max/k cost 1/k² of the compute energy for little delay: the loop's concurrency levels find that.
+    from dataclasses import replace
+
+    from planner.baselines.plans import kkt_allocate
+    from planner.jtoratc import Blocks, optimal_offload, run_bcd
+    from planner.offloading import Strategy
+
+    s = Scenario.default().replace(objective={"weight_energy": 10.0})
+    inst = generate_instance(s, 0)
+    levels = Blocks("jtoratc", optimal_offload(Strategy.EXACT), kkt_allocate, final_offload=True, sees_queues=True,
+                    queued_concurrency=True)
+    with_levels = run_bcd(s, inst, levels)
+    one_at_a_time = run_bcd(s, inst, replace(levels, queued_concurrency=False))
+    assert with_levels.metrics.objective < one_at_a_time.metrics.objective
+    assert with_levels.metrics.compute_energy_j < 0.5 * one_at_a_time.metrics.compute_energy_j
+    cpu = with_levels.decisions.cpu_hz
+    assert (cpu[with_levels.decisions.offload] <= 0.5 * s.uav.cpu_max_hz).any()  # two or more tasks side by side
