@@ -92,8 +92,10 @@ def _with_background_sitl(fly: str) -> str:
 _SMALL_SWEEPS = ("small() { case $1 in uavs) echo 2;; cpu) echo 1000;; intensity) echo 100;; "
                  "task-size) echo 1;; users) echo 4;; esac; }; ")
 
-# A front on the short scenario: `front NAME` runs `mecflight pareto` for that method into fronts/NAME.
-_SMALL_FRONT = ("front() { mecflight pareto scenario.toml --method $1 --points 3 --objectives delay,bits "
+# A front on a short scenario: `front NAME` runs `mecflight pareto` for that method into fronts/NAME
+# (20 slots: JORAPT's racetrack does not fit in the 10 of scenario.toml).
+_SMALL_FRONT = ("printf '[time]\\nhorizon_s = 80.0\\nn_slots = 20\\n' > front.toml; "
+                "front() { mecflight pareto front.toml --method $1 --points 3 --objectives delay,bits "
                 "--workers 1 --out fronts/$1; }; ")
 _FRONT_FILES = ("pareto.csv", "points.csv", "pareto.json", "pareto.png", "pareto.svg")
 
@@ -138,15 +140,17 @@ RUNS: dict[str, Run | str] = {
         Run("mkdir -p results && mecflight compare scenario.toml --seeds 1 --out results >/dev/null && "
             "mecflight sweep users scenario.toml --seeds 1 --values 4 --out results >/dev/null && "
             "cp results/*.png docs/figures/", writes=("docs/figures/users.png",)),
-    # docs/results.md, "Pareto fronts" (scaled: the short scenario, 3 points over two objectives)
+    # docs/results.md, "Pareto fronts" (scaled: a 20-slot scenario, 3 points over two objectives)
     "mecflight pareto --points 16 --out fronts/jtoratc":
         Run(_SMALL_FRONT + "front jtoratc", writes=tuple(f"fronts/jtoratc/{f}" for f in _FRONT_FILES)),
-    "for m in erjotc joract; do mecflight pareto --method $m --points 16 --out fronts/$m; done":
-        Run("for m in erjotc joract; do " + _SMALL_FRONT + "front $m || exit 1; done",
-            writes=tuple(f"fronts/{m}/{f}" for m in ("erjotc", "joract") for f in _FRONT_FILES)),
-    "python tools/compare_fronts.py fronts/jtoratc fronts/erjotc fronts/joract --figure docs/figures/pareto.png":
-        Run(_SMALL_FRONT + "for m in jtoratc erjotc joract; do front $m >/dev/null || exit 1; done; "
-            "python tools/compare_fronts.py fronts/jtoratc fronts/erjotc fronts/joract --figure docs/figures/pareto.png",
+    "for m in joract jorapt erjotc; do mecflight pareto --method $m --points 16 --out fronts/$m; done":
+        Run("for m in joract jorapt erjotc; do " + _SMALL_FRONT + "front $m || exit 1; done",
+            writes=tuple(f"fronts/{m}/{f}" for m in ("joract", "jorapt", "erjotc") for f in _FRONT_FILES)),
+    "python tools/compare_fronts.py fronts/jtoratc fronts/joract fronts/jorapt fronts/erjotc "
+    "--figure docs/figures/pareto.png":
+        Run(_SMALL_FRONT + "for m in jtoratc joract jorapt erjotc; do front $m >/dev/null || exit 1; done; "
+            "python tools/compare_fronts.py fronts/jtoratc fronts/joract fronts/jorapt fronts/erjotc "
+            "--figure docs/figures/pareto.png",
             writes=("docs/figures/pareto.png", "docs/figures/pareto.svg")),
     "mecflight view fronts/jtoratc/pareto.csv --rerun save:front.rrd":
         Run(_SMALL_FRONT + "front jtoratc >/dev/null && mecflight view fronts/jtoratc/pareto.csv --rerun save:front.rrd",
