@@ -10,6 +10,7 @@ From Python (a notebook or a script) the four jobs are one import away::
     plan.save("plan.json")                                   # mecflight.load_plan("plan.json") reads it back
     check = mecflight.evaluate(plan)                         # recomputed metrics and every constraint
     table = mecflight.compare(scenario, seeds=3, out="results")
+    front = mecflight.pareto(scenario, points=16, out="front")    # front.front: the non-dominated rows
     report = mecflight.fly(plan, speedup="max", out_dir="flight")  # or fly(plan, mecflight.FlyOptions(...))
     report.report.realized.objective, report.report.uavs[0].tracking_rms_m   # the typed report.json
 
@@ -35,6 +36,7 @@ _API = {
     "load_plan": ("planner.plan", "read_plan"),
     "compare": ("mecflight.sweeps", "compare"),
     "sweep": ("mecflight.sweeps", "sweep"),
+    "pareto": ("mecflight.fronts", "pareto"),
     "fly": ("mecflight.flying", "fly"),
     "FlyOptions": ("mecflight.flying", "FlyOptions"),
     "FlyReport": ("mecflight.report", "FlyReport"),

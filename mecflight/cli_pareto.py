@@ -1,4 +1,4 @@
-"""`mecflight pareto`: parse, call :func:`mecflight.pareto.pareto`, print the front."""
+"""`mecflight pareto`: parse, call :func:`mecflight.fronts.pareto`, print the front."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 from rich.console import Console
 from rich.table import Table
 
-from mecflight import pareto as job
+from mecflight import fronts as job
 from mecflight.cli_experiments import _Bar, _int_arg, _seconds
 
 __all__ = ["add_parsers", "cmd_pareto"]

@@ -30,7 +30,7 @@ import numpy as np
 from planner.errors import InputError
 from planner.plan import read_plan
 
-from mecflight.pareto import read_points
+from mecflight.fronts import read_points
 from mecflight.viz import parse_sink, uav_color
 
 __all__ = ["FRONT_TIMELINE", "front_blueprint", "view_front"]

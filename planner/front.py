@@ -1,6 +1,6 @@
 """Pareto fronts of plans: objectives, weight points, domination and an exact hypervolume.
 
-Pure numpy, no I/O: :mod:`mecflight.pareto` runs the points and writes the files.
+Pure numpy, no I/O: :mod:`mecflight.fronts` runs the points and writes the files.
 
 Objectives (all minimised here; ``bits`` is negated so more offloaded data is better):
 

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from mecflight.pareto import pareto
+from mecflight.fronts import pareto
 
 _KEY = ("point", "kind", "w_miss", "miss_bound", "delay_s", "uav_energy_j", "offloaded_bits", "deadline_misses",
         "objective")

@@ -5,7 +5,7 @@
 Each DIR is the ``--out`` of a ``mecflight pareto`` run (same scenario, seed and
 objectives). Prints, per run: its method, front size, the hypervolume on axes
 normalised by the least and greatest value over the union of all fronts
-(reference point 1.1 per axis, :func:`mecflight.pareto.compare_fronts`), and
+(reference point 1.1 per axis, :func:`mecflight.fronts.compare_fronts`), and
 whether its default-weight plan is dominated by a point of another run's front.
 ``--figure`` draws the fronts over each other, two panels: delay against
 misses and delay against offloaded data (PNG and SVG).
@@ -21,7 +21,7 @@ from pathlib import Path
 from planner.errors import InputError
 from planner.front import OBJECTIVES, objective_matrix
 
-from mecflight.pareto import REFERENCE, compare_fronts, read_points
+from mecflight.fronts import REFERENCE, compare_fronts, read_points
 
 
 def _load(directory: Path) -> tuple[dict, list[dict], dict | None]:

@@ -3,7 +3,7 @@
 import pytest
 
 from mecflight.cli import main
-from mecflight.pareto import pareto
+from mecflight.fronts import pareto
 from planner.scenario import Scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]

@@ -7,7 +7,7 @@ import pytest
 from planner.scenario import Scenario
 
 import mecflight
-from mecflight.pareto import pareto, read_points
+from mecflight.fronts import pareto, read_points
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 

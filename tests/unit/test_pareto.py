@@ -23,7 +23,7 @@ from planner.plan import read_plan
 from planner.scenario import Scenario
 
 from mecflight.planning import check_plan
-from mecflight.pareto import COLUMNS, compare_fronts, epsilon_bounds, pareto, read_points
+from mecflight.fronts import COLUMNS, compare_fronts, epsilon_bounds, pareto, read_points
 
 SMALL = Scenario.default().replace(users={"count": 4, "deadline_min_s": 0.5, "deadline_max_s": 20.0})
 ALL = ("delay", "energy", "bits", "misses")
@@ -213,7 +213,7 @@ def test_the_cli_writes_the_front_and_says_what_it_filtered(tmp_path):
 
 def test_a_plan_that_cannot_be_flown_stays_off_the_front(tmp_path, monkeypatch):
     """The setpoint generator refuses the default point's plan (injected): listed, not on the front."""
-    import mecflight.pareto as job
+    import mecflight.fronts as job
     from mecflight.setpoints import InfeasibleSegment
 
     real = job.generate_setpoints
