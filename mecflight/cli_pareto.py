@@ -52,7 +52,8 @@ def cmd_pareto(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("pareto", help="the trade-off front of one method: pareto.csv of flyable plans and a figure",
                        description="One anchor per objective, weight scans of ρ's terms scaled by the anchors' "
-                                   "ranges, and ε-constraints on deadline misses (docs/model.md, Pareto fronts); writes DIR/pareto.csv (non-dominated "
+                                   "ranges, and ε-constraints on deadline misses (docs/model.md, Pareto fronts); "
+                                   "writes DIR/pareto.csv (non-dominated "
                                    "plans only), DIR/points.csv (every point, for resume), DIR/pareto.json, "
                                    "DIR/pareto.png/.svg and DIR/plans/*.json.")
     p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the embedded default)")

@@ -19,9 +19,9 @@ terms, so they are comparable across objectives:
    those ranges** (:func:`planner.front.range_scales`): ρ's normalisers make
    its terms about 1 but not their spreads. On the default scenario the UAV
    energy moves by 2.6 % of E_ref between the anchors and the delay by 12.8 ×
-   T_ref, so an unscaled scan spends almost all its points at one energy. Scaled, equal weights trade equal shares of
-   each objective's range, and a weighted sum reaches the supported (convex)
-   part of the front evenly. With fewer points than anchors need, the scans
+   T_ref, so an unscaled scan spends almost all its points at one energy.
+   Scaled, equal weights trade equal shares of each objective's range, and a
+   weighted sum reaches the supported (convex) part of the front evenly. With fewer points than anchors need, the scans
    run unscaled;
 4. *ε-constraints on misses* (when ``misses`` is an objective, a quarter of the
    points): after the scans, bounds ε spread from the misses of the misses
@@ -73,7 +73,7 @@ from planner.front import OBJECTIVES, anchor_weights, dominated_mask, hypervolum
     objective_matrix, parse_objectives, range_scales, scan_weights
 from planner.instance import generate_instance
 from planner.methods import METHODS
-from planner.model import objective_weights
+from planner.model import objective_normalisers
 from planner.scenario import Scenario, load_scenario
 
 from mecflight.setpoints import InfeasibleSegment, generate_setpoints
@@ -235,12 +235,8 @@ def scan_scales(scenario: Scenario, seed: int, objectives: Sequence[str], rows: 
     planned = [r for r in rows if r["plan"]]
     if not any(r["kind"] == "anchor" for r in planned):
         return np.ones(len(objectives))
-    unit = scenario.replace(objective={"weight_delay": 1.0, "weight_energy": 1.0, "weight_bits": 1.0,
-                                       "weight_miss": 1.0, "deadlines": "soft"})
-    w = objective_weights(unit, generate_instance(unit, seed))
-    per_unit = {"delay": w.delay_per_s, "energy": w.energy_per_j, "bits": w.bits_per_bit, "misses": w.miss_per_task}
-    refs = np.array([1.0 / per_unit[o] for o in objectives])
-    return range_scales(objective_matrix(planned, objectives), refs)
+    refs = dict(zip(OBJECTIVES, objective_normalisers(scenario, generate_instance(scenario, seed))))
+    return range_scales(objective_matrix(planned, objectives), np.array([refs[o] for o in objectives]))
 
 
 def _anchor_count(objectives: Sequence[str], count: int) -> int:

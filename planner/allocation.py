@@ -65,6 +65,15 @@ class Allocation:
     bisection_steps: int
 
 
+def _masked_inputs(offload: np.ndarray, work_cycles: np.ndarray,
+                   floor_hz: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offload as bool, W, floors), all (n_slot, n_user, n_uav), zero where nothing is offloaded."""
+    off = offload.astype(bool)
+    W = np.where(off, work_cycles[:, :, None], 0.0)
+    floor = np.zeros_like(W) if floor_hz is None else np.where(off, np.maximum(floor_hz, 0.0), 0.0)
+    return off, W, floor
+
+
 def allocate_cpu(
     offload: np.ndarray,
     work_cycles: np.ndarray,
@@ -82,10 +91,8 @@ def allocate_cpu(
     Where the floors alone exceed f_max the group is marked infeasible and gets
     its floors scaled to fit (the caller moves a task off that UAV).
     """
-    off = offload.astype(bool)
+    off, W, floor = _masked_inputs(offload, work_cycles, floor_hz)
     n_slot, n_user, n_uav = off.shape
-    W = np.where(off, work_cycles[:, :, None], 0.0)
-    floor = np.zeros_like(W) if floor_hz is None else np.where(off, np.maximum(floor_hz, 0.0), 0.0)
     groups = allocate_groups(W.transpose(0, 2, 1).reshape(n_slot * n_uav, n_user),
                              floor.transpose(0, 2, 1).reshape(n_slot * n_uav, n_user),
                              cpu_max_hz, w_delay, w_energy, kappa, tol_rel=tol_rel)
@@ -111,9 +118,7 @@ def allocate_cpu_bisection(
     Where the floors alone exceed f_max the group is marked infeasible and gets
     its floors scaled to fit (the caller moves a task off that UAV).
     """
-    off = offload.astype(bool)
-    W = np.where(off, work_cycles[:, :, None], 0.0)
-    floor = np.zeros_like(W) if floor_hz is None else np.where(off, np.maximum(floor_hz, 0.0), 0.0)
+    off, W, floor = _masked_inputs(offload, work_cycles, floor_hz)
     a = 2.0 * w_energy * kappa * W
     b = w_delay * W
     active = off & (W > 0)

@@ -33,6 +33,7 @@ __all__ = [
     "infeasible_tasks",
     "load_factor",
     "los_probability",
+    "objective_normalisers",
     "objective_weights",
     "overload_warning",
     "pathloss_linear",
@@ -131,20 +132,26 @@ class Weights:
     miss_per_task: float = 0.0
 
 
+def objective_normalisers(scenario: Scenario, instance: Instance) -> tuple[float, float, float, float]:
+    """(T_ref s, E_ref J, K_ref bit, X_ref tasks): all-local delay, hover energy, all bits, the number of
+    tasks; each 1 where it would be 0, and all 1 with ``objective.normalise = false``."""
+    if not scenario.objective.normalise:
+        return 1.0, 1.0, 1.0, 1.0
+    work = instance.task_bits * instance.cycles_per_bit[None, :]
+    t_ref = float(work.sum() / scenario.users.cpu_hz) or 1.0
+    e_ref = float(scenario.uav.count * scenario.time.horizon_s * propulsion_power_w(0.0, scenario.propulsion)) or 1.0
+    k_ref = float(instance.task_bits.sum()) or 1.0
+    x_ref = float(np.count_nonzero(instance.task_bits > 0)) or 1.0
+    return t_ref, e_ref, k_ref, x_ref
+
+
 def objective_weights(scenario: Scenario, instance: Instance) -> Weights:
-    """Weights scaled by the normalisers T_ref (all-local delay), E_ref (hover energy), K_ref (all bits),
-    X_ref (the number of tasks); under ``deadlines = "hard"`` the miss weight is at least the hard penalty."""
+    """Weights scaled by the normalisers of :func:`objective_normalisers`; under ``deadlines = "hard"``
+    the miss weight is at least the hard penalty."""
     obj = scenario.objective
-    if not obj.normalise:
-        w = Weights(obj.weight_delay, obj.weight_energy, obj.weight_bits, obj.weight_miss)
-    else:
-        work = instance.task_bits * instance.cycles_per_bit[None, :]
-        t_ref = float(work.sum() / scenario.users.cpu_hz) or 1.0
-        e_ref = float(scenario.uav.count * scenario.time.horizon_s * propulsion_power_w(0.0, scenario.propulsion)) or 1.0
-        k_ref = float(instance.task_bits.sum()) or 1.0
-        x_ref = float(np.count_nonzero(instance.task_bits > 0)) or 1.0
-        w = Weights(obj.weight_delay / t_ref, obj.weight_energy / e_ref, obj.weight_bits / k_ref,
-                    obj.weight_miss / x_ref)
+    t_ref, e_ref, k_ref, x_ref = objective_normalisers(scenario, instance)
+    w = Weights(obj.weight_delay / t_ref, obj.weight_energy / e_ref, obj.weight_bits / k_ref,
+                obj.weight_miss / x_ref)
     if obj.deadlines == "hard":
         hard = HARD_MISS_FACTOR * (1.0 + obj.weight_delay + obj.weight_energy + obj.weight_bits)
         w = Weights(w.delay_per_s, w.energy_per_j, w.bits_per_bit, max(w.miss_per_task, hard))

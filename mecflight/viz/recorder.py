@@ -243,14 +243,18 @@ class Recorder(NullRecorder):
         rec.log(group.queue.path, rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
         return group
 
+    def _flush_when_due(self, group: _Group | _UavGroup, buf: _Buffer, flush: Callable[..., None]) -> None:
+        """Send ``group``'s rows once its batch interval is up or ``buf`` holds a batch."""
+        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
+            self._live(flush, group)
+
     def log_setpoint(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
         """One setpoint sent to UAV ``uav_id`` at mission time ``t_s``; position (x, y, z) in the area frame."""
-        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        group = self._uav(uav_id)
         buf = group.setpoint
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)  # copies: the caller may reuse its array
-        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._live(self._flush_uav, group)
+        self._flush_when_due(group, buf, self._flush_uav)
 
     def log_setpoint_track(self, uav_id: int | str, t_s: np.ndarray, pos_xyz_m: np.ndarray) -> None:
         """A whole precomputed setpoint stream at once: t_s (K,), pos_xyz_m (K, 3)."""
@@ -264,30 +268,27 @@ class Recorder(NullRecorder):
 
     def log_flown(self, uav_id: int | str, t_s: float, pos_xyz_m: Sequence[float]) -> None:
         """The telemetry position of UAV ``uav_id`` at mission time ``t_s``, (x, y, z) in the area frame."""
-        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        group = self._uav(uav_id)
         buf = group.flown
         buf.t.append(t_s)
         buf.v.extend(pos_xyz_m)
-        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._live(self._flush_uav, group)
+        self._flush_when_due(group, buf, self._flush_uav)
 
     def log_tracking_error(self, uav_id: int | str, t_s: float, err_m: float) -> None:
         """Distance between setpoint and flown position, ``metrics/tracking_error_m/<id>``."""
-        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        group = self._uav(uav_id)
         buf = group.tracking
         buf.t.append(t_s)
         buf.v.append(err_m)
-        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._live(self._flush_uav, group)
+        self._flush_when_due(group, buf, self._flush_uav)
 
     def log_queue(self, uav_id: int | str, t_s: float, length: float) -> None:
         """Tasks queued or running on UAV ``uav_id``'s edge server, ``metrics/queue/<id>``."""
-        group = self._uav_groups.get(uav_id) or self._uav(uav_id)
+        group = self._uav(uav_id)
         buf = group.queue
         buf.t.append(t_s)
         buf.v.append(length)
-        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._live(self._flush_uav, group)
+        self._flush_when_due(group, buf, self._flush_uav)
 
     def log_metric(self, name: str, t_s: float, value: float) -> None:
         """A scalar ``metrics/<name>``; ``name`` may contain ``/`` to group series."""
@@ -301,8 +302,7 @@ class Recorder(NullRecorder):
         buf = group.buffers["v"]
         buf.t.append(t_s)
         buf.v.append(value)
-        if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
-            self._live(self._flush_scalars, group)
+        self._flush_when_due(group, buf, self._flush_scalars)
 
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
         """A line in the ``events`` text log (mode changes, failsafes, reroutes)."""
