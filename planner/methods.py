@@ -16,7 +16,7 @@ from planner.model import evaluate, infeasible_tasks
 from planner.result import PlanResult
 from planner.scenario import Scenario
 
-__all__ = ["METHODS", "Method", "run_method"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "Method", "run_method"]
 
 class Method(Protocol):
     """What every planning method is: the scenario and its drawn instance in, a typed result out.
@@ -42,6 +42,8 @@ METHODS: dict[str, Method] = {
     "jorapt": plan_jorapt,
     "local": plan_local,
 }
+
+DEFAULT_METHOD = "jtoratc"  # what `plan`, `fly` and `pareto` use when no method is named
 
 
 def run_method(name: str, scenario: Scenario, instance: Instance, **options: Any) -> PlanResult:

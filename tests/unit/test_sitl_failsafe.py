@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from mecflight.cli import build_parser
-from mecflight.cli_sitl import fleet_from_args
+from mecflight.cli.sitl import fleet_from_args
 from sitl import failsafe
 from sitl.config import Personality, VehicleConfig
 from sitl.failsafe import Battery, FailsafeParams, announce, battery_level, check

@@ -10,7 +10,7 @@ import pytest
 from planner.scenario import Scenario
 
 from mecflight.fronts import pareto, read_points
-from mecflight.viz_pareto import FRONT_TIMELINE, view_front
+from mecflight.viz.pareto import FRONT_TIMELINE, view_front
 from tests.support.rrd import read_rrd
 
 

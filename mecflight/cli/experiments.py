@@ -6,21 +6,17 @@ import argparse
 import math
 import sys
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from planner.experiments import METRICS, SWEEPS, Summary, paired_difference, parse_values
 from planner.scenario import load_scenario
 
-from mecflight import cli_args, sweeps
+from mecflight import sweeps
+from mecflight.cli import args as cli_args
+from mecflight.cli.console import ProgressBar, out
 
 __all__ = ["add_parsers", "cmd_compare", "cmd_sweep"]
 
-out = Console(highlight=False)
-if not out.is_terminal:
-    out = Console(highlight=False, width=160)  # a piped table is not folded to 80 columns
-err = Console(stderr=True, highlight=False)
 
 # metric -> (column header, scale, decimals)
 _COLUMNS = {
@@ -39,31 +35,6 @@ def _pm(summary: Summary, metric: str) -> str:
         return "—"
     _, scale, digits = _COLUMNS[metric]
     return f"{mean * scale:.{digits}f}±{half * scale:.{digits}f}"
-
-
-class _Bar:
-    """A rich progress bar over cells on stderr, started by the job's first report.
-
-    Not on entering the block: the job checks its inputs (a CSV of another scenario, an
-    unreachable cluster) before it reports, and a bad one must be the only line printed."""
-
-    def __init__(self, label: str) -> None:
-        self.progress = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                 TimeRemainingColumn(), console=err, transient=False)
-        self.task = None
-
-    def __enter__(self) -> "_Bar":
-        return self
-
-    def __call__(self, done: int, total: int) -> None:
-        if self.task is None:
-            self.progress.start()
-            self.task = self.progress.add_task("cells", total=total)
-        self.progress.update(self.task, completed=done, total=total)
-
-    def __exit__(self, *exc) -> None:
-        if self.task is not None:
-            self.progress.stop()
 
 
 def _report(result: sweeps.ExperimentResult) -> int:
@@ -96,7 +67,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     seeds = args.seeds
     scenario = load_scenario(args.scenario)  # a bad file is the one line printed, not a bar and then the line
     cli_args.check_reachable("--cluster", args.cluster, args.connect_timeout)
-    with _Bar("compare") as bar:
+    with ProgressBar("compare") as bar:
         result = sweeps.compare(scenario, seeds, args.out, methods=args.methods, workers=args.workers,
                                 cluster=args.cluster, fresh=args.fresh, progress=bar,
                                 connect_timeout_s=args.connect_timeout)
@@ -124,7 +95,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     parse_values(spec, args.values)  # --values depends on NAME (whole numbers for uavs): checked here, first
     scenario = load_scenario(args.scenario)
     cli_args.check_reachable("--cluster", args.cluster, args.connect_timeout)
-    with _Bar(f"sweep {spec.name}") as bar:
+    with ProgressBar(f"sweep {spec.name}") as bar:
         result = sweeps.sweep(spec.name, scenario, args.values, seeds, args.out, methods=args.methods,
                               workers=args.workers, cluster=args.cluster, fresh=args.fresh, progress=bar,
                               connect_timeout_s=args.connect_timeout)

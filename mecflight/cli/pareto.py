@@ -4,26 +4,23 @@ from __future__ import annotations
 
 import argparse
 
-from rich.console import Console
 from rich.table import Table
 
+from planner.methods import DEFAULT_METHOD
 from planner.scenario import load_scenario
 
-from mecflight import cli_args, fronts as job
-from mecflight.cli_experiments import _Bar
+from mecflight import fronts as job
+from mecflight.cli import args as cli_args
+from mecflight.cli.console import ProgressBar, out
 
 __all__ = ["add_parsers", "cmd_pareto"]
-
-out = Console(highlight=False)
-if not out.is_terminal:
-    out = Console(highlight=False, width=160)
 
 
 def cmd_pareto(args: argparse.Namespace) -> int:
     points, seed = args.points, args.seed
     scenario = load_scenario(args.scenario)  # a bad file is the one line printed, not a bar and then the line
     cli_args.check_reachable("--cluster", args.cluster, args.connect_timeout)
-    with _Bar(f"pareto {args.method}") as bar:
+    with ProgressBar(f"pareto {args.method}") as bar:
         result = job.pareto(scenario, points, args.out, objectives=args.objectives, method=args.method,
                             seed=seed, workers=args.workers, cluster=args.cluster, fresh=args.fresh, progress=bar,
                             connect_timeout_s=args.connect_timeout)
@@ -63,7 +60,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="weight/bound points to plan, ≥ 2 (default 16)")
     p.add_argument("--objectives", type=cli_args.objective_list, default="delay,energy,bits,misses",
                    help="two to four of delay,energy,bits,misses (default all four)")
-    p.add_argument("--method", type=cli_args.method_name, default="jtoratc", help="planning method (default jtoratc)")
+    p.add_argument("--method", type=cli_args.method_name, default=DEFAULT_METHOD, help=f"planning method (default {DEFAULT_METHOD})")
     p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="instance seed, ≥ 0 (default 0)")
     p.add_argument("--out", type=cli_args.output_dir, default="pareto", metavar="DIR",
                    help="output directory (default pareto/; its parent must exist)")

@@ -1,6 +1,6 @@
 """``mecflight view PLAN.json [--rerun spawn|serve|save:PATH.rrd]``: look at a plan in rerun.
 
-A ``DIR/pareto.csv`` argument shows a Pareto front instead (:mod:`mecflight.viz_pareto`).
+A ``DIR/pareto.csv`` argument shows a Pareto front instead (:mod:`mecflight.viz.pareto`).
 
 The sink defaults to ``spawn`` (the native viewer in the rerun-sdk wheel): running
 ``view`` on a plan is asking to see it. Without a display that is a one-line error
@@ -19,7 +19,7 @@ import sys
 
 from planner.plan import read_plan
 
-from mecflight.cli_args import rerun_sink
+from mecflight.cli.args import rerun_sink
 
 __all__ = ["add_parsers", "cmd_view"]
 
@@ -40,7 +40,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     if args.rerun is None:
         args.rerun = "spawn"  # without a display the recorder refuses it in one line, before logging anything
     if str(args.plan).endswith(".csv"):
-        from mecflight.viz_pareto import view_front
+        from mecflight.viz.pareto import view_front
 
         n = view_front(args.plan, args.rerun, announce=lambda line: print(line, flush=True))
         print(f"logged {args.plan}: {n} front plans on the front_point timeline -> {args.rerun}")

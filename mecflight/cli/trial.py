@@ -6,17 +6,15 @@ import argparse
 import math
 import sys
 
-from rich.console import Console
 from rich.table import Table
 
 from planner.errors import InputError
 
 from mecflight.trial import POLICIES, summary, trial
+from mecflight.cli.console import err, out
 
 __all__ = ["add_parsers", "cmd_trial"]
 
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
 
 
 def add_parsers(subparsers) -> argparse.ArgumentParser:

@@ -12,25 +12,23 @@ import argparse
 import math
 import sys
 
-from rich.console import Console
 from rich.table import Table
 
 from planner.errors import InputError
 from planner.methods import METHODS
 from planner.model import overload_warning
 
-from mecflight import cli_args
+from mecflight.cli import args as cli_args
 from mecflight.executor import CONNECT_TIMEOUT_S
 from mecflight.bridge.flight import ProgressEvent
 from mecflight.bridge.codec import read_signing_key
 from mecflight.flying import BACKENDS, CONTROLS, MODES, PERSONALITIES, FlyOptions, check_virtual, fly
 from mecflight.observer import parse_edge_executor
 from mecflight.report import FlyReport, planned_vs_realized
+from mecflight.cli.console import err, out
 
 __all__ = ["add_fly_parser", "add_parsers", "cmd_fly", "report_table"]
 
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
 
 
 def add_fly_parser(subparsers) -> argparse.ArgumentParser:

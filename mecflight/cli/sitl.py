@@ -24,7 +24,7 @@ from sitl import Fleet, Personality, ports_of
 from sitl.params import defaults_from_wire
 
 from mecflight.bridge.codec import read_signing_key
-from mecflight.cli_args import int_in as _int_in, positive_float as _positive_float
+from mecflight.cli.args import int_in, positive_float
 from mecflight.signals import LoopSignals
 from mecflight.vehicles import scenario_with_count, vehicle_configs
 from mecflight.world import load_world, world_configs
@@ -42,23 +42,23 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPars
                     "(instance i: sysid i+1, API 14580+i -> 14540+i, GCS 18570+i -> 14550). "
                     "Homes are the scenario's UAV start points, as `mecflight plan` has them.")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--count", type=_int_in(1, _MAX_VEHICLES), metavar="M",
+    which.add_argument("--count", type=int_in(1, _MAX_VEHICLES), metavar="M",
                        help="run instances 0..M-1 (default: the scenario's uav.count, 2)")
-    which.add_argument("--instance", type=_int_in(0, _MAX_VEHICLES - 1), metavar="I",
+    which.add_argument("--instance", type=int_in(0, _MAX_VEHICLES - 1), metavar="I",
                        help="run only instance I (one process per vehicle)")
     p.add_argument("--scenario", metavar="S", help="scenario TOML (origin, start positions, limits; default: the paper's)")
-    p.add_argument("--speedup", type=_positive_float, default=1.0, metavar="K",
+    p.add_argument("--speedup", type=positive_float, default=1.0, metavar="K",
                    help="sim seconds per wall second (default 1)")
     p.add_argument("--personality", choices=[x.value for x in Personality], default="px4")
     p.add_argument("--signing-key-file", type=Path, metavar="F",
                    help="file with a 32-byte MAVLink 2 signing key as 64 hex characters")
     p.add_argument("--bind", default="127.0.0.1", metavar="ADDR", help="local IPv4 address (default 127.0.0.1)")
-    p.add_argument("--port-offset", type=_int_in(-14000, 40000), default=0, metavar="N",
+    p.add_argument("--port-offset", type=int_in(-14000, 40000), default=0, metavar="N",
                    help="add N to every port (default 0)")
     p.add_argument("--learn-partner", action="store_true",
                    help="start each link without a partner and keep the first valid sender (with signing: the "
                         "first signed one), as PX4 without -o; default: send to the fixed PX4 SITL ports")
-    p.add_argument("--physics-hz", type=_positive_float, default=50.0, metavar="HZ",
+    p.add_argument("--physics-hz", type=positive_float, default=50.0, metavar="HZ",
                    help="physics rate in sim Hz, >= 50 (default 50)")
     p.add_argument("--world", metavar="W",
                    help="world TOML: its wind, turbulence, gusts and GPS errors (docs/design.md §11.8); gusts, "
