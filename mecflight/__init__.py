@@ -8,11 +8,11 @@ From Python (a notebook or a script) the four jobs are one import away::
     plan = mecflight.plan(scenario, method="jtoratc", seed=0)
     plan.metrics.objective, plan.metrics.load_factor
     plan.save("plan.json")                                   # mecflight.load_plan("plan.json") reads it back
-    check = mecflight.evaluate(plan)                         # recomputed metrics and every constraint
+    check = mecflight.check_plan(plan)                       # recomputed metrics and every constraint
     table = mecflight.compare(scenario, seeds=3, out="results")
     front = mecflight.pareto(scenario, points=16, out="front")    # front.front: the non-dominated rows
     report = mecflight.fly(plan, speedup="max", out_dir="flight")  # or fly(plan, mecflight.FlyOptions(...))
-    report.report.realized.objective, report.report.uavs[0].tracking_rms_m   # the typed report.json
+    report.realized.objective, report.uavs[0].tracking_rms_m   # the typed report.json (report.report)
     files = mecflight.export_mission(plan, "missions", "qgc-plan")  # or "wpl": missions for QGC / MAVProxy
 
 The CLI calls these same functions. The names are bound on first use, so
@@ -22,6 +22,7 @@ The CLI calls these same functions. The names are bound on first use, so
 from __future__ import annotations
 
 import importlib
+import warnings
 from typing import Any
 
 __version__ = "0.1.0"
@@ -33,7 +34,7 @@ _API = {
     "InputError": ("planner.errors", "InputError"),
     "PlanFailed": ("mecflight.planning", "PlanFailed"),
     "plan": ("mecflight.planning", "plan"),
-    "evaluate": ("mecflight.planning", "check_plan"),
+    "check_plan": ("mecflight.planning", "check_plan"),
     "load_plan": ("planner.plan", "read_plan"),
     "compare": ("mecflight.sweeps", "compare"),
     "sweep": ("mecflight.sweeps", "sweep"),
@@ -48,8 +49,15 @@ _API = {
 
 __all__ = ["__version__", *_API]
 
+# old name -> its public replacement; kept for one release, with a DeprecationWarning
+_DEPRECATED = {"evaluate": "check_plan"}
+
 
 def __getattr__(name: str) -> Any:
+    if name in _DEPRECATED:
+        new = _DEPRECATED[name]
+        warnings.warn(f"mecflight.{name} is deprecated; use mecflight.{new}", DeprecationWarning, stacklevel=2)
+        return __getattr__(new)
     try:
         module, attribute = _API[name]
     except KeyError:

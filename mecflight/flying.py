@@ -30,12 +30,12 @@ from typing import Any, Callable, Sequence
 
 from planner.constraints import check_constraints
 from planner.errors import InputError
-from planner.methods import METHODS
+from planner.methods import DEFAULT_METHOD, METHODS
 from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
 from sitl.wire import PortLayout, ports_of
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.virtual import VIRTUAL_INSTANCES, VIRTUAL_LAYOUT, LoopTimer, VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
@@ -116,10 +116,6 @@ class FlyOptions:
         return self.speedup == "max"
 
 
-def default_method() -> str:
-    return "jtoratc" if "jtoratc" in METHODS else "local"
-
-
 def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | None = None, seed: int = 0,
                      progress: Callable[[int, float], None] | None = None) -> Plan:
     """A plan from a plan JSON, a scenario TOML (planned here), a Scenario, or None (the default scenario)."""
@@ -130,9 +126,9 @@ def load_plan_source(source: str | Path | Plan | Scenario | None, method: str | 
             raise InputError("method", method, "only applies when flying a scenario; a plan file has its method")
         return read_plan(source)
     scenario = source if isinstance(source, Scenario) else load_scenario(source)
-    method = method or default_method()
+    method = method or DEFAULT_METHOD
     # Only the iterative methods report progress (as `mecflight plan` does it).
-    return make_plan(scenario, method, seed, progress=progress if method != "local" else None)
+    return plan_mission(scenario, method, seed, progress=progress if method != "local" else None)
 
 
 def sitl_configs(plan: Plan, personality: str = "px4", instances: Sequence[int] | None = None):

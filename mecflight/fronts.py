@@ -139,10 +139,10 @@ def _with_weights(scenario: Scenario, weights: Sequence[float]) -> Scenario:
 
 
 def _plan_once(job: PointJob, weights: Sequence[float]):
-    from mecflight.planning import PlanFailed, make_plan
+    from mecflight.planning import PlanFailed, plan
 
     try:
-        return make_plan(_with_weights(job.scenario, weights), job.method, job.seed)
+        return plan(_with_weights(job.scenario, weights), job.method, job.seed)
     except PlanFailed:
         return None
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -11,7 +12,7 @@ import numpy as np
 from planner.constraints import ConstraintReport, check_constraints
 from planner.errors import InputError
 from planner.instance import generate_instance
-from planner.methods import run_method
+from planner.methods import DEFAULT_METHOD, run_method
 from planner.model import Metrics, evaluate
 from planner.plan import Plan, read_plan
 from planner.result import PlanResult
@@ -37,20 +38,25 @@ class PlanFailed(Exception):
         super().__init__(f"{result.method}: {result.status.value}: {result.reason}")
 
 
-def make_plan(
+def plan(
     scenario: Scenario | str | Path | None = None,
-    method: str = "local",
+    method: str = DEFAULT_METHOD,
     seed: int = 0,
+    *,
     progress: Callable[[int, float], None] | None = None,
     **options: Any,
 ) -> Plan:
-    """Draw the instance for ``seed`` and plan it with ``method``."""
+    """Draw the instance for ``seed`` and plan it with ``method`` (``mecflight plan`` calls this).
+
+    ``scenario`` is a Scenario, a TOML path, or None for the embedded default; ``options`` go to
+    the method (``offloading=``), except ``solver=``, which is recorded in the plan's scenario so
+    the plan says how it was made. Raises :class:`PlanFailed` when the method gives no plan.
+    """
     seed = check_seed(seed)
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     solver = options.pop("solver", None)
     if solver is not None:
-        # Recorded in the plan's scenario, so the plan says how it was made.
         scenario = scenario.replace(solver={"backend": solver})
     instance = generate_instance(scenario, seed)
     if progress is not None:
@@ -61,16 +67,12 @@ def make_plan(
     return Plan.from_result(scenario, instance, result)
 
 
-def plan(
-    scenario: Scenario | str | Path | None = None,
-    method: str = "jtoratc",
-    seed: int = 0,
-    *,
-    progress: Callable[[int, float], None] | None = None,
-    **options: Any,
-) -> Plan:
-    """``mecflight.plan``: :func:`make_plan` with the paper's method by default (``mecflight plan`` calls it)."""
-    return make_plan(scenario, method, seed, progress, **options)
+def make_plan(scenario: Scenario | str | Path | None = None, method: str = "local", seed: int = 0,
+              progress: Callable[[int, float], None] | None = None, **options: Any) -> Plan:
+    """Deprecated alias of :func:`plan` (whose default method is the paper's, not ``local``)."""
+    warnings.warn("mecflight.planning.make_plan is deprecated; use mecflight.planning.plan", DeprecationWarning,
+                  stacklevel=2)
+    return plan(scenario, method, seed, progress=progress, **options)
 
 
 @dataclass(frozen=True)

@@ -404,7 +404,9 @@ class FlightReport:
 class FlyReport:
     """What a flight produced: the typed report, where it was written, and the raw result.
 
-    ``data`` is the report as the JSON object in ``report.json`` (for callers that read keys).
+    The report's fields read straight through (``flown.realized.objective``, ``flown.uavs[0]``,
+    ``flown.jobs``: the :class:`FlightReport` in ``flown.report``); ``data`` is the report as
+    the JSON object in ``report.json`` (for callers that read keys).
     """
 
     report: FlightReport
@@ -418,6 +420,14 @@ class FlyReport:
     @property
     def ok(self) -> bool:
         return self.report.ok
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name == "report":  # copy/pickle probe dunders before the fields exist
+            raise AttributeError(name)
+        return getattr(self.report, name)
+
+    def __dir__(self) -> list[str]:
+        return sorted({*super().__dir__(), *(f.name for f in fields(self.report))})
 
     def __repr__(self) -> str:
         # Short on purpose: asyncio.Runner's SIGINT check formats the finished main task, result included, and the

@@ -4,7 +4,7 @@ import asyncio
 
 import pytest
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor
 from planner.scenario import Scenario
 
@@ -24,7 +24,7 @@ def _ledger(plan, make_executor):
 
 def test_dask_executor_matches_emulator():
     distributed = pytest.importorskip("distributed")
-    plan = make_plan(Scenario().replace(users={"count": 4}, time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 3)
+    plan = plan_mission(Scenario().replace(users={"count": 4}, time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 3)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as cluster, distributed.Client(cluster, timeout=30) as client:
         dask_ledger = _ledger(plan, lambda p, pos, clock: DaskExecutor(p, pos, clock, client, seed=9))

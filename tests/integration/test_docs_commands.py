@@ -437,11 +437,11 @@ def template(tmp_path_factory) -> Path:
     from planner.plan import write_plan
     from planner.scenario import load_scenario
 
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
 
     work = tmp_path_factory.mktemp("docs")
     (work / "scenario.toml").write_text(SHORT_SCENARIO)
-    write_plan(make_plan(load_scenario(work / "scenario.toml"), "jtoratc", 0), work / "plan.json")
+    write_plan(plan_mission(load_scenario(work / "scenario.toml"), "jtoratc", 0), work / "plan.json")
     (work / "docs" / "figures").mkdir(parents=True)
     return work
 
@@ -561,10 +561,12 @@ def test_readme_python_example_runs(tmp_path):
 def test_the_python_api_is_held():
     import mecflight
 
-    assert set(mecflight.__all__) == {"__version__", "Scenario", "Plan", "InputError", "PlanFailed", "plan", "evaluate",
+    assert set(mecflight.__all__) == {"__version__", "Scenario", "Plan", "InputError", "PlanFailed", "plan", "check_plan",
                                       "load_plan", "compare", "sweep", "pareto", "fly", "FlyOptions", "FlyReport",
                                       "FlightReport", "export_mission", "trial"}
     for name in mecflight.__all__:
         assert getattr(mecflight, name) is not None
     assert callable(mecflight.fly) and callable(mecflight.plan)  # functions, not the submodules of those names
     assert callable(mecflight.pareto)
+    with pytest.warns(DeprecationWarning, match="check_plan"):
+        assert mecflight.evaluate is mecflight.check_plan  # the old name, one release

@@ -25,7 +25,7 @@ from pymavlink import mavutil
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.flying import fly
 from tests.support.processes import stop_process
 
@@ -73,7 +73,7 @@ def _tlog_counts(path: Path) -> dict[str, int]:
 def short_plan():
     """10 slots of 2 s at 20 m (5 m/s minimum speed): take-off to landing in about 60 mission s."""
     scenario = Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10}, uav={"altitude_m": 20.0, "speed_min_m_s": 5.0})
-    return make_plan(scenario, "local", 0)
+    return plan_mission(scenario, "local", 0)
 
 
 def _check_flight(data: dict, out: Path, backend: str, rms_m: float = REALTIME_RMS_M, slots: int = 50) -> None:

@@ -10,7 +10,7 @@ import pytest
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 
 from .test_fly import tlog_records
 
@@ -24,7 +24,7 @@ def test_cli_signed_flight_through_a_lossy_link(tmp_path, port_offset):
     key = tmp_path / "key.hex"
     key.write_text(secrets.token_hex(32))
     plan = tmp_path / "plan.json"
-    write_plan(make_plan(Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10},
+    write_plan(plan_mission(Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10},
                                             uav={"altitude_m": 20.0, "speed_min_m_s": 5.0}), "local", 0), plan)
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", str(plan), "--speedup", "max",

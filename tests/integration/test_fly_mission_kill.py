@@ -19,7 +19,7 @@ from planner.scenario import Scenario
 from sitl.wire import px4_mode_name
 
 from mecflight.export import flight_missions
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from tests.support.processes import stop_process
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -58,7 +58,7 @@ class Watcher(threading.Thread):
 
 def test_killed_fly_leaves_the_vehicles_to_finish_the_mission_and_land(tmp_path, port_offset):
     offset = port_offset
-    plan = make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
+    plan = plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
     write_plan(plan, tmp_path / "plan.json")
     missions = flight_missions(plan)
     watcher = Watcher(14550 + offset)

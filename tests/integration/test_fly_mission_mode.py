@@ -14,7 +14,7 @@ from planner.scenario import Scenario
 
 from mecflight.export import ExclusionZone
 from mecflight.flying import fly
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.report import FlightReport
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, args, words):
 
 def test_cli_compare_with_another_plans_report_is_refused(plan, flights, tmp_path):
     offboard, _ = flights
-    other = make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "local", 0)
+    other = plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "local", 0)
     write_plan(other, tmp_path / "other.json")
     p = _cli(str(tmp_path / "other.json"), "--mode", "mission", "--speedup", "max", "--compare",
              str(offboard.path), "--out", str(tmp_path / "f"), cwd=tmp_path)

@@ -11,7 +11,7 @@ import pytest
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.flying import fly
 
 from .test_fly import tlog_records, without_wall_clock
@@ -28,7 +28,7 @@ def test_both_cores_busy_gives_the_same_flight(tmp_path):
     processes for the whole flight: the same report, jobs and tlogs. A short mission (10 slots at 20 m) has every
     phase a long one has (connect, take-off, the timeline, landing), and every frame of it is compared."""
     faults = "loss=0.05,jitter_ms=20,seed=7"
-    plan = make_plan(Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10},
+    plan = plan_mission(Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10},
                                         uav={"altitude_m": 20.0, "speed_min_m_s": 5.0}), "local", 0)
     quiet = fly(plan, speedup="max", out_dir=tmp_path / "quiet", link_faults=faults, say=_quiet)
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
@@ -51,7 +51,7 @@ def test_both_cores_busy_gives_the_same_flight(tmp_path):
 def test_more_than_ten_vehicles_in_virtual_time(tmp_path):
     """11 UAVs, the fewest that reach past instance 10 (whose API target on PX4's port layout is the GCS port): in
     virtual time the built-in SITL's ports go past PX4's layout, so UAV i is sysid i + 1 throughout."""
-    plan = make_plan(Scenario().replace(uav={"count": 11, "separation_min_m": 0.0, "speed_min_m_s": 5.0, "altitude_m": 20.0},
+    plan = plan_mission(Scenario().replace(uav={"count": 11, "separation_min_m": 0.0, "speed_min_m_s": 5.0, "altitude_m": 20.0},
                                         time={"horizon_s": 20.0, "n_slots": 10}), "local", 0)
     report = fly(plan, speedup="max", out_dir=tmp_path, say=_quiet)
     assert report.ok, report.data["error"]

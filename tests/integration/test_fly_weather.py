@@ -12,7 +12,7 @@ import pytest
 from planner.scenario import Scenario
 
 from mecflight.flying import fly
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.report import FlightReport
 from mecflight.world import world_from_dict
 from tests.support.rrd import read_rrd
@@ -29,8 +29,8 @@ def _quiet(line: str) -> None:
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
-                     "jtoratc", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
+                        "jtoratc", 0)
 
 
 def test_breeze_turbulence_and_gps_noise_fly_within_the_bounds_and_repeat_exactly(plan, tmp_path):

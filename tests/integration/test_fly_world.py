@@ -17,7 +17,7 @@ from planner.plan import write_plan
 from planner.scenario import Scenario
 
 from mecflight.flying import fly
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.world import world_from_dict
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
@@ -32,8 +32,8 @@ def _quiet(line: str) -> None:
 @pytest.fixture(scope="module")
 def plan():
     """JTORATC on 20 slots of 2 s with sparse tasks: it offloads to both UAVs, and online worlds differ from it."""
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
-                     "jtoratc", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
+                        "jtoratc", 0)
 
 
 def _rows(path) -> list[dict[str, str]]:

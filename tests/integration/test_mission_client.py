@@ -13,7 +13,7 @@ from mecflight.bridge.common import FlightError
 from mecflight.bridge.mission_client import MISSION_TYPES, UploadStatus, same_items, wire_items
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
 from mecflight.export import MissionItem, flight_missions
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.vehicles import vehicle_configs
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -23,7 +23,7 @@ SPEEDUP = 5.0
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 10}), "local", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 10}), "local", 0)
 
 
 class Dropper:

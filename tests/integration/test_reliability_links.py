@@ -23,7 +23,7 @@ import pytest
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.flying import fly
 from tests.support.processes import stop_process
 
@@ -44,7 +44,7 @@ def _short(horizon_s: float) -> Scenario:
 
 def test_lossy_jittery_links_complete_a_mission(tmp_path, port_offset):
     """10 % loss and 30 ms jitter (mission time) on both links, both directions, take-off to landing."""
-    report = fly(make_plan(_short(20.0), "local", 0), speedup="max", out_dir=tmp_path, sitl_port_offset=port_offset,
+    report = fly(plan_mission(_short(20.0), "local", 0), speedup="max", out_dir=tmp_path, sitl_port_offset=port_offset,
                  link_faults="loss=0.1,jitter_ms=30,seed=3", say=_quiet_dispatch)
     data = report.data
     assert data["error"] is None and report.ok
@@ -63,7 +63,7 @@ def test_lossy_jittery_links_complete_a_mission(tmp_path, port_offset):
 def test_blackout_to_one_uav_holds_resumes_and_shows_the_gap(tmp_path, personality, hold, port_offset):
     """3.5 s of silence both ways to UAV 1 from mission t = 5 s: it holds (COM_OF_LOSS_T / GUID_TIMEOUT 1 s),
     the bridge takes OFFBOARD / GUIDED back; the ArduPilot run is also signed end to end, through the proxy."""
-    report = fly(make_plan(_short(20.0), "local", 0), speedup="max", out_dir=tmp_path, sitl_port_offset=port_offset,
+    report = fly(plan_mission(_short(20.0), "local", 0), speedup="max", out_dir=tmp_path, sitl_port_offset=port_offset,
                  personality=personality, link_faults="blackout=5s+3.5s,uav=1", say=_quiet_dispatch,
                  signing_key=bytes(range(32)) if personality == "ardupilot" else None)
     data = report.data
@@ -92,7 +92,7 @@ def _sitl(instance: int, offset: int) -> subprocess.Popen:
 def test_killed_vehicle_process_is_detected_rerouted_and_the_other_lands(tmp_path, port_offset):
     """Two `mecflight sitl --instance I` processes; SIGKILL one 12 mission s into a 40 s mission."""
     offset = port_offset
-    plan = make_plan(_short(40.0), "jtoratc", 0)  # offloads to both UAVs in every slot: the victim's tasks get rerouted
+    plan = plan_mission(_short(40.0), "jtoratc", 0)  # offloads to both UAVs in every slot: the victim's tasks get rerouted
     write_plan(plan, tmp_path / "plan.json")
     procs = [_sitl(i, offset) for i in range(2)]
     fly_proc = None

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.flight import Flight, FlightConfig
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
@@ -45,7 +45,7 @@ def short_plan():
     Signing and the rogue act on every frame from the first heartbeat to landing, the flood on 3 s of them: a longer
     mission would only repeat the same frames."""
     scenario = Scenario().replace(time={"horizon_s": 20.0, "n_slots": 10}, uav={"altitude_m": 20.0, "speed_min_m_s": 5.0})
-    return make_plan(scenario, "local", 0)
+    return plan_mission(scenario, "local", 0)
 
 
 async def _fly_signed(plan, port_offset: int, during=None, tmp_path=None, key: bytes | None = KEY, virtual=False):

@@ -13,7 +13,7 @@ import pytest
 
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.flying import FlyOptions, fly
 from mecflight.report import FlightReport, planned_vs_realized
 
@@ -29,7 +29,7 @@ def _quiet(line: str) -> None:
 @pytest.fixture(scope="module")
 def plan():
     s = Scenario().replace(time={"n_slots": 10, "horizon_s": 20.0}, uav={"altitude_m": 20.0, "speed_min_m_s": 5.0})
-    return make_plan(s, "local", 0)
+    return plan_mission(s, "local", 0)
 
 
 @pytest.fixture(scope="module")

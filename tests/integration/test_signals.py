@@ -137,10 +137,10 @@ def test_a_second_signal_skips_the_landing_wait_and_still_writes_the_report(tmp_
 
 def test_sigkill_of_view_serve_leaves_no_process(tmp_path):
     from planner.plan import write_plan
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
 
     plan = tmp_path / "plan.json"
-    write_plan(make_plan(None, "local", 0), plan)
+    write_plan(plan_mission(None, "local", 0), plan)
     proc = _mecflight(["view", str(plan), "--rerun", "serve"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     children: list[int] = []
     try:

@@ -88,11 +88,11 @@ async def test_four_uav_homes_are_the_plans_start_points(port_offset, tmp_path):
     import numpy as np
     import pymap3d
 
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
 
     scenario = tmp_path / "s.toml"
     scenario.write_text("[uav]\ncount = 4\n")
-    start_m = make_plan(str(scenario), "local", 0).decisions.pos_m[:, 0, :]
+    start_m = plan_mission(str(scenario), "local", 0).decisions.pos_m[:, 0, :]
     proc = await start("--scenario", str(scenario), "--port-offset", str(port_offset))
     try:
         out = await lines(proc, 4)

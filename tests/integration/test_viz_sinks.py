@@ -16,7 +16,7 @@ from planner.errors import InputError
 from planner.plan import write_plan
 
 from mecflight import viz
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.viz import make_recorder
 from tests.support.rrd import read_rrd
 from tests.support.processes import stop_process
@@ -27,7 +27,7 @@ pytestmark = pytest.mark.integration
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("viz") / "plan.json"
-    write_plan(make_plan(None, "local", 0), path)
+    write_plan(plan_mission(None, "local", 0), path)
     return path
 
 

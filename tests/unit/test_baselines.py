@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.planning import check_plan, make_plan
+from mecflight.planning import check_plan, plan as plan_mission
 from planner.baselines.plans import equal_allocate, matching_costs, matching_step, nearest_step, random_step
 from planner.baselines.routes import racetrack_loop, users_circle
 from planner.baselines.rules import (
@@ -48,7 +48,7 @@ def test_all_eight_methods_are_registered():
 @pytest.mark.parametrize("scenario", [TINY, TIGHT], ids=["tiny", "tight"])
 @pytest.mark.parametrize("method", BASELINES)
 def test_every_baseline_plan_passes_evaluate(method, scenario):
-    plan = make_plan(scenario, method, seed=3)
+    plan = plan_mission(scenario, method, seed=3)
     check = check_plan(plan)
     assert check.constraints.ok, check.constraints.first()
     assert check.metrics_match

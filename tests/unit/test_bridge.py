@@ -16,7 +16,7 @@ from pymavlink import mavutil
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.bridge import Autopilot, Flight, FlightConfig, FlightError, MissionClock, PymavlinkBackend, Timeouts, parse_url
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.codec import mavlink
@@ -35,7 +35,7 @@ def plan():
     """A short mission (7 slots of 2 s, 20 m up) so a whole fake flight takes well under a second."""
     s = Scenario().replace(time={"n_slots": 8, "horizon_s": 16.0}, uav={"altitude_m": 20.0, "speed_min_m_s": 5.0},
                            flight={"takeoff_timeout_s": 20.0})
-    return make_plan(s, "local", 0)
+    return plan_mission(s, "local", 0)
 
 
 def _home(plan, i, shift=(0.0, 0.0)) -> Geodetic:

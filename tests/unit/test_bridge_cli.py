@@ -10,14 +10,14 @@ import pytest
 from planner.plan import write_plan
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.cli import main
 
 
 @pytest.fixture(scope="module")
 def plan_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("fly") / "plan.json"
-    write_plan(make_plan(None, "local", 0), path)
+    write_plan(plan_mission(None, "local", 0), path)
     return path
 
 

@@ -8,7 +8,7 @@ from pymavlink import mavutil
 
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.bridge import Autopilot, Flight, FlightConfig, MissionClock, Timeouts
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.mavsdk_backend import MavsdkBackend
@@ -23,7 +23,7 @@ SPEEDUP = 10.0  # MAVSDK's own timeouts are wall-clock; keep the fake's mission 
 @pytest.fixture(scope="module")
 def plan():
     s = Scenario().replace(time={"n_slots": 6, "horizon_s": 12.0}, uav={"altitude_m": 15.0, "speed_min_m_s": 3.0})
-    return make_plan(s, "local", 0)
+    return plan_mission(s, "local", 0)
 
 
 def test_mavsdk_backend_flies_px4_and_ardupilot_fakes(plan, tmp_path):

@@ -21,7 +21,7 @@ from planner.plan import write_plan
 from planner.scenario import Scenario
 
 from mecflight.cli import build_parser, main
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 
@@ -29,7 +29,7 @@ ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
 @pytest.fixture(scope="module")
 def plan_json(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("plan") / "p.json"
-    write_plan(make_plan(None, "local", 0), path)
+    write_plan(plan_mission(None, "local", 0), path)
     return path
 
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from planner.scenario import Scenario
 
@@ -63,7 +63,7 @@ def _dispatch(plan, *, fading=True, seed=0, lose=None, speedup=2000.0):
 @pytest.fixture(scope="module")
 def small_plan():
     s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0})
-    return make_plan(s, "jtoratc", 1)
+    return plan_mission(s, "jtoratc", 1)
 
 
 def test_every_task_once_and_summary_adds_up(small_plan):
@@ -79,7 +79,7 @@ def test_a_queued_plan_is_realised_as_planned(n_uav):
     """Average channel, planned positions: every task finishes exactly when the queued plan said."""
     s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0}, uav={"count": n_uav},
                            compute={"occupancy": "queued"})
-    plan = make_plan(s, "jtoratc", 1)
+    plan = plan_mission(s, "jtoratc", 1)
     _, ledger = _dispatch(plan, fading=False)
     assert any(r.queue_wait_s > 0 for r in ledger.results.values())  # the plan's queues are real ones
     for task in ledger.tasks:
@@ -104,7 +104,7 @@ def test_a_per_slot_plan_does_not_see_the_queues():
     # The paper's eq. (4): ~5 s of compute per task on 2 s slots, planned as if every slot had fresh CPUs.
     s = Scenario().replace(users={"count": 5}, time={"n_slots": 20, "horizon_s": 40.0},
                            compute={"occupancy": "per-slot"})
-    _, ledger = _dispatch(make_plan(s, "jtoratc", 1), fading=False)
+    _, ledger = _dispatch(plan_mission(s, "jtoratc", 1), fading=False)
     waits = [r.queue_wait_s for r in ledger.results.values() if r.where != "local"]
     assert max(waits) > 0
     assert sum(r.delay_s for r in ledger.results.values()) > sum(t.planned_delay_s for t in ledger.tasks)
@@ -138,7 +138,7 @@ def test_uav_lost_mid_mission_reroutes_everything(small_plan, tmp_path):
 def test_conservation_on_random_plans(seed, n_user, lose):
     s = Scenario().replace(users={"count": n_user, "task_probability": 0.6}, time={"n_slots": 20, "horizon_s": 40.0},
                            solver={"outer_iterations_max": 2, "sca_iterations_max": 2})
-    plan = make_plan(s, "jtoratc", seed)
+    plan = plan_mission(s, "jtoratc", seed)
     _, ledger = _dispatch(plan, seed=seed, lose=(1, 11.0) if lose else None, speedup=1000.0)
     summary = ledger.summary()
     assert summary["lost"] == 0

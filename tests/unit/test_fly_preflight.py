@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from mecflight.planning import check_plan, make_plan
+from mecflight.planning import check_plan, plan as plan_mission
 from planner.plan import write_plan
 
 
@@ -17,7 +17,7 @@ from planner.plan import write_plan
 ])
 def test_fly_refuses_a_violating_plan(tmp_path, family, mutate):
     plan_path = tmp_path / "p.json"
-    write_plan(make_plan(None, "jtoratc", 0), plan_path)
+    write_plan(plan_mission(None, "jtoratc", 0), plan_path)
     data = json.loads(plan_path.read_text())
     mutate(data)
     plan_path.write_text(json.dumps(data))
@@ -34,7 +34,7 @@ def test_fly_refuses_a_violating_plan(tmp_path, family, mutate):
 
 def test_fly_refuses_a_wrong_schema(tmp_path):
     plan_path = tmp_path / "p.json"
-    write_plan(make_plan(None, "local", 0), plan_path)
+    write_plan(plan_mission(None, "local", 0), plan_path)
     data = json.loads(plan_path.read_text())
     data["schema"] = "mecflight.plan/0"
     plan_path.write_text(json.dumps(data))

@@ -19,7 +19,7 @@ from sitl.state import FlightParams, Mode, StepInputs, VehicleState
 from mecflight.bridge.mission_mode import check_missions, predict_runup_s
 from mecflight.export import MissionItem, flight_missions, slot_speeds, speed_deficit_m
 from mecflight.mission_report import passing_times
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 
 INPUTS = StepInputs(params=FlightParams(xy_vel_max_m_s=60.0, acc_max_m_s2=6.0, jerk_max_m_s3=24.0))
 ALT = 50.0
@@ -105,7 +105,7 @@ def test_passing_times_interpolate_the_bisector_crossing_and_skip_gaps():
 
 @pytest.fixture(scope="module")
 def plan() -> Plan:
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 10}), "local", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 10}), "local", 0)
 
 
 def test_flight_mission_layout(plan):

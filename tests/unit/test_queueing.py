@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from planner.instance import generate_instance
 from planner.model import evaluate, load_factor, objective_weights
 from planner.queueing import QueueState, admit
@@ -81,7 +81,7 @@ def test_default_scenario_is_overloaded_by_29_percent():
 
 def test_queued_delay_includes_waiting_and_equals_per_slot_when_nothing_waits():
     per_slot = Scenario().replace(users={"count": 4}, time={"n_slots": 10, "horizon_s": 40.0})
-    plan = make_plan(per_slot, "jtoratc", 2)
+    plan = plan_mission(per_slot, "jtoratc", 2)
     queued = per_slot.replace(compute={"occupancy": "queued"})
     a = evaluate(per_slot, plan.instance, plan.decisions)
     b = evaluate(queued, plan.instance, plan.decisions)
@@ -90,7 +90,7 @@ def test_queued_delay_includes_waiting_and_equals_per_slot_when_nothing_waits():
     assert b.metrics.uav_energy_j == pytest.approx(a.metrics.uav_energy_j)  # shares and times run the same work
     # Fast processors: nothing outlasts a slot, so the two models agree task by task.
     fast = dict(users={"count": 4, "cpu_hz": 340e9}, uav={"cpu_max_hz": 1.2e12}, time={"n_slots": 10, "horizon_s": 40.0})
-    plan = make_plan(Scenario().replace(**fast), "jtoratc", 2)
+    plan = plan_mission(Scenario().replace(**fast), "jtoratc", 2)
     a = evaluate(Scenario().replace(**fast), plan.instance, plan.decisions)
     b = evaluate(Scenario().replace(**fast, compute={"occupancy": "queued"}), plan.instance, plan.decisions)
     np.testing.assert_allclose(b.delay_s, a.delay_s, rtol=1e-12, atol=1e-12)
@@ -126,8 +126,8 @@ def test_planning_for_the_queues_beats_a_per_slot_plan_run_in_them(seed):
     """The same mission run through the queues: JTORATC's queued plan vs its per-slot (paper) plan."""
     queued = Scenario().replace(users={"count": 6}, time={"n_slots": 20, "horizon_s": 40.0})
     paper = queued.replace(compute={"occupancy": "per-slot"})
-    plan_q = make_plan(queued, "jtoratc", seed)
-    plan_p = make_plan(paper, "jtoratc", seed)
+    plan_q = plan_mission(queued, "jtoratc", seed)
+    plan_p = plan_mission(paper, "jtoratc", seed)
     realised_p = evaluate(queued, plan_p.instance, plan_p.decisions).metrics
     assert plan_q.metrics.objective < realised_p.objective
     from planner.constraints import check_constraints
@@ -143,7 +143,7 @@ def test_a_plan_written_before_the_compute_key_still_evaluates_as_made(tmp_path)
     from planner.plan import read_plan, write_plan
 
     path = tmp_path / "old.json"
-    write_plan(make_plan(Scenario.paper().replace(time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 0), path)
+    write_plan(plan_mission(Scenario.paper().replace(time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 0), path)
     data = json.loads(path.read_text())
     del data["scenario"]["compute"], data["metrics"]["load_factor"]
     path.write_text(json.dumps(data))

@@ -19,7 +19,7 @@ from planner.scenario import Scenario
 from planner.trajectory import interior_speed_floor
 
 from mecflight.flying import fly
-from mecflight.planning import PlanFailed, make_plan
+from mecflight.planning import PlanFailed, plan as plan_mission
 from mecflight.setpoints import InfeasibleSegment, Phase, generate_setpoints, sample_segments
 
 _FOUR_S = {"time": {"horizon_s": 40.0, "n_slots": 10}}  # the issue's case: 10 slots of 4 s, the default otherwise
@@ -50,7 +50,7 @@ def _assert_in_band(plan, sp):
 
 @pytest.fixture(scope="module")
 def plan4():
-    return make_plan(Scenario().replace(**_FOUR_S), "jtoratc", 0)
+    return plan_mission(Scenario().replace(**_FOUR_S), "jtoratc", 0)
 
 
 def test_the_plan_keeps_its_speed_inside_each_slot(plan4):
@@ -104,7 +104,7 @@ def test_sub_segments_keep_a_slot_in_band_where_one_segment_leaves_it():
 def _dipping_plan():
     """The issue's flight: 10 slots of 4 s at exactly V_min at every boundary, so the plan's own motion dips to
     20·cos 20° = 18.8 m/s mid-slot — what the planner returned before it bounded the slot interiors."""
-    plan = make_plan(Scenario().replace(**_FOUR_S), "local", 0)
+    plan = plan_mission(Scenario().replace(**_FOUR_S), "local", 0)
     s = plan.scenario
     loop = circle_loop(np.asarray(s.uav.start_pos_m), 0.0, s.uav.speed_min_m_s, s.time.n_slots, s.time.slot_s)
     decisions = dataclasses.replace(plan.decisions, pos_m=loop.pos_m, vel_m_s=loop.vel_m_s, acc_m_s2=loop.acc_m_s2)
@@ -136,7 +136,7 @@ def test_every_plan_flies_inside_the_band_or_is_refused(tmp_path, slot_s, horizo
                                   uav={"count": n_uav, "start_pos_m": [] if n_uav != 2 else [[800.0, 1200.0], [2000.0, 1000.0]]},
                                   users={"count": 4}, solver={"outer_iterations_max": 3})
     try:
-        plan = make_plan(scenario, "jtoratc", 0)
+        plan = plan_mission(scenario, "jtoratc", 0)
     except PlanFailed:
         return  # no plan returned (e.g. no closed loop at V_min fits the slots' accelerations)
     try:

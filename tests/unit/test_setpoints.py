@@ -11,13 +11,13 @@ from hypothesis import strategies as st
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.setpoints import InfeasibleSegment, Phase, generate_setpoints, sample_segments
 
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(None, "local", 0)
+    return plan_mission(None, "local", 0)
 
 
 @pytest.fixture(scope="module")

@@ -79,11 +79,11 @@ def _sitl_args(argv: list[str]) -> argparse.Namespace:
 @pytest.mark.parametrize("count", [1, 2, 3, 4, 6])
 def test_sitl_homes_are_the_plans_start_points(tmp_path, count):
     """Issue: with 4 UAVs and no start_pos_m the SITL put homes 50 m apart; now they are the plan's."""
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
 
     path = tmp_path / "s.toml"
     path.write_text(f"[uav]\ncount = {count}\n")
-    plan = make_plan(str(path), "local", 0)
+    plan = plan_mission(str(path), "local", 0)
     fleet = fleet_from_args(_sitl_args(["--scenario", str(path)]))
     homes = _homes_in_area_m([v.config for v in fleet.vehicles], plan.scenario)
     np.testing.assert_allclose(homes, plan.decisions.pos_m[:, 0, :], atol=1e-6)

@@ -8,7 +8,7 @@ import pytest
 from planner.constraints import check_constraints
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.replan import merge, remaining_problem, replan_remaining
 from mecflight.setpoints import Phase, generate_setpoints
 from mecflight.splice import SpliceFailed, apply_splice, min_separation_m, splice_uav
@@ -16,7 +16,7 @@ from mecflight.splice import SpliceFailed, apply_splice, min_separation_m, splic
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "jtoratc", 0)
 
 
 def _copy(sp):

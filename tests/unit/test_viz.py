@@ -9,7 +9,7 @@ import pytest
 from planner.errors import InputError
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.cli import main
 from mecflight.viz import (
     TRAIL_SEGMENT_POINTS, USER_LOCAL_COLOR, NullRecorder, Recorder, RecorderError, make_recorder, parse_sink,
@@ -29,14 +29,14 @@ def rgba(color):
 def small_plan():
     """A jtoratc plan that offloads: 2 UAVs, 4 users, 20 slots of 2 s (about 0.1 s to plan)."""
     sc = Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"count": 4})
-    plan = make_plan(sc, "jtoratc", 0)
+    plan = plan_mission(sc, "jtoratc", 0)
     assert plan.decisions.offload.any()
     return plan
 
 
 @pytest.fixture(scope="module")
 def local_plan():
-    return make_plan(None, "local", 0)
+    return plan_mission(None, "local", 0)
 
 
 # ------------------------------------------------------------------ sinks

@@ -9,7 +9,7 @@ from planner.errors import InputError
 from planner.scenario import Scenario
 
 from mecflight.dispatch import tasks_from_plan
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.world import Blackout, UavLoss, World, load_world, true_instance, world_from_dict
 
 GOOD = """
@@ -33,8 +33,8 @@ duration_s = 4.0
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
-                     "local", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}, users={"task_probability": 0.5}),
+                        "local", 0)
 
 
 def test_a_good_file_reads_and_round_trips(tmp_path):
