@@ -133,13 +133,13 @@ output_dir = checked(_output_dir, "output_dir")
 
 
 def _sink(text: str) -> None:
-    from mecflight.viz.sinks import DEFAULT_GRPC_PORT, _listening, _no_display, parse_sink
+    from mecflight.viz.sinks import DEFAULT_GRPC_PORT, listening, no_display, parse_sink
 
     sink = parse_sink(text)
     if sink.kind == "save":
         assert sink.path is not None
         check_output_file(sink.path, source="rerun")
-    elif sink.kind == "spawn" and _no_display() and not _listening(DEFAULT_GRPC_PORT):
+    elif sink.kind == "spawn" and no_display() and not listening(DEFAULT_GRPC_PORT):
         # The recorder refuses this too, but only once it opens: after planning.
         raise InputError("rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are "
                          "unset); use --rerun serve or --rerun save:PATH.rrd")

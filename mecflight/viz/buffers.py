@@ -11,7 +11,7 @@ from planner.plan import Plan
 
 from mecflight.viz.sinks import SinkSpec
 
-__all__ = ["NullRecorder"]
+__all__ = ["Buffer", "buffer_times", "Group", "NullRecorder", "take_points", "UavGroup"]
 
 
 class NullRecorder:
@@ -64,7 +64,7 @@ class NullRecorder:
         self.close()
 
 
-class _Buffer:
+class Buffer:
     """Pending rows of one entity: times and a flat list of values."""
 
     __slots__ = ("path", "t", "v")
@@ -75,34 +75,34 @@ class _Buffer:
         self.v: list[float] = []
 
 
-class _Group:
+class Group:
     """Buffers flushed together on their own schedule; groups are staggered so flushes spread out."""
 
     __slots__ = ("due", "buffers")
 
-    def __init__(self, due: float, buffers: dict[str, _Buffer]) -> None:
+    def __init__(self, due: float, buffers: dict[str, Buffer]) -> None:
         self.due = due
         self.buffers = buffers
 
 
-class _UavGroup(_Group):
+class UavGroup(Group):
     """A UAV's live streams, and what the link lines need to follow it."""
 
     __slots__ = ("uav_id", "setpoint", "flown", "tracking", "queue", "recent", "before", "linked_to_s")
 
     def __init__(self, uav_id: int | str, due: float) -> None:
         self.uav_id = uav_id
-        self.setpoint = _Buffer(f"world/uav/{uav_id}/setpoint")
-        self.flown = _Buffer(f"world/uav/{uav_id}/flown")
-        self.tracking = _Buffer(f"metrics/tracking_error_m/{uav_id}")
-        self.queue = _Buffer(f"metrics/queue/{uav_id}")
+        self.setpoint = Buffer(f"world/uav/{uav_id}/setpoint")
+        self.flown = Buffer(f"world/uav/{uav_id}/flown")
+        self.tracking = Buffer(f"metrics/tracking_error_m/{uav_id}")
+        self.queue = Buffer(f"metrics/queue/{uav_id}")
         super().__init__(due, {})
         self.recent: list[tuple[np.ndarray, np.ndarray]] = []  # flushed positions not yet seen by the links
         self.before: np.ndarray | None = None  # the last position before ``recent``
         self.linked_to_s = -math.inf  # link rows follow this UAV's samples up to here
 
 
-def _times(buf: _Buffer) -> np.ndarray:
+def buffer_times(buf: Buffer) -> np.ndarray:
     t = np.asarray(buf.t, dtype=float)
     if not np.isfinite(t).all():
         buf.t.clear()
@@ -111,9 +111,9 @@ def _times(buf: _Buffer) -> np.ndarray:
     return t
 
 
-def _take_points(buf: _Buffer) -> tuple[np.ndarray, np.ndarray]:
+def take_points(buf: Buffer) -> tuple[np.ndarray, np.ndarray]:
     """Empty a position buffer into times (K,) and positions (K, 3)."""
-    t = _times(buf)
+    t = buffer_times(buf)
     flat = np.asarray(buf.v, dtype=float)
     buf.t.clear()
     buf.v.clear()

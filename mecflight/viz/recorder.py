@@ -23,12 +23,12 @@ from planner.errors import InputError
 from planner.plan import Plan
 
 from mecflight.viz.blueprint import make_blueprint
-from mecflight.viz.buffers import NullRecorder, _Buffer, _Group, _take_points, _times, _UavGroup
-from mecflight.viz.series import PlanSeries, _plan_summary, plan_series
-from mecflight.viz.sinks import (DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, _listening, _no_display,
-                                 _pick_port, _start_viewer_process, _stop_process, parse_sink)
+from mecflight.viz.buffers import NullRecorder, Buffer, Group, take_points, buffer_times, UavGroup
+from mecflight.viz.series import PlanSeries, plan_summary, plan_series
+from mecflight.viz.sinks import (DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, listening, no_display,
+                                 pick_port, start_viewer_process, stop_viewer_process, parse_sink)
 from mecflight.viz.style import (AREA_COLOR, ITERATION_TIMELINE, RESERVED_METRICS, TIMELINE, TRAIL_SEGMENT_POINTS,
-                                 USER_IDLE_COLOR, USER_LOCAL_COLOR, _dim, _LOCAL, _light, uav_color)
+                                 USER_IDLE_COLOR, USER_LOCAL_COLOR, dimmed, LOCAL_TASK, lightened, uav_color)
 
 __all__ = ["NullRecorder", "Recorder", "make_recorder", "view_plan"]
 
@@ -63,11 +63,11 @@ class Recorder(NullRecorder):
         self._closed = False
         self.dropped: list[str] = []  # batches a live flush could not send (the flight goes on)
         self._n_groups = 0
-        self._uav_groups: dict[int | str, _UavGroup] = {}
-        self._metrics: dict[str, _Group] = {}  # one buffer each
-        self._events = _Group(0.0, {})
+        self._uav_groups: dict[int | str, UavGroup] = {}
+        self._metrics: dict[str, Group] = {}  # one buffer each
+        self._events = Group(0.0, {})
         self._event_rows: list[tuple[float, str, str]] = []
-        self._links = _Group(0.0, {})
+        self._links = Group(0.0, {})
         self._link_events: dict[int, list[tuple[float, int | str | None]]] = {}
         self._link_state: dict[int, int | str | None] = {}
         self._trail: dict[int | str, tuple[int, list[np.ndarray]]] = {}
@@ -92,7 +92,7 @@ class Recorder(NullRecorder):
         recording_name, announce, application_id = self._recording_name, self._announce, self._application_id
         blueprint = make_blueprint(self._layout)
 
-        if sink.kind == "spawn" and not _listening(DEFAULT_GRPC_PORT) and _no_display():
+        if sink.kind == "spawn" and not listening(DEFAULT_GRPC_PORT) and no_display():
             raise InputError("rerun", "spawn", "no display for the native viewer (DISPLAY and WAYLAND_DISPLAY "
                              "are unset); use --rerun serve or --rerun save:PATH.rrd")
         self._rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
@@ -101,21 +101,21 @@ class Recorder(NullRecorder):
             self._rec.save(sink.path, default_blueprint=blueprint)
             message = f"rerun: recording to {sink.path}"
         elif sink.kind == "spawn":
-            if _listening(DEFAULT_GRPC_PORT):
+            if listening(DEFAULT_GRPC_PORT):
                 message = f"rerun: streaming to the viewer already on 127.0.0.1:{DEFAULT_GRPC_PORT}"
             else:
                 # Started detached, in its own session: the window is the user's to close.
-                _start_viewer_process("spawn", ["--bind", "127.0.0.1", "--port", str(DEFAULT_GRPC_PORT),
+                start_viewer_process("spawn", ["--bind", "127.0.0.1", "--port", str(DEFAULT_GRPC_PORT),
                                                 "--expect-data-soon"], [DEFAULT_GRPC_PORT], settle_s=1.0)
                 message = f"rerun: streaming to a new native viewer on 127.0.0.1:{DEFAULT_GRPC_PORT}"
             self._rec.connect_grpc(f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy", default_blueprint=blueprint)
         elif sink.kind == "serve":
-            grpc_port = _pick_port(DEFAULT_GRPC_PORT)
-            web_port = _pick_port(DEFAULT_WEB_PORT, avoid=grpc_port)
-            self._server = _start_viewer_process(
+            grpc_port = pick_port(DEFAULT_GRPC_PORT)
+            web_port = pick_port(DEFAULT_WEB_PORT, avoid=grpc_port)
+            self._server = start_viewer_process(
                 "serve", ["--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
                           "--web-viewer-port", str(web_port)], [grpc_port, web_port], settle_s=0.2)
-            atexit.register(_stop_process, self._server)
+            atexit.register(stop_viewer_process, self._server)
             grpc_uri = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
             self._rec.connect_grpc(grpc_uri, default_blueprint=blueprint)
             self.url = f"http://127.0.0.1:{web_port}/?url={quote(grpc_uri, safe='')}"
@@ -171,10 +171,10 @@ class Recorder(NullRecorder):
         for m in range(n_uav):
             color = uav_color(m)
             rec.log(f"world/uav/{m}/plan", rr.LineStrips3D(
-                [series.pos_xyz_m[m]], colors=[_dim(color)], radii=rr.Radius.ui_points(1.5),
+                [series.pos_xyz_m[m]], colors=[dimmed(color)], radii=rr.Radius.ui_points(1.5),
                 labels=[f"UAV {m} plan"], show_labels=False), static=True)
             rec.log(f"world/uav/{m}/planned", rr.Points3D.from_fields(
-                colors=[_dim(color)], radii=rr.Radius.ui_points(5.0)), static=True)
+                colors=[dimmed(color)], radii=rr.Radius.ui_points(5.0)), static=True)
             rec.send_columns(f"world/uav/{m}/planned", slot_time,
                              rr.Points3D.columns(positions=series.pos_xyz_m[m]))
 
@@ -203,7 +203,7 @@ class Recorder(NullRecorder):
         rec.log("metrics/offloaded_bits", rr.SeriesLines(names=["planned offloaded bits per slot"], colors=white),
                 static=True)
         rec.send_columns("metrics/offloaded_bits", slot_time, rr.Scalars.columns(scalars=series.offloaded_bits))
-        rec.log("plan/summary", rr.TextDocument(_plan_summary(plan), media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log("plan/summary", rr.TextDocument(plan_summary(plan), media_type=rr.MediaType.MARKDOWN), static=True)
 
     def _log_planned_links(self, series: PlanSeries, slot_time: list[Any]) -> None:
         """Per user, one row per slot: a line to the serving UAV's planned position, or none."""
@@ -211,7 +211,7 @@ class Recorder(NullRecorder):
         n_slot, n_user = series.serving.shape
         for u in range(n_user):
             serving = series.serving[:, u]
-            colors = [uav_color(int(m)) if m >= 0 else (USER_LOCAL_COLOR if m == _LOCAL else USER_IDLE_COLOR)
+            colors = [uav_color(int(m)) if m >= 0 else (USER_LOCAL_COLOR if m == LOCAL_TASK else USER_IDLE_COLOR)
                       for m in serving]
             rec.send_columns(f"world/users/{u}", slot_time, rr.Points3D.columns(colors=colors))
             slots = np.flatnonzero(serving >= 0)
@@ -227,23 +227,23 @@ class Recorder(NullRecorder):
         self._n_groups += 1
         return self._clock() + self._interval_s * ((self._n_groups * _GOLDEN) % 1.0)
 
-    def _uav(self, uav_id: int | str) -> _UavGroup:
+    def _uav(self, uav_id: int | str) -> UavGroup:
         """A UAV's group, created (with the static styling of its entities) on first use."""
         group = self._uav_groups.get(uav_id)
         if group is not None:
             return group
-        group = self._uav_groups[uav_id] = _UavGroup(uav_id, self._next_due())
+        group = self._uav_groups[uav_id] = UavGroup(uav_id, self._next_due())
         rr, rec = self._rr, self._rec
         color = uav_color(uav_id)
         rec.log(group.flown.path, rr.Points3D.from_fields(
             colors=[color], radii=rr.Radius.ui_points(8.0), labels=[f"UAV {uav_id}"], show_labels=True), static=True)
-        rec.log(group.setpoint.path, rr.Points3D.from_fields(colors=[_light(color)], radii=rr.Radius.ui_points(4.0)),
+        rec.log(group.setpoint.path, rr.Points3D.from_fields(colors=[lightened(color)], radii=rr.Radius.ui_points(4.0)),
                 static=True)
         rec.log(group.tracking.path, rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
         rec.log(group.queue.path, rr.SeriesLines(colors=[color], names=[f"UAV {uav_id}"]), static=True)
         return group
 
-    def _flush_when_due(self, group: _Group | _UavGroup, buf: _Buffer, flush: Callable[..., None]) -> None:
+    def _flush_when_due(self, group: Group | UavGroup, buf: Buffer, flush: Callable[..., None]) -> None:
         """Send ``group``'s rows once its batch interval is up or ``buf`` holds a batch."""
         if self._clock() >= group.due or len(buf.t) >= self._batch_rows:
             self._live(flush, group)
@@ -278,7 +278,7 @@ class Recorder(NullRecorder):
         self._require_open()
         rr, rec = self._rr, self._rec
         color = uav_color(uav_id)
-        rec.log(f"world/uav/{uav_id}/true", rr.Points3D.from_fields(colors=[_light(color)],
+        rec.log(f"world/uav/{uav_id}/true", rr.Points3D.from_fields(colors=[lightened(color)],
                                                                      radii=rr.Radius.ui_points(5.0)), static=True)
         rec.log(f"world/uav/{uav_id}/wind", rr.Arrows3D.from_fields(colors=[color]), static=True)
         time = [rr.TimeColumn(TIMELINE, duration=t)]
@@ -317,7 +317,7 @@ class Recorder(NullRecorder):
             head = clean.split("/")[0]
             if not clean or head in RESERVED_METRICS or head in ("tracking_error_m", "queue"):
                 raise ValueError(f"metric name {name!r} is empty or reserved for the planned/per-UAV series")
-            group = self._metrics[name] = _Group(self._next_due(), {"v": _Buffer(f"metrics/{clean}")})
+            group = self._metrics[name] = Group(self._next_due(), {"v": Buffer(f"metrics/{clean}")})
         buf = group.buffers["v"]
         buf.t.append(t_s)
         buf.v.append(value)
@@ -370,7 +370,7 @@ class Recorder(NullRecorder):
     def _links_busy(self) -> bool:
         return bool(self._link_events) or any(m is not None for m in self._link_state.values())
 
-    def _flush_uav(self, group: _UavGroup, *, links: bool = True) -> None:
+    def _flush_uav(self, group: UavGroup, *, links: bool = True) -> None:
         rr, rec = self._rr, self._rec
         now = self._clock()
         group.due = now + self._interval_s
@@ -378,7 +378,7 @@ class Recorder(NullRecorder):
         track = None
         for buf, is_flown in ((group.setpoint, False), (group.flown, True)):
             if buf.t:
-                t, pos = _take_points(buf)
+                t, pos = take_points(buf)
                 rec.send_columns(buf.path, [time_col(TIMELINE, duration=t)], rr.Points3D.columns(positions=pos))
                 order = np.argsort(t, kind="stable")
                 if is_flown or track is None:
@@ -391,7 +391,7 @@ class Recorder(NullRecorder):
             group.recent, group.before = [], track[1][-1]
         for buf in (group.tracking, group.queue):
             if buf.t:
-                t = _times(buf)
+                t = buffer_times(buf)
                 v = np.asarray(buf.v, dtype=float)
                 buf.t.clear()
                 buf.v.clear()
@@ -399,11 +399,11 @@ class Recorder(NullRecorder):
         if links and self._links_busy() and now >= self._links.due:
             self._flush_links()
 
-    def _flush_scalars(self, group: _Group) -> None:
+    def _flush_scalars(self, group: Group) -> None:
         group.due = self._clock() + self._interval_s
         buf = group.buffers["v"]
         if buf.t:
-            t = _times(buf)
+            t = buffer_times(buf)
             v = np.asarray(buf.v, dtype=float)
             buf.t.clear()
             buf.v.clear()
@@ -417,7 +417,7 @@ class Recorder(NullRecorder):
             self._rec.send_columns("events", [self._rr.TimeColumn(TIMELINE, duration=np.array([r[0] for r in rows]))],
                                    self._rr.TextLog.columns(text=[r[1] for r in rows], level=[r[2] for r in rows]))
 
-    def _track(self, group: _UavGroup) -> tuple[np.ndarray, np.ndarray] | None:
+    def _track(self, group: UavGroup) -> tuple[np.ndarray, np.ndarray] | None:
         """The UAV's positions since the last links flush: flushed ones and those still buffered."""
         parts = list(group.recent)
         for buf in (group.flown, group.setpoint):
@@ -566,7 +566,7 @@ class Recorder(NullRecorder):
         finally:
             self._rec.disconnect()
             if self._server is not None:
-                _stop_process(self._server)
+                stop_viewer_process(self._server)
 
 
 def make_recorder(sink: str | SinkSpec | None, *, layout: Literal["plan", "flight"] = "flight",

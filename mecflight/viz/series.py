@@ -9,9 +9,9 @@ import numpy as np
 from planner.model import airspeed_m_s, evaluate, propulsion_power_w
 from planner.plan import Plan
 
-from mecflight.viz.style import _LOCAL, _NO_TASK
+from mecflight.viz.style import LOCAL_TASK, NO_TASK
 
-__all__ = ["PlanSeries", "plan_series"]
+__all__ = ["plan_series", "plan_summary", "PlanSeries"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,7 +43,7 @@ def plan_series(plan: Plan) -> PlanSeries:
     has_task = inst.task_bits > 0
     offload = d.offload.astype(bool) & has_task[:, :, None]  # (N, U, M)
     is_off = offload.any(axis=2)
-    serving = np.where(is_off, offload.argmax(axis=2), np.where(has_task, _LOCAL, _NO_TASK))
+    serving = np.where(is_off, offload.argmax(axis=2), np.where(has_task, LOCAL_TASK, NO_TASK))
     ev = evaluate(sc, inst, d)
     work = inst.task_bits * inst.cycles_per_bit[None, :]
     flight_j = propulsion_power_w(airspeed_m_s(d.vel_m_s, sc), sc.propulsion).T * slot_s  # (N, M)
@@ -59,7 +59,7 @@ def plan_series(plan: Plan) -> PlanSeries:
     )
 
 
-def _plan_summary(plan: Plan) -> str:
+def plan_summary(plan: Plan) -> str:
     sc, m = plan.scenario, plan.metrics
     history = plan.history.get("objective") or []
     rows = [

@@ -17,7 +17,8 @@ from planner.errors import InputError
 
 from mecflight.signals import child_argv
 
-__all__ = ["DEFAULT_GRPC_PORT", "DEFAULT_WEB_PORT", "RecorderError", "SinkSpec", "parse_sink"]
+__all__ = ["DEFAULT_GRPC_PORT", "DEFAULT_WEB_PORT", "listening", "no_display", "parse_sink", "pick_port",
+           "RecorderError", "SinkSpec", "start_viewer_process", "stop_viewer_process"]
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -89,7 +90,7 @@ def _port_free(port: int) -> bool:
     return True
 
 
-def _pick_port(preferred: int, avoid: int | None = None) -> int:
+def pick_port(preferred: int, avoid: int | None = None) -> int:
     if preferred != avoid and _port_free(preferred):
         return preferred
     while True:
@@ -100,7 +101,7 @@ def _pick_port(preferred: int, avoid: int | None = None) -> int:
             return port
 
 
-def _listening(port: int) -> bool:
+def listening(port: int) -> bool:
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=0.2):
             return True
@@ -118,7 +119,7 @@ def _last_line(log: Any) -> str:
     return lines[-1] if lines else "no output"
 
 
-def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, settle_s: float,
+def start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, settle_s: float,
                           timeout_s: float = 20.0) -> subprocess.Popen:
     """Start the rerun executable and wait until it listens on ``ports`` and survives ``settle_s``.
 
@@ -145,7 +146,7 @@ def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, s
         raise InputError("rerun", sink, f"cannot start {binary}: {exc}") from None
     deadline = time.monotonic() + timeout_s
     try:
-        while not all(_listening(p) for p in ports):
+        while not all(listening(p) for p in ports):
             if time.monotonic() > deadline:
                 raise InputError("rerun", sink, f"the rerun viewer did not listen on 127.0.0.1:{ports[0]} "
                                  f"within {timeout_s:.0f} s")
@@ -168,7 +169,7 @@ def _start_viewer_process(sink: str, args: list[str], ports: Sequence[int], *, s
         log.close()
 
 
-def _no_display() -> bool:
+def no_display() -> bool:
     if not sys.platform.startswith("linux"):
         return False
     return not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or os.environ.get("WAYLAND_SOCKET"))
@@ -177,7 +178,7 @@ def _no_display() -> bool:
 # --------------------------------------------------------------------------- plan data
 
 
-def _stop_process(proc: subprocess.Popen) -> None:
+def stop_viewer_process(proc: subprocess.Popen) -> None:
     """Stop a child we started (the serve server), politely first."""
     if proc.poll() is not None:
         return

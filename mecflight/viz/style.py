@@ -6,8 +6,9 @@ import zlib
 
 import numpy as np
 
-__all__ = ["AREA_COLOR", "ITERATION_TIMELINE", "RESERVED_METRICS", "Rgb", "TIMELINE", "TRAIL_SEGMENT_POINTS",
-           "UAV_COLORS", "USER_IDLE_COLOR", "USER_LOCAL_COLOR", "uav_color"]
+__all__ = ["AREA_COLOR", "dimmed", "ITERATION_TIMELINE", "lightened", "LOCAL_TASK", "NO_TASK", "RESERVED_METRICS",
+           "Rgb", "TIMELINE", "TRAIL_SEGMENT_POINTS", "uav_color", "UAV_COLORS", "USER_IDLE_COLOR",
+           "USER_LOCAL_COLOR"]
 
 Rgb = tuple[int, int, int]
 
@@ -23,7 +24,7 @@ RESERVED_METRICS = ("objective", "delay_s", "uav_energy_j", "offloaded_bits")
 TIMELINE = "mission_time"
 ITERATION_TIMELINE = "iteration"
 TRAIL_SEGMENT_POINTS = 400
-_LOCAL, _NO_TASK = -1, -2
+LOCAL_TASK, NO_TASK = -1, -2
 
 
 def uav_color(uav_id: int | str) -> Rgb:
@@ -33,9 +34,9 @@ def uav_color(uav_id: int | str) -> Rgb:
     return UAV_COLORS[zlib.crc32(str(uav_id).encode()) % len(UAV_COLORS)]
 
 
-def _dim(color: Rgb, factor: float = 0.6) -> Rgb:
+def dimmed(color: Rgb, factor: float = 0.6) -> Rgb:
     return tuple(int(round(c * factor + 255 * (1 - factor) * 0.15)) for c in color)  # type: ignore[return-value]
 
 
-def _light(color: Rgb, factor: float = 0.5) -> Rgb:
+def lightened(color: Rgb, factor: float = 0.5) -> Rgb:
     return tuple(int(round(c + (255 - c) * factor)) for c in color)  # type: ignore[return-value]

@@ -92,7 +92,7 @@ def test_serve_binds_localhost_and_streams_the_plan(plan_file, tmp_path):
 
 
 def test_spawn_with_a_dead_display_reports_the_viewer_error(monkeypatch):
-    if viz.sinks._listening(viz.DEFAULT_GRPC_PORT):
+    if viz.sinks.listening(viz.DEFAULT_GRPC_PORT):
         pytest.skip("a rerun viewer is already listening on 9876; spawn would reuse it")
     monkeypatch.setenv("DISPLAY", ":987")  # set, but nothing serves it
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -117,7 +117,7 @@ def test_cli_view_save_as_a_console_script(plan_file, tmp_path):
 
 
 def test_cli_view_default_spawn_without_display_is_one_line_exit_2(plan_file):
-    if viz.sinks._listening(viz.DEFAULT_GRPC_PORT):
+    if viz.sinks.listening(viz.DEFAULT_GRPC_PORT):
         pytest.skip("a rerun viewer is already listening on 9876")
     proc = subprocess.run([sys.executable, "-m", "mecflight", "view", str(plan_file)], capture_output=True,
                           text=True, timeout=120, env=_headless_env())

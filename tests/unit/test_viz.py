@@ -66,7 +66,7 @@ def test_parse_sink_rejects_bad_specs_with_one_line(spec, problem):
 def test_spawn_without_a_display_is_a_clear_input_error(monkeypatch):
     from mecflight import viz
 
-    if viz.sinks._listening(viz.DEFAULT_GRPC_PORT):
+    if viz.sinks.listening(viz.DEFAULT_GRPC_PORT):
         pytest.skip("a rerun viewer is already listening on 9876; spawn would reuse it")
     for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
         monkeypatch.delenv(var, raising=False)
