@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.instance import Instance
+from planner.keepout import Clearance, trajectory_clearance
 from planner.model import Decisions, channel_gain, rate_bps, uav_user_distance_m
 from planner.scenario import Scenario
 
@@ -34,6 +35,7 @@ FAMILIES: dict[str, tuple[str, float]] = {
     "cpu_share": ("Hz", 1.0),
     "offload_without_task": ("tasks", 0.0),
     "offload_deadline": ("s", 1e-6),
+    "no_fly": ("m", 1e-3),  # inside a zone's margin, anywhere on a slot's straight chord
 }
 
 
@@ -53,9 +55,11 @@ class Violation:
 
 @dataclass(frozen=True)
 class ConstraintReport:
-    """worst[family] is the largest violation (0 when satisfied)."""
+    """worst[family] is the largest violation (0 when satisfied); ``clearance`` the chord that comes closest
+    to its no-fly zone's margin (None without zones)."""
 
     worst: dict[str, Violation]
+    clearance: Clearance | None = None
 
     @property
     def violations(self) -> list[Violation]:
@@ -142,4 +146,9 @@ def check_constraints(scenario: Scenario, instance: Instance, d: Decisions) -> C
         t_off = np.where(active, bits / rate + work / np.where(active, d.cpu_hz, 1.0), 0.0)
     late = np.where(active, t_off - instance.deadline_s[None, :, None], 0.0)
     worst["offload_deadline"] = _worst("offload_deadline", late, lambda n, u, m: f"slot {n}, user {u}, uav {m}")
-    return ConstraintReport(worst)
+    # No-fly zones: the straight chord between slot points, not only the points (planner.keepout).
+    clear = trajectory_clearance(scenario.no_fly, pos)
+    if clear is not None:
+        where = f"zone #{clear.zone + 1}, uav {clear.uav}, slots {clear.slot}-{clear.slot + 1}"
+        worst["no_fly"] = Violation("no_fly", max(clear.shortfall_m, 0.0), where if clear.shortfall_m > 0 else "-")
+    return ConstraintReport(worst, clear)

@@ -23,6 +23,7 @@ import numpy as np
 
 from planner.allocation import Allocation
 from planner.instance import Instance
+from planner.keepout import keepout_rows
 from planner.model import Decisions, objective_weights
 from planner.scenario import Scenario
 from planner.solvers import SolveStatus, solve_model
@@ -121,6 +122,15 @@ def sca_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: f
             delta = (q_r[i] - q_r[j]) / L
             cons.append(2 * cp.sum(cp.multiply(delta, q[i] - q[j]), axis=1) - np.sum(delta**2, axis=1)
                         >= (uav.separation_min_m / L) ** 2)
+    # No-fly zones (planner.keepout): per zone, UAV and slot a half-plane uᵀx ≥ β holding the slot's hull,
+    # q[n], q[n+1] and q[n] + v[n]·dt/2 (every row here; the fast path leaves out those that cannot bind).
+    ko = keepout_rows(scenario.no_fly, q_r, v_r, dt)
+    for m in range(M):
+        mine = ko.uav == m
+        if mine.any():
+            n, u, beta = ko.slot[mine], ko.unit[mine], ko.beta[mine]
+            for x in (q[m][n] * L, q[m][n + 1] * L, q[m][n] * L + 0.5 * dt * v[m][n]):
+                cons.append(cp.sum(cp.multiply(u, x), axis=1) >= beta)
     # Offloaded tasks: delay D/R_lb with R_lb the rate's tangent in z = ‖q − w‖² + H², and the deadline.
     kn, ku, km = np.nonzero(d.offload & (instance.task_bits[:, :, None] > 0))
     delay = 0.0

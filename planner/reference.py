@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.keepout import hull_rows
 from planner.scenario import Scenario
 
 __all__ = ["Infeasible", "ReferenceLoop", "circle_loop", "reference_loop"]
@@ -98,13 +99,46 @@ def reference_loop(scenario: Scenario) -> ReferenceLoop:
             break
         radius = speed * slot_s / (2 * math.tan(phi / 2))
         best_dir, best_margin = 0.0, -math.inf
+        fits = np.zeros((16, len(start)), dtype=bool)  # [direction, uav]: in the area and clear of the zones
         for k in range(16):
             direction = 2 * math.pi * k / 16
             centre = start + radius * np.array([math.cos(direction), math.sin(direction)])
-            margin = float(min((centre - radius).min(), (size - centre - radius).min()))
-            if margin > best_margin:
+            inside = np.minimum((centre - radius).min(axis=1), (size - centre - radius).min(axis=1))
+            fits[k] = (inside >= 0) & _clear(scenario, circle_loop(start, direction, speed, n_slot, slot_s, laps=laps))
+            margin = float(inside.min())
+            if margin > best_margin and fits[k].all():
                 best_dir, best_margin = direction, margin
         if best_margin >= 0:
             return circle_loop(start, best_dir, speed, n_slot, slot_s, laps=laps)
-        reason = f"the V_min loop (radius {radius:.0f} m) does not fit the area from every UAV start"
+        if scenario.no_fly and fits.any(axis=0).all():  # a direction per UAV, if the loops keep their separation
+            loop = _own_directions(scenario, start, fits, speed, laps)
+            if loop is not None:
+                return loop
+        reason = f"the V_min loop (radius {radius:.0f} m) does not fit the area from every UAV start" + (
+            " clear of the no-fly zones" if scenario.no_fly else "")
     raise Infeasible(reason)
+
+
+def _clear(scenario: Scenario, loop: ReferenceLoop) -> np.ndarray:
+    """(n_uav,) whether each UAV's loop satisfies the SCA's keep-out rows at their own point (planner.keepout):
+    the SCA starts from a feasible trajectory. No zones: all true."""
+    ok = np.ones(loop.pos_m.shape[0], dtype=bool)
+    for zone in scenario.no_fly:
+        ok &= (hull_rows(zone, loop.pos_m, loop.vel_m_s, scenario.time.slot_s)[2] >= 0).all(axis=1)
+    return ok
+
+
+def _own_directions(scenario: Scenario, start: np.ndarray, fits: np.ndarray, speed: float,
+                    laps: int) -> ReferenceLoop | None:
+    """The same circle for each UAV in the first direction that fits it, or None if two come closer than
+    D_min at a slot boundary (the formation no longer only translates)."""
+    n_slot, slot_s = scenario.time.n_slots, scenario.time.slot_s
+    loops = [circle_loop(start[m:m + 1], 2 * math.pi * int(np.argmax(fits[:, m])) / 16, speed, n_slot, slot_s,
+                         laps=laps) for m in range(len(start))]
+    pos = np.concatenate([lp.pos_m for lp in loops])
+    gap = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    gap[np.arange(len(start)), np.arange(len(start))] = np.inf
+    if gap.min() < scenario.uav.separation_min_m + 1.0:
+        return None
+    return ReferenceLoop(pos, np.concatenate([lp.vel_m_s for lp in loops]), np.concatenate([lp.acc_m_s2 for lp in loops]),
+                         np.concatenate([lp.centre_m for lp in loops]), loops[0].radius_m, speed)

@@ -18,10 +18,12 @@ from typing import Any
 
 import tomli_w
 
+from planner import keepout
 from planner.errors import InputError
 
 __all__ = [
     "Wind",
+    "NoFlyZone",
     "read_table",
     "read_toml",
     "Area",
@@ -217,6 +219,19 @@ class Flight:
     end_action: str = "land"
 
 
+@dataclass(frozen=True)
+class NoFlyZone:
+    """One ``[[no_fly]]`` zone in the area frame: a circle (``center_m``, ``radius_m``) or a convex
+    ``polygon_m`` (vertices in either order). The planner keeps every trajectory ``margin_m`` clear of it
+    (docs/design.md §5, "No-fly zones"); the mission's geofence is the zone itself, so the margin is the
+    room the flight has for tracking errors before the autopilot's fence action."""
+
+    center_m: tuple[float, float] | None = None
+    radius_m: float | None = _bound(None, gt=0)
+    polygon_m: tuple[tuple[float, float], ...] = ()
+    margin_m: float = _bound(20.0, ge=0, doc="the plan's clearance from the zone")
+
+
 _SECTIONS = {
     "area": Area,
     "origin": Origin,
@@ -260,6 +275,7 @@ class Scenario:
     solver: Solver = Solver()
     flight: Flight = Flight()
     wind: Wind = Wind()
+    no_fly: tuple[NoFlyZone, ...] = ()  # [[no_fly]] tables; none by default
 
     @classmethod
     def default(cls) -> "Scenario":
@@ -285,6 +301,9 @@ class Scenario:
             del out["uav"]["end_pos_m"]  # the default: files without it stay as they were
         if self.wind.speed_m_s == 0:
             del out["wind"]  # calm, the default: files without it stay as they were
+        if self.no_fly:  # TOML has no null: an unset key is left out
+            out["no_fly"] = [{f.name: _plain(getattr(z, f.name)) for f in dataclasses.fields(z)
+                              if getattr(z, f.name) not in (None, ())} for z in self.no_fly]
         return out
 
     def to_toml(self) -> str:
@@ -294,6 +313,9 @@ class Scenario:
         """A validated copy with some keys changed: ``s.replace(uav={"count": 4})``."""
         merged = self.to_dict()
         for name, changes in sections.items():
+            if name == "no_fly":  # a list of zones, replaced whole
+                merged[name] = list(changes)
+                continue
             merged.setdefault(name, {}).update(changes)
         if "uav" in sections and "count" in sections["uav"] and "start_pos_m" not in sections["uav"]:
             merged["uav"]["start_pos_m"] = []
@@ -332,8 +354,12 @@ def _coerce(value: Any, annotation: Any, source: str, key: str) -> Any:
             raise InputError(source, key, f"expected a string, got {type(value).__name__} {value!r}")
         return value
     origin = typing.get_origin(annotation)
+    if origin is tuple and typing.get_args(annotation) == (float, float):  # one [x, y] point
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            raise InputError(source, key, f"expected [x, y], got {value!r}")
+        return tuple(_coerce(c, float, source, key) for c in value)
     if origin is tuple:
-        # Only tuple[tuple[float, float], ...] is used: a list of 2-D points.
+        # Otherwise tuple[tuple[float, float], ...]: a list of 2-D points.
         if not isinstance(value, (list, tuple)):
             raise InputError(source, key, f"expected a list of [x, y] pairs, got {value!r}")
         points = []
@@ -374,8 +400,8 @@ def read_table(cls: type, raw: Any, source: str, where: str,
         if key not in fields:
             raise InputError(source, dotted, f"unknown key (known: {', '.join(fields)})")
         annotation = hints[key]
-        if annotation in (int | None, float | None):  # an optional key: absent means its default
-            annotation = typing.get_args(annotation)[0]
+        if type(None) in typing.get_args(annotation):  # an optional key (T | None): absent means its default
+            annotation = next(a for a in typing.get_args(annotation) if a is not type(None))
         value = _coerce(value, annotation, source, dotted)
         _check_bounds(value, fields[key].metadata, source, dotted)
         allowed = (choices or {}).get(key)
@@ -405,8 +431,8 @@ def scenario_from_dict(data: typing.Mapping[str, Any], source: str = "<scenario>
     if not isinstance(data, typing.Mapping):
         raise InputError(source, "", "expected a table of sections")
     for name in data:
-        if name not in _SECTIONS:
-            raise InputError(source, name, f"unknown section (known: {', '.join(_SECTIONS)})")
+        if name not in _SECTIONS and name != "no_fly":
+            raise InputError(source, name, f"unknown section (known: {', '.join(_SECTIONS)}, no_fly)")
     built: dict[str, Any] = {}
     for name, cls in _SECTIONS.items():
         choices = {key: values for (section, key), values in _CHOICES.items() if section == name}
@@ -416,9 +442,68 @@ def scenario_from_dict(data: typing.Mapping[str, Any], source: str = "<scenario>
         area = built["area"]
         uav = dataclasses.replace(uav, start_pos_m=default_start_positions(uav.count, area.size_x_m, area.size_y_m))
         built["uav"] = uav
-    scenario = Scenario(**built)
+    scenario = Scenario(**built, no_fly=_read_no_fly(data.get("no_fly", []), source))
     _check_cross(scenario, source)
+    _check_no_fly(scenario, source)
     return scenario
+
+
+def _read_no_fly(raw: Any, source: str) -> tuple[NoFlyZone, ...]:
+    """The ``[[no_fly]]`` tables; errors ``SOURCE: [[no_fly]] #k key: what is wrong`` (k from 1)."""
+    if not isinstance(raw, (list, tuple)):
+        raise InputError(source, "no_fly", "expected [[no_fly]] tables")
+    zones = []
+    for k, table in enumerate(raw, start=1):
+        where = f"[[no_fly]] #{k}"
+        try:
+            kwargs = read_table(NoFlyZone, table, source, where)
+        except InputError as exc:  # read_table words the key as where.key
+            raise InputError(source, exc.key.replace(f"{where}.", f"{where} ", 1), exc.problem) from None
+        circle = "center_m" in kwargs or "radius_m" in kwargs
+        if circle == ("polygon_m" in kwargs) or (circle and not ("center_m" in kwargs and "radius_m" in kwargs)):
+            raise InputError(source, where, "give either center_m and radius_m (a circle) or polygon_m (a convex polygon)")
+        if "polygon_m" in kwargs:
+            problem = _polygon_problem(kwargs["polygon_m"])
+            if problem:
+                raise InputError(source, f"{where} polygon_m", problem)
+        zones.append(NoFlyZone(**kwargs))
+    return tuple(zones)
+
+
+def _polygon_problem(poly: tuple[tuple[float, float], ...]) -> str:
+    """Why ``poly`` is not a strictly convex polygon with ≥ 3 vertices ('' if it is)."""
+    if len(poly) < 3:
+        return f"needs at least 3 vertices, got {len(poly)}"
+    n = len(poly)
+    turns = []
+    for i in range(n):
+        (ax, ay), (bx, by), (cx, cy) = poly[i], poly[(i + 1) % n], poly[(i + 2) % n]
+        turns.append((bx - ax) * (cy - by) - (by - ay) * (cx - bx))
+    area2 = sum(poly[i][0] * poly[(i + 1) % n][1] - poly[(i + 1) % n][0] * poly[i][1] for i in range(n))
+    scale = max(abs(c) for p in poly for c in p) or 1.0
+    if abs(area2) <= 1e-9 * scale**2:
+        return "has no area"
+    sign = 1.0 if area2 > 0 else -1.0
+    if any(t * sign <= 0 for t in turns):
+        return "is not convex (or repeats a vertex)"
+    return ""
+
+
+def _check_no_fly(s: Scenario, source: str) -> None:
+    """Each zone touches the area and keeps its margin clear of every UAV's start and end point."""
+    points = [("start", m, p) for m, p in enumerate(s.uav.start_pos_m)]
+    points += [("end", m, p) for m, p in enumerate(s.uav.end_pos_m)]
+    xy = [p for _, _, p in points]
+    for k, zone in enumerate(s.no_fly, start=1):
+        where = f"[[no_fly]] #{k}"
+        if not keepout.touches_box(zone, (s.area.size_x_m, s.area.size_y_m)):
+            raise InputError(source, where, f"lies outside the area [0, {s.area.size_x_m:g}] x [0, {s.area.size_y_m:g}] m")
+        clear = keepout.point_clearance_m(zone, xy)
+        bad = [i for i, c in enumerate(clear) if c < zone.margin_m]
+        if bad:
+            kind, m, (x, y) = points[bad[0]]
+            raise InputError(source, where, f"covers UAV {m + 1}'s {kind} point ({x:g}, {y:g}) with its margin "
+                             f"({clear[bad[0]]:.1f} m from the zone, margin_m {zone.margin_m:g} m)")
 
 
 def _check_cross(s: Scenario, source: str) -> None:

@@ -29,7 +29,8 @@ compile per step) and handed to Clarabel (default) or SCS:
   solves went: once the trajectory is at the step's own fixed point, the
   candidates differ by solver round-off and change ρ by < 1e-9, and the loop
   halved the region down to 1 m, 5–16 solves per plan;
-* separation rows only where they can bind (:mod:`planner.separation`).
+* separation rows only where they can bind (:mod:`planner.separation`);
+* no-fly zones: per zone, UAV and slot one linearised half-plane for the slot's hull (:mod:`planner.keepout`).
 
 Internal units: positions in hectometres, rates in Mbit/s, sizes in Mbit, so
 the conic data is well scaled.
@@ -45,6 +46,7 @@ import scipy.sparse as sp
 
 from planner.constraints import check_constraints
 from planner.instance import Instance
+from planner.keepout import keepout_rows
 from planner.model import (Decisions, airspeed_m_s, dbm_to_w, evaluate, los_probability, objective_weights,
                            pathloss_linear, propulsion_power_w)
 from planner.scenario import Scenario
@@ -58,7 +60,7 @@ _L = 100.0  # metres per internal length unit
 _V = 10.0  # m/s per internal speed unit (velocities and the speed epigraph w)
 _MBIT = 1e6
 _FAMILIES_Q = ("speed_max", "speed_min", "accel_max", "accel_jump", "dynamics", "slot_distance",
-               "separation", "periodic", "area", "offload_deadline")
+               "separation", "periodic", "area", "offload_deadline", "no_fly")
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,6 +242,13 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
         if len(rows):
             cols = np.concatenate([iq[rows.i, rows.n], iq[rows.j, rows.n]], axis=-1)
             con.add(cols, np.concatenate([-rows.unit, rows.unit], axis=-1), rows.b)
+    if scenario.no_fly:  # keep-out rows uᵀx ≥ β at q[n], q[n+1] and q[n] + v[n]·dt/2 (planner.keepout); rows
+        ko = keepout_rows(scenario.no_fly, d.pos_m, v_r, dt, np.sqrt(2) * trust_m + uav.speed_max_m_s * dt)
+        if len(ko):  # with more slack than a hull point can move in this step cannot bind and are left out
+            qv = [np.concatenate([iq[ko.uav, ko.slot + j], iv[ko.uav, ko.slot]], -1) for j in (0, 1, 0)]
+            u = -ko.unit
+            vals = [np.concatenate([u, u * s], -1) for s in (0.0, 0.0, 0.5 * dt * _V / _L)]
+            con.add(np.stack(qv, 1).reshape(-1, 4), np.stack(vals, 1).reshape(-1, 4), np.repeat(-ko.beta / _L, 3))
     # Rate tangents and deadline rows R_lb ≥ D/(τ − W/f).
     bits = instance.task_bits[kn, ku]
     work = bits * instance.cycles_per_bit[ku]
