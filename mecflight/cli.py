@@ -129,6 +129,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         ok = v not in check.constraints.violations
         table.add_row(v.family, f"{v.amount:.3g}", v.unit, v.where, "yes" if ok else "[red]NO[/red]")
     out.print(table)
+    clear = check.constraints.clearance
+    if clear is not None:  # the closest any slot's straight chord comes to a no-fly zone (planner.keepout)
+        out.print(f"no-fly clearance: min {clear.clearance_m:.1f} m (margin {clear.margin_m:g} m) at zone "
+                  f"#{clear.zone + 1}, uav {clear.uav}, slots {clear.slot}-{clear.slot + 1}")
     bad = check.constraints.violations
     if not check.metrics_match:
         _error_line(f"{args.plan}: metrics: stored values differ from the recomputed ones")

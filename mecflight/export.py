@@ -9,8 +9,9 @@ differs from the last one set by more than ``speed_step_m_s``), then
 the speed items bring the timing close to the plan's slots.
 
 The geofence is the area rectangle as an inclusion polygon and every
-:class:`ExclusionZone` (grown by its margin) as an exclusion polygon or
-circle; the rally points are the start points at the plan's altitude.
+no-fly zone of the scenario (:func:`scenario_zones`, the zone itself) and
+every extra :class:`ExclusionZone` (grown by its margin) as an exclusion
+polygon or circle; the rally points are the start points at the plan's altitude.
 
 Coordinates: area frame → WGS-84 through :func:`mecflight.frames.geodetic_from_area`
 at the scenario's origin. Altitudes are relative to home (``MAV_FRAME_GLOBAL_RELATIVE_ALT``):
@@ -46,7 +47,7 @@ from planner.plan import Plan
 from .frames import Geodetic, geodetic_from_area
 
 __all__ = ["ExclusionZone", "ExportResult", "FlightMission", "MissionFormat", "MissionItem", "UavMission",
-           "export_mission", "flight_missions", "uav_missions"]
+           "export_mission", "flight_missions", "scenario_zones", "uav_missions"]
 
 # MAV_CMD / MAV_FRAME numbers used here
 NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_RTL, NAV_LAND, NAV_TAKEOFF, DO_CHANGE_SPEED = 16, 17, 20, 21, 22, 178
@@ -167,6 +168,14 @@ def _check_zones(zones: Sequence[ExclusionZone], starts_m: np.ndarray) -> None:
                              "(with its margin): the fence would exclude the take-off")
 
 
+def scenario_zones(scenario) -> tuple[ExclusionZone, ...]:
+    """The scenario's ``[[no_fly]]`` zones as fence exclusions: the zone itself, not grown by its margin_m. The
+    plan keeps the margin (planner.keepout), so the margin is the flight's room for tracking errors before the
+    autopilot's fence action; a fence at the margin would be grazed by every plan whose zone binds."""
+    return tuple(ExclusionZone(center_m=z.center_m, radius_m=z.radius_m or 0.0, polygon_m=z.polygon_m)
+                 for z in scenario.no_fly)
+
+
 def uav_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_radius_m: float = 2.0,
                  speed_step_m_s: float = 0.5) -> tuple[UavMission, ...]:
     """Every UAV's mission, fence and rally items for ``plan`` (see the module docstring)."""
@@ -178,6 +187,7 @@ def uav_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_radi
     slot_s = sc.time.slot_s
     alt = float(uav.altitude_m)
     starts = np.asarray(uav.start_pos_m, dtype=float).reshape(n_uav, 2)
+    zones = (*scenario_zones(sc), *zones)
     _check_zones(zones, starts)
 
     area = np.array([[0.0, 0.0], [sc.area.size_x_m, 0.0], [sc.area.size_x_m, sc.area.size_y_m], [0.0, sc.area.size_y_m]])
@@ -355,6 +365,7 @@ def flight_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_r
     dt = slot_s / sub
     sp = generate_setpoints(plan) if sub > 1 else None
     out = []
+    all_zones = (*scenario_zones(sc), *zones)
     for m, base in enumerate(uav_missions(plan, zones)):
         if sp is None:
             path = pos[m]
@@ -400,12 +411,26 @@ def flight_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_r
         else:
             items.append(MissionItem(NAV_LAND, FRAME_GLOBAL_RELATIVE_ALT, lat_deg=float(elat[0]),
                                      lon_deg=float(elon[0]), alt_m=0.0))
+        _keep_out(all_zones, np.vstack([runup, path, end]), base.uav)
         mission = UavMission(base.uav, base.home, tuple(items), base.fence, base.rally, base.inclusion_polygons,
                              base.exclusion_polygons, base.exclusion_circles, base.cruise_speed_m_s)
         out.append(FlightMission(mission, loiter_index, start_index, tuple(boundary), float(runup_s),
                                  tuple(float(v) for v in speeds), (float(runup[0]), float(runup[1])), accel, jerk,
                                  tuple((float(x), float(y)) for x, y in path), sub))
     return tuple(out)
+
+
+def _keep_out(zones: Sequence[ExclusionZone], path_m: np.ndarray, uav: int) -> None:
+    """InputError if a leg of the mission's path (run-up, slot waypoints, run-out; (k, 2)) enters a fence
+    exclusion: every straight leg, not only its waypoints (the vehicle flies legs between them)."""
+    from planner.keepout import segment_clearance_m
+
+    for k, z in enumerate(zones):
+        clear = segment_clearance_m(z, path_m[:-1], path_m[1:]) - z.margin_m
+        if clear.min() < 0:
+            leg = int(np.argmin(clear))
+            raise InputError("mission", f"UAV {uav} leg {leg}", f"enters exclusion zone #{k + 1} of the fence by "
+                             f"{-clear[leg]:.1f} m; nothing uploaded")
 
 
 def _direction(v: np.ndarray) -> np.ndarray:

@@ -44,7 +44,7 @@ from mecflight.bridge.udp import parse_url, udp_factory
 from mecflight.observer import MissionObserver, parse_edge_executor
 from mecflight.report import (REPORT_SCHEMA, FlightReport, FlyReport, build_report, clock_record, jobs_records,
                               link_record, WeatherReport, WorldReport)
-from mecflight.setpoints import InfeasibleSegment, SpeedCheck, generate_setpoints
+from mecflight.setpoints import InfeasibleSegment, SpeedCheck, generate_setpoints, keepout_shortfall
 from mecflight.faults import FaultProxy, LinkFaults, parse_link_faults
 from mecflight.dispatch import tasks_from_plan
 from mecflight.executor import connect as connect_scheduler
@@ -238,6 +238,12 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
         raise InfeasibleSegment(str(source) if isinstance(source, (str, Path)) else "plan", speed.worst_uav,
                                 speed.worst_slot, f"sampled setpoint speed {speed.worst_speed_m_s:.2f} m/s outside "
                                 f"[{speed.low_m_s:g}, {speed.high_m_s:g}] m/s; refusing to fly")
+    inside = keepout_shortfall(nominal, plan.scenario.no_fly)
+    if inside is not None:  # the checker holds the plan's chords; this holds what the vehicles are sent
+        zone, m, t_s, clear_m = inside
+        raise InputError(str(source) if isinstance(source, (str, Path)) else "plan", "no_fly",
+                         f"UAV {m}'s setpoint at {t_s:.2f} s is {clear_m:.1f} m from zone #{zone + 1} (margin "
+                         f"{plan.scenario.no_fly[zone].margin_m:g} m); refusing to fly")
     if opts.on_plan is not None:
         opts.on_plan(plan, nominal.speed)
     try:

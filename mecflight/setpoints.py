@@ -79,6 +79,8 @@ from planner.plan import Plan
 from planner.scenario import Scenario
 
 __all__ = [
+    "KEEPOUT_TOLERANCE_M",
+    "keepout_shortfall",
     "CLIMB_SPEED_MAX_M_S",
     "TAKEOFF_ALT_M",
     "InfeasibleSegment",
@@ -569,3 +571,24 @@ def _check_speed(t_s: np.ndarray, vel: np.ndarray, phase: np.ndarray, mission_st
         return SpeedCheck(True, low, high, smin, smax)
     slot = int(min(max((t_s[worst[1]] - mission_start) // slot_s, 0), n_slot - 2))
     return SpeedCheck(False, low, high, smin, smax, int(worst[0]), slot, float(speed[worst]))
+
+
+# The plan keeps each slot's constant-acceleration curve margin_m from a zone (planner.keepout); the jerk-limited
+# segments that join its slot states leave that curve by well under this (docs/design.md §6).
+KEEPOUT_TOLERANCE_M = 1.0
+
+
+def keepout_shortfall(sp: Setpoints, zones) -> tuple[int, int, float, float] | None:
+    """The sampled setpoint (every phase: take-off, run-up, mission, stop) that comes deepest into a zone's margin
+    beyond :data:`KEEPOUT_TOLERANCE_M`, as (zone from 0, uav, its mission time in s, clearance m); None if all keep out."""
+    from planner.keepout import point_clearance_m
+
+    worst = None
+    for k, zone in enumerate(zones):
+        for m in range(sp.n_uav):
+            clear = point_clearance_m(zone, sp.pos_m[m][:, :2])
+            i = int(np.argmin(clear))
+            short = zone.margin_m - KEEPOUT_TOLERANCE_M - clear[i]
+            if short > 0 and (worst is None or short > worst[0]):
+                worst = (short, (k, m, float(sp.t_s[i]), float(clear[i])))
+    return None if worst is None else worst[1]

@@ -57,6 +57,8 @@ import numpy as np
 
 from planner.errors import InputError
 from planner.instance import Instance
+from planner.keepout import trajectory_clearance
+from planner.reference import Infeasible
 from planner.jtoratc import (Blocks, OffloadStep, deadline_floor_hz, feasible_allocation, optimal_offload,
                              parse_strategy, resolve_strategy, run_bcd)
 from planner.model import Decisions, Evaluation, Weights, uav_user_distance_m
@@ -205,7 +207,7 @@ def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None =
     def start(s: Scenario) -> Decisions:
         circle = users_circle(s, instance.user_pos_m)  # Infeasible propagates to run_bcd, which reports it
         route.update(route="circle", radius_m=float(circle.radius_m), speed_m_s=float(circle.speed_m_s))
-        return decisions_from(circle)
+        return _clear_of_zones(s, decisions_from(circle), "circle")
 
     blocks = Blocks("joract", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
                     sees_queues=True, queued_concurrency=True)
@@ -220,11 +222,20 @@ def plan_jorapt(scenario: Scenario, instance: Instance, offloading: str | None =
     def start(s: Scenario) -> Decisions:
         track = racetrack_loop(s)  # Infeasible propagates to run_bcd, which reports it
         route.update(track.details)
-        return decisions_from(track)
+        return _clear_of_zones(s, decisions_from(track), "racetrack")
 
     blocks = Blocks("jorapt", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
                     sees_queues=True, queued_concurrency=True)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
+
+
+def _clear_of_zones(scenario: Scenario, d: Decisions, name: str) -> Decisions:
+    """A fixed route cannot turn away from a no-fly zone: Infeasible (the plan's status and reason) if it enters one's margin."""
+    worst = trajectory_clearance(scenario.no_fly, d.pos_m)
+    if worst is not None and worst.shortfall_m > 1e-3:
+        raise Infeasible(f"the fixed {name} route enters no-fly zone #{worst.zone + 1} (uav {worst.uav}, slots "
+                         f"{worst.slot}-{worst.slot + 1}: {worst.clearance_m:.1f} m from it, margin {worst.margin_m:g} m)")
+    return d
 
 
 def _with_route(result: PlanResult, strategy: Strategy, route: dict) -> PlanResult:
