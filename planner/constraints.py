@@ -148,6 +148,7 @@ def check_constraints(scenario: Scenario, instance: Instance, d: Decisions) -> C
     worst["offload_deadline"] = _worst("offload_deadline", late, lambda n, u, m: f"slot {n}, user {u}, uav {m}")
     # No-fly zones: the straight chord between slot points, not only the points (planner.keepout).
     clear = trajectory_clearance(scenario.no_fly, pos)
+    worst["no_fly"] = Violation("no_fly", 0.0, "-")  # no zones: nothing to violate
     if clear is not None:
         where = f"zone #{clear.zone + 1}, uav {clear.uav}, slots {clear.slot}-{clear.slot + 1}"
         worst["no_fly"] = Violation("no_fly", max(clear.shortfall_m, 0.0), where if clear.shortfall_m > 0 else "-")

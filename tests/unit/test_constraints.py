@@ -39,7 +39,7 @@ def _offload_one(s, inst, d, n=3, u=0, m=0, cpu=6e8):
 
 def _mutations(s, inst, d):
     pos, vel, acc = d.pos_m.copy(), d.vel_m_s.copy(), d.acc_m_s2.copy()
-    out = {}
+    out = {"no_fly": d}  # the trajectory as it is, with a zone put on it (test_each_family_is_caught)
     v = vel.copy(); v[0, 5] *= 0.5
     out["speed_min"] = _with(d, vel_m_s=v)
     v = vel.copy(); v[0, 5] *= 4
@@ -80,6 +80,8 @@ def test_each_family_is_caught(base, family):
     if family == "accel_jump":
         # With the defaults 0.5·j_max·dt = 20 m/s² > 2·a_max, so only a softer jerk limit can bind.
         s = s.replace(uav={"jerk_max_m_s3": 2.0, "start_pos_m": list(s.uav.start_pos_m)})
+    if family == "no_fly":
+        s = s.replace(no_fly=[{"center_m": d.pos_m[0, 10].tolist(), "radius_m": 5.0, "margin_m": 0.0}])
     report = check_constraints(s, inst, _mutations(s, inst, d)[family])
     caught = {v.family for v in report.violations}
     assert family in caught, (family, [str(v) for v in report.violations])
