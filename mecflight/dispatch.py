@@ -37,7 +37,7 @@ import hashlib
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Awaitable, Callable, Mapping, Protocol
+from typing import TYPE_CHECKING, Awaitable, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -47,6 +47,9 @@ from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offl
 from planner.instance import Instance
 from planner.plan import Plan
 from planner.queueing import QueueState, admit
+
+if TYPE_CHECKING:
+    from mecflight.journal import Journal, JournalState
 
 __all__ = [
     "DaskExecutor",
@@ -329,29 +332,15 @@ class Ledger:
         }
 
     def write_csv(self, path: str | Path) -> None:
-        columns = ["task_id", "slot", "user", "bits", "deadline_s", "planned_where", "planned_delay_s", "where",
-                   "realized_delay_s", "met_deadline", "state", "rerouted", "rate_bps", "cpu_hz", "queue_wait_s",
-                   "plan_version", "routed_by"]
-        with open(path, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(columns)
-            for task in self.tasks:
-                r = self.results.get(task.task_id)
-                planned = "local" if task.planned_uav is None else f"uav{task.planned_uav}"
-                planned = planned if task.foreseen else "unforeseen"
-                planned_delay = f"{task.planned_delay_s:.6f}" if task.foreseen else ""
-                route = self.routes.get(task.task_id)
-                version = [route.plan_version, route.routed_by] if route is not None else ["", ""]
-                if r is None:
-                    writer.writerow([task.task_id, task.slot, task.user, task.bits, task.deadline_s, planned,
-                                     planned_delay, "", "", "", "lost", task.task_id in self.rerouted, "", "", "",
-                                     *version])
-                    continue
-                cpu = (route.cpu_hz if route is not None and route.uav is not None else task.planned_cpu_hz)
-                writer.writerow([task.task_id, task.slot, task.user, task.bits, task.deadline_s, planned,
-                                 planned_delay, r.where, f"{r.delay_s:.6f}", r.met_deadline,
-                                 r.state.value, r.rerouted, f"{r.rate_bps:.1f}",
-                                 cpu if r.uav is not None else "", f"{r.queue_wait_s:.6f}", *version])
+        """The compacted ledger: one row per task in (slot, user) order, written atomically over the journal."""
+        from mecflight.atomic import write_text
+        from mecflight.journal import COLUMNS, _line, _row
+
+        lines = [_line(COLUMNS)]
+        for task in self.tasks:
+            r = self.results.get(task.task_id)
+            lines.append(_line(_row(task, r, self.routes.get(task.task_id), task.task_id in self.rerouted)))
+        write_text(path, "".join(lines))
 
 
 class Dispatcher:
@@ -368,8 +357,11 @@ class Dispatcher:
 
     def __init__(self, plan: Plan, executor: Executor, clock: DispatchClock,
                  on_result: Callable[[TaskResult], None] | None = None, tasks: list[Task] | None = None,
-                 controller=None) -> None:
+                 controller=None, journal: Journal | None = None) -> None:
         self.controller = controller
+        self.journal = journal
+        self.resumed_at_s: float | None = None  # fly --resume: the mission time this dispatcher took over
+        self.resumed: set[int] = set()  # tasks it re-ran from there (released before it, no terminal row)
         self.plan_version = 0
         self.plan = plan
         self.executor = executor
@@ -393,11 +385,16 @@ class Dispatcher:
         try:
             for slot in range(self.plan.scenario.time.n_slots):
                 await self.clock.sleep_until(slot * dt)
-                due = [t for t in self._by_slot.get(slot, []) if not self._routes[t.task_id].rerouted]
+                todo = [t for t in self._by_slot.get(slot, []) if t.task_id not in self.ledger.results]
+                if self.resumed_at_s is not None and slot * dt < self.resumed_at_s:
+                    for task in todo:  # released before the resume point: see resume_from
+                        self._start(task, self._routes[task.task_id])
+                    continue
+                due = [t for t in todo if not self._routes[t.task_id].rerouted]
                 if self.controller is not None and due:
                     for task_id, (m, cpu) in self.controller.route(slot, due).items():
                         self._routes[task_id] = Route(m, cpu, plan_version=self.plan_version, routed_by="slot_step")
-                for task in self._by_slot.get(slot, []):
+                for task in todo:
                     self._start(task, self._routes[task.task_id])
             while self._jobs:
                 await asyncio.gather(*list(self._jobs.values()), return_exceptions=True)
@@ -406,8 +403,30 @@ class Dispatcher:
                 job.cancel()
         return self.ledger
 
+    def resume_from(self, state: JournalState, at_s: float) -> None:
+        """Take over a mission whose controller died (``fly --resume``), before :meth:`run`.
+
+        Tasks with a terminal row in the journal keep it and are not run again. A task released before ``at_s``
+        (mission time of the take-over) without one was in flight at the crash or due in the gap: its upload and
+        the server's queue died with the old controller, its input is still on the user's device, so it runs again
+        there from ``at_s`` (``routed_by`` ``resume``), and its delay counts from its release, gap included.
+        Later tasks go as the plan (or the closed loop) routes them."""
+        self.resumed_at_s = at_s
+        for task_id, result in state.results.items():
+            self.ledger.record(result)
+        self.ledger.routes.update({i: r for i, r in state.routes.items() if i in state.results})
+        self.ledger.rerouted.update(state.rerouted)
+        for task in self.ledger.tasks:
+            if task.task_id not in state.results and task.release_s < at_s:
+                self.resumed.add(task.task_id)
+                self._routes[task.task_id] = Route(None, 0.0, rerouted=task.task_id in state.rerouted,
+                                                   not_before_s=at_s, plan_version=self.plan_version,
+                                                   routed_by="resume")
+
     def _start(self, task: Task, route: Route) -> None:
         self.ledger.routes[task.task_id] = route
+        if self.journal is not None:
+            self.journal.routed(task, route)
         job = asyncio.ensure_future(self.executor.submit(task, route))
         self._jobs[task.task_id] = job
 
@@ -418,6 +437,8 @@ class Dispatcher:
                 return  # rerouted (a new job owns the task) or failed: never recorded twice
             result = fut.result()
             self.ledger.record(result)
+            if self.journal is not None:
+                self.journal.finished(result, self.ledger.routes.get(task_id))
             if self.on_result is not None:
                 self.on_result(result)
 

@@ -110,6 +110,7 @@ class FlyOptions:
     mode: str = "offboard"
     zones: Sequence[Any] = ()
     compare: str | Path | None = None
+    resume: Any = None  # fly --resume: a mecflight.resume.ResumeContext (mecflight.resume.load_resume)
 
     @property
     def virtual(self) -> bool:
@@ -486,13 +487,21 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
                 await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
         connect = [f"udpin://127.0.0.1:{ports_of(inst, port_offset, layout)['api_remote']}" for inst in instances]
-    backends = [_backend(opts.backend, f"uav{i}", url, clock, factory, out / f"uav{i}.tlog", job.signing_key)
+    from mecflight.resume import ResumedFlight, RunLog, gap_record, merge_history
+
+    runlog = RunLog(out, plan, connect, _run_options(opts, fleet), clock, opts.resume)  # what --resume needs
+    observer.journal_factory, observer.timeline_hook = runlog.journal, runlog.on_timeline
+    observer.resume_state = opts.resume.journal if opts.resume is not None else None
+    backends = [_backend(opts.backend, f"uav{i}", url, clock, factory, runlog.tlog(i), job.signing_key)
                 for i, url in enumerate(connect)]
-    flight = Flight(plan, backends, clock, config, opts.progress, observer=observer)
+    flight = (Flight(plan, backends, clock, config, opts.progress, observer=observer) if opts.resume is None else
+              ResumedFlight(plan, backends, clock, config, opts.progress, observer=observer, resume=opts.resume))
     if stop is not None:
         stop.flight = flight
 
     def report(result, ledger, interrupted: bool = False) -> FlightReport:
+        if opts.resume is not None and result.t0_s is not None:
+            merge_history(opts.resume, result.vehicles, result.t0_s)
         r = build_report(result, opts.backend, connect, interrupted=interrupted)
         extra = {**clock_record(clock, net, time.perf_counter() - wall_t0), **jobs_records(ledger, plan, r.uavs)}
         if proxies:
@@ -512,6 +521,10 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
                         job.recorder.log_air_track(run.index, *track)
         if opts.control != "open":
             extra["control"] = observer.control_record()
+        if opts.resume is not None:
+            d = observer.dispatcher
+            extra["resume"] = gap_record(opts.resume, flight, d.resumed_at_s if d is not None else None)
+            extra["uavs"] = tuple(dataclasses.replace(u, tlog=runlog.tlog(u.id).name) for u in r.uavs)
         if config.mode == "mission":
             from mecflight.mission_report import mission_record
 
@@ -529,6 +542,7 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
         report(flight.result, ledger, interrupted=True).write(out)
         if ledger is not None:
             ledger.write_csv(out / "jobs.csv")
+        runlog.finish()
         raise
     finally:
         if fleet is not None:
@@ -538,8 +552,17 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
     doc = report(result, ledger)
     if ledger is not None:
         ledger.write_csv(out / "jobs.csv")
+    runlog.finish()
         doc = dataclasses.replace(doc, dispatch_events=tuple(observer.dispatcher.events))
     return FlyReport(doc, doc.write(out), result)
+
+
+def _run_options(opts: FlyOptions, fleet) -> dict[str, Any]:
+    """run.json's record of what decides the flight, for ``fly --resume`` (mecflight.resume)."""
+    return {"vehicles": "built-in" if fleet is not None else "external", "speedup": opts.speedup,
+            "backend": opts.backend, "mode": opts.mode, "control": opts.control, "replan_every": opts.replan_every,
+            "replan_budget_s": opts.replan_budget_s, "link_loss_s": opts.link_loss_s, "give_up_s": opts.give_up_s,
+            "signed": opts.signing_key is not None}
 
 
 def _fleet_clock(net: VirtualNetwork | None, config: FlightConfig) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from mecflight.bridge.flight import FlightObserver, VehicleRun
 from mecflight.control import SlotController, SlotStep
 from mecflight.replan import ReplanConfig, Replanner
 from mecflight.dispatch import DaskExecutor, Dispatcher, EmulatedExecutor, Ledger, Task, TaskResult
+from mecflight.journal import Journal, JournalState
 from mecflight.world import World
 from mecflight.setpoints import Setpoints
 from planner.errors import InputError
@@ -61,8 +62,11 @@ class MissionObserver(FlightObserver):
                  say: Callable[[str], None] | None = None, world: World | None = None,
                  tasks: list[Task] | None = None,
                  actions: Sequence[tuple[float, Callable[[], None]]] = (), control: str = "open",
-                 replan: ReplanConfig | None = None, blocking_replans: bool = True) -> None:
+                 replan: ReplanConfig | None = None, blocking_replans: bool = True,
+                 journal: Callable[[], Journal] | None = None, resume: JournalState | None = None) -> None:
         self.plan = plan
+        self.journal_factory, self.journal, self.resume_state = journal, None, resume  # jobs.csv; fly --resume
+        self.timeline_hook: Callable[[float, Setpoints, list[VehicleRun]], None] | None = None  # run.json's segment
         self.control = control
         self.replan_config = replan or ReplanConfig()
         self.blocking_replans = blocking_replans
@@ -105,8 +109,11 @@ class MissionObserver(FlightObserver):
         if self.control == "closed":
             self.controller = SlotController(SlotStep.for_plan(self.plan), lambda m: self.flown_position(m, 0.0),
                                              self.planned_position, self.executor.queue_states, self.available)
+        self.journal = self.journal_factory() if self.journal_factory is not None else None
         self.dispatcher = Dispatcher(self.plan, self.executor, clock, on_result=self._on_result, tasks=self.tasks,
-                                     controller=self.controller)
+                                     controller=self.controller, journal=self.journal)
+        if self.resume_state is not None:
+            self.dispatcher.resume_from(self.resume_state, clock.now())
         self._task = asyncio.ensure_future(self.dispatcher.run())
         if self.control == "closed":
             self.replanner = Replanner(
@@ -117,6 +124,8 @@ class MissionObserver(FlightObserver):
             self._replan_task = asyncio.ensure_future(self.replanner.run())
         if self.actions:
             self._action_task = asyncio.ensure_future(self._run_actions(clock))
+        if self.timeline_hook is not None:
+            self.timeline_hook(t0_s, setpoints, runs)
 
     async def _run_actions(self, clock: OffsetClock) -> None:
         for t_s, action in self.actions:
@@ -236,7 +245,12 @@ class MissionObserver(FlightObserver):
                 self._action_task.cancel()
             if self._replan_task is not None:
                 self._replan_task.cancel()
+            self._close_journal()
         return self.dispatcher.ledger
+
+    def _close_journal(self) -> None:
+        if self.journal is not None:
+            self.journal.close()
 
     async def cancel(self) -> None:
         if self._replan_task is not None:
@@ -249,3 +263,4 @@ class MissionObserver(FlightObserver):
                 await self._task
             except (asyncio.CancelledError, Exception):  # noqa: BLE001 — shutting down
                 pass
+        self._close_journal()

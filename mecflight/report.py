@@ -342,6 +342,7 @@ class FlightReport:
     mission: MissionReport | None = None  # fly --mode mission (mecflight.mission_report)
     schema: str = REPORT_SCHEMA
     control: Mapping[str, Any] | None = None  # mecflight.control.control_record: mode, replans, step wall times
+    resume: Mapping[str, Any] | None = None  # fly --resume: the gap without a controller (mecflight.resume.gap_record)
 
     @property
     def ok(self) -> bool:
@@ -370,6 +371,8 @@ class FlightReport:
             d["control"] = dict(self.control)
         if self.mission is not None:
             d["mission"] = self.mission.to_json()
+        if self.resume is not None:
+            d["resume"] = dict(self.resume)
         return d
 
     @classmethod
@@ -385,7 +388,7 @@ class FlightReport:
                    None if "world" not in d else WorldReport.from_json(d["world"]),
                    None if "weather" not in d else WeatherReport.from_json(d["weather"]),
                    None if "mission" not in d else MissionReport.from_json(d["mission"]),
-                   control=d.get("control"), schema=d["schema"])
+                   control=d.get("control"), resume=d.get("resume"), schema=d["schema"])
 
     def dumps(self) -> str:
         """The text of ``report.json``."""

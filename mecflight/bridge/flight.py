@@ -403,8 +403,9 @@ class Flight:
                      silences=tel.silences, statustext=tel.statustext,
                      resuming=resume_task is not None and not resume_task.done())
 
-    async def _follow(self, run: VehicleRun, sp: Setpoints, t0: float) -> None:
-        """Stream the timeline; before each setpoint the :class:`Follower` applies the link-loss policy."""
+    async def _follow(self, run: VehicleRun, sp: Setpoints, t0: float, k0: int = 0) -> None:
+        """Stream the timeline from sample ``k0`` (``fly --resume`` joins late); before each setpoint the
+        :class:`Follower` applies the link-loss policy."""
         clock, b, timeouts = self.clock, run.backend, self.config.timeouts
         pos, vel, acc = run.ned
         rate, n = sp.rate_hz, len(sp.t_s)
@@ -426,7 +427,7 @@ class Flight:
                 gap.resumed, gap.resumed_s = True, now_s
             self._event(run, "resumed", f"{what} again; the plan goes on at timeline t = {now_s - t0:.1f} s", set_step=False)
 
-        k = 0
+        k = k0
         try:
             while k < n or follower.down:  # past the timeline's end: hold its last sample
                 kd = min(k, n - 1)
