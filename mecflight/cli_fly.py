@@ -90,6 +90,11 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--compare", default=None, metavar="REPORT.json",
                    help="with --mode mission: an offboard flight's report.json of the same plan, for the report's "
                         "mission.comparison")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="after the controller died: reconnect to DIR's vehicles and fly the rest of its mission "
+                        "(plan, URLs and journal from DIR; docs/reliability.md, Resume)")
+    p.add_argument("--relaunch", action="store_true",
+                   help="with --resume: arm and take off a vehicle found on the ground, instead of reporting it")
     p.set_defaults(func=cmd_fly)
     return p
 
@@ -184,6 +189,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     cli_args.check_reachable("--edge-executor", parse_edge_executor(args.edge_executor), CONNECT_TIMEOUT_S, args.edge_executor)
 
     where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
+    where = f"{args.resume}'s vehicles (resuming)" if args.resume else where
 
     def on_plan(plan, speed) -> None:
         # Printed once the plan is made and checked: a bad input before it is the only line printed.
@@ -208,7 +214,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
                          world=args.world, control=args.control,
                          replan_every=args.replan_every, replan_budget_s=args.replan_budget_s,
                          say=lambda line: err.print(line, markup=False), mode=args.mode, compare=args.compare, **signing)
-    report = fly(args.source, options)
+    if args.resume is not None or args.relaunch:
+        from mecflight.resume import resume_options
+
+        source, options = resume_options(args, options)
+    else:
+        source = args.source
+    report = fly(source, options)
     out.print(report_table(report))
     doc = report.report
     if doc.jobs:

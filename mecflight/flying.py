@@ -539,10 +539,11 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
     except BaseException:
         await observer.cancel()
         ledger = observer.dispatcher.ledger if observer.dispatcher else None
-        report(flight.result, ledger, interrupted=True).write(out)
-        if ledger is not None:
-            ledger.write_csv(out / "jobs.csv")
-        runlog.finish()
+        if opts.resume is None or flight.result.t0_s is not None:  # a resume that never joined leaves DIR as it was
+            report(flight.result, ledger, interrupted=True).write(out)
+            if ledger is not None:
+                ledger.write_csv(out / "jobs.csv")
+            runlog.finish()
         raise
     finally:
         if fleet is not None:
@@ -552,9 +553,10 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
     doc = report(result, ledger)
     if ledger is not None:
         ledger.write_csv(out / "jobs.csv")
-    runlog.finish()
         doc = dataclasses.replace(doc, dispatch_events=tuple(observer.dispatcher.events))
-    return FlyReport(doc, doc.write(out), result)
+    path = doc.write(out)
+    runlog.finish()  # last: killed before this, the run can still be resumed (and lands at once)
+    return FlyReport(doc, path, result)
 
 
 def _run_options(opts: FlyOptions, fleet) -> dict[str, Any]:

@@ -33,14 +33,14 @@ from typing import Any, Sequence
 import numpy as np
 
 from planner.errors import InputError
-from planner.plan import Plan, read_plan
+from planner.plan import Plan, read_plan, write_plan
 
 from mecflight.atomic import write_text
 from mecflight.bridge.common import FlightError, Telemetry, mode_name
 from mecflight.bridge.flight import Flight, VehicleRun
 from mecflight.journal import Journal, JournalState, read_journal
 
-__all__ = ["RUN_FILE", "RUN_SCHEMA", "ResumeContext", "ResumedFlight", "RunLog", "load_resume"]
+__all__ = ["RUN_FILE", "RUN_SCHEMA", "ResumeContext", "ResumedFlight", "RunLog", "load_resume", "resume_options"]
 
 RUN_FILE = "run.json"
 RUN_SCHEMA = "mecflight.run/1"
@@ -84,7 +84,7 @@ class RunLog:
                  resume: ResumeContext | None = None) -> None:
         self.out, self.clock, self.resume = out, clock, resume
         if resume is None:
-            plan.write(out / "plan.json")
+            write_plan(plan, out / "plan.json")
             self.run = {"schema": RUN_SCHEMA, "plan": "plan.json", "connect": list(connect), **options,
                         "segments": [], "finished": False}
         else:
@@ -159,6 +159,30 @@ def load_resume(directory: str | Path, relaunch: bool = False) -> tuple[Plan, Re
     return plan, ResumeContext(out, run, state, relaunch)
 
 
+def resume_options(args, options):
+    """``fly --resume DIR``: the plan and :class:`~mecflight.flying.FlyOptions` from DIR (the run file decides the
+    vehicles, speed-up and control; the command line only its output hooks); InputError for what cannot be."""
+    import dataclasses
+
+    if args.resume is None:
+        raise InputError("--relaunch", "", "applies to --resume DIR only")
+    if args.source is not None or args.connect or args.world or args.link_faults:
+        raise InputError("--resume", args.resume, "takes the plan and vehicles from DIR; drop the plan, --connect, "
+                         "--world and --link-faults")
+    plan, ctx = load_resume(args.resume, args.relaunch)
+    run = ctx.run
+    if run.get("signed") and options.signing_key is None:
+        raise InputError("--resume", args.resume, "the flight was MAVLink 2 signed; pass its --signing-key-file")
+    if args.speedup not in (1.0, run["speedup"]):
+        raise InputError("--speedup", str(args.speedup), f"the vehicles run at x{run['speedup']:g}; drop --speedup")
+    options = dataclasses.replace(
+        options, connect=run["connect"], speedup=run["speedup"], out_dir=ctx.out, backend=run["backend"],
+        mode=run["mode"], control=run["control"], replan_every=run["replan_every"],
+        replan_budget_s=run["replan_budget_s"], link_loss_s=run["link_loss_s"], give_up_s=run["give_up_s"],
+        method=None, resume=ctx)
+    return plan, options
+
+
 class ResumedFlight(Flight):
     """A :class:`Flight` that joins a timeline already under way (see the module docstring)."""
 
@@ -198,7 +222,13 @@ class ResumedFlight(Flight):
     async def _vehicle(self, run: VehicleRun) -> None:
         b, clock, config, timeouts = run.backend, self.clock, self.config, self.config.timeouts
         try:
-            home = await self.connect_vehicle(run)
+            try:
+                home = await self.connect_vehicle(run)
+            except FlightError as exc:
+                if run.info is not None:
+                    raise
+                raise InputError("--resume", getattr(b, "url", run.name), f"{exc.problem}: the vehicle is not "
+                                 f"there (run.json's URL); nothing was sent") from None
             sp = await self._home_gate.arrive(run.index, run.frame)
             found = self._find(run)
             airborne = found["armed"] and found["landed_state"] != 1
@@ -211,6 +241,11 @@ class ResumedFlight(Flight):
                 await b.wait_landed(self._land_timeout(run), clock)
                 airborne = False
                 found["action"] = "landed by its failsafe"
+            if not airborne and self._sample_now() >= len(sp.t_s):  # the timeline is over: the mission's own end
+                run.landed = True
+                found["action"] = "landed, mission over"
+                self._event(run, "landed", "the timeline ended while no controller flew it")
+                return
             if not airborne:
                 found.setdefault("action", "on the ground")
                 if not self.resume.relaunch:
