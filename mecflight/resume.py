@@ -175,12 +175,38 @@ def resume_options(args, options):
         raise InputError("--resume", args.resume, "the flight was MAVLink 2 signed; pass its --signing-key-file")
     if args.speedup not in (1.0, run["speedup"]):
         raise InputError("--speedup", str(args.speedup), f"the vehicles run at x{run['speedup']:g}; drop --speedup")
+    for url in run["connect"]:  # before anything is printed or planned: a dead vehicle is one line
+        _probe(url, 10.0 / float(run["speedup"]) + 1.0, args.resume)
     options = dataclasses.replace(
         options, connect=run["connect"], speedup=run["speedup"], out_dir=ctx.out, backend=run["backend"],
         mode=run["mode"], control=run["control"], replan_every=run["replan_every"],
         replan_budget_s=run["replan_budget_s"], link_loss_s=run["link_loss_s"], give_up_s=run["give_up_s"],
         method=None, resume=ctx)
     return plan, options
+
+
+def _probe(url: str, timeout_s: float, where: str) -> None:
+    """For a ``udpin://`` URL: any datagram on its port within ``timeout_s`` wall s (a vehicle sends HEARTBEAT at
+    1 Hz of its clock and telemetry faster); ``udpout://`` is left to the flight's own heartbeat wait."""
+    import socket
+
+    from mecflight.bridge.udp import parse_url
+
+    mode, host, port = parse_url(url)
+    if mode != "in":
+        return
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise InputError("--resume", where, f"{url}: cannot listen ({exc.strerror or exc}); is another "
+                             "controller still running?") from None
+        sock.settimeout(timeout_s)
+        try:
+            sock.recv(2048)
+        except (TimeoutError, socket.timeout):
+            raise InputError("--resume", where, f"{url}: no vehicle heard within {timeout_s:.1f} s wall; start the "
+                             "vehicles or check run.json's URLs") from None
 
 
 class ResumedFlight(Flight):

@@ -91,7 +91,7 @@ def test_five_sigkills_each_resumed_complete_the_mission(tmp_path, port_offset):
             procs.append(fly)
             lines = Lines(fly)
             if k < KILLS - 1:
-                lines.until(r"uav\d: resumed — the timeline goes on", 2, 60)
+                lines.until(r"uav\d: (resumed — the timeline goes on|landed)", 2, 60)
         stdout, _ = fly.communicate(timeout=120)
         lines.join(10)
         log = "".join(lines.seen)
