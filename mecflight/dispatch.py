@@ -280,6 +280,10 @@ class DaskExecutor(EmulatedExecutor):
         return replace(result, proof=proof)
 
 
+def _has_result(job: asyncio.Future | None) -> bool:
+    return job is not None and job.done() and not job.cancelled() and job.exception() is None
+
+
 def _as_concurrent(dask_future):
     import concurrent.futures
 
@@ -431,10 +435,11 @@ class Dispatcher:
         self._jobs[task.task_id] = job
 
         def done(fut: asyncio.Future, task_id: int = task.task_id) -> None:
-            if self._jobs.get(task_id) is fut:
-                del self._jobs[task_id]
+            if self._jobs.get(task_id) is not fut:
+                return  # rerouted: the job that replaced this one owns the task's one terminal record
+            del self._jobs[task_id]
             if fut.cancelled() or fut.exception() is not None:
-                return  # rerouted (a new job owns the task) or failed: never recorded twice
+                return  # failed: never recorded
             result = fut.result()
             self.ledger.record(result)
             if self.journal is not None:
@@ -456,6 +461,8 @@ class Dispatcher:
         # Started this very instant (released at the loss's time) but not booked on the server yet: the same.
         queued += [t for t in self.ledger.tasks if t.task_id in self._jobs and t.task_id not in booked
                    and self._routes[t.task_id].uav == uav]
+        # A job that completed this instant (its done callback not run yet) has its result: it stands.
+        queued = [t for t in queued if not _has_result(self._jobs.get(t.task_id))]
         for task in queued:
             job = self._jobs.pop(task.task_id, None)
             if job is not None:

@@ -143,3 +143,39 @@ def test_conservation_on_random_plans(seed, n_user, lose):
     summary = ledger.summary()
     assert summary["lost"] == 0
     assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]
+
+
+class _LoseOnFinish:
+    """Declares ``uav`` lost in the very loop turn its first job completes, before the job's done callback runs."""
+
+    def __init__(self, inner, uav: int) -> None:
+        self.inner, self.uav, self.dispatcher, self.fired_for = inner, uav, None, None
+
+    async def submit(self, task, route):
+        result = await self.inner.submit(task, route)
+        if route.uav == self.uav and self.fired_for is None:
+            self.fired_for = task.task_id
+            asyncio.get_running_loop().call_soon(self.dispatcher.uav_lost, self.uav)  # queued ahead of the callback
+        return result
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_a_job_that_finished_as_its_uav_was_lost_is_recorded_once(small_plan):
+    errors = []
+
+    async def go():
+        asyncio.get_running_loop().set_exception_handler(lambda loop, ctx: errors.append(ctx.get("exception")))
+        clock = FastClock(500.0)
+        executor = _LoseOnFinish(EmulatedExecutor(small_plan, _planned_positions(small_plan), clock, seed=0), uav=0)
+        dispatcher = Dispatcher(small_plan, executor, clock)
+        executor.dispatcher = dispatcher
+        ledger = await asyncio.wait_for(dispatcher.run(), timeout=60)
+        return executor, ledger
+
+    executor, ledger = asyncio.run(go())
+    assert executor.fired_for is not None and errors == []
+    assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]  # every task once, none lost
+    finished = ledger.results[executor.fired_for]
+    assert finished.where == "uav0" and executor.fired_for not in ledger.rerouted  # its result stands

@@ -8,7 +8,7 @@ import pytest
 from mecflight.bridge.virtual import VirtualMissionClock, virtual_loop
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from mecflight.journal import COLUMNS, ROUTED, Journal, read_journal
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from planner.errors import InputError
 from planner.scenario import Scenario
 
@@ -19,7 +19,7 @@ TERMINAL = {s.value for s in JobState}
 def plan():
     s = Scenario().replace(users={"count": 6, "task_probability": 0.6}, time={"n_slots": 20, "horizon_s": 40.0},
                            solver={"outer_iterations_max": 2, "sca_iterations_max": 2})
-    return make_plan(s, "jtoratc", 3)
+    return plan_mission(s, "jtoratc", 3)
 
 
 def _positions(plan):

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from mecflight.cli import main
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.resume import RUN_FILE, RUN_SCHEMA
 from planner.plan import write_plan
 from planner.scenario import Scenario
@@ -21,7 +21,7 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def plan():
-    return make_plan(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "local", 0)
+    return plan_mission(Scenario().replace(time={"horizon_s": 40.0, "n_slots": 20}), "local", 0)
 
 
 def _run_dir(root: Path, plan, **changes) -> Path:

@@ -14,7 +14,7 @@ from sitl import Personality, VehicleConfig, default_configs
 from sitl.params import default_values, param_table
 
 from mecflight.cli import main
-from mecflight.cli_sitl import fleet_from_args
+from mecflight.cli.sitl import fleet_from_args
 from mecflight.vehicles import vehicle_configs
 
 EXPECTED_ALL = {
