@@ -42,8 +42,8 @@ from mecflight.bridge.common import ConnectionFactory, Timeouts
 from mecflight.bridge.flight import Flight, FlightConfig, ProgressEvent
 from mecflight.bridge.udp import parse_url, udp_factory
 from mecflight.observer import MissionObserver, parse_edge_executor
-from mecflight.report import (REPORT_SCHEMA, FlightReport, FlyReport, build_report, clock_record, jobs_records,
-                              link_record, WeatherReport, WorldReport)
+from mecflight.report import REPORT_SCHEMA, FlightReport, FlyReport, WeatherReport, WorldReport
+from mecflight.reporting import build_report, clock_record, jobs_records, link_record
 from mecflight.setpoints import InfeasibleSegment, SpeedCheck, generate_setpoints, keepout_shortfall
 from mecflight.faults import FaultProxy, LinkFaults, parse_link_faults
 from mecflight.dispatch import tasks_from_plan

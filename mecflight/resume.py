@@ -38,6 +38,7 @@ from planner.plan import Plan, read_plan, write_plan
 from mecflight.atomic import write_text
 from mecflight.bridge.common import FlightError, Telemetry, mode_name
 from mecflight.bridge.flight import Flight, VehicleRun
+from mecflight.bridge.tlog import read_tlog
 from mecflight.journal import Journal, JournalState, read_journal
 
 __all__ = ["RUN_FILE", "RUN_SCHEMA", "ResumeContext", "ResumedFlight", "RunLog", "load_resume", "resume_options"]
@@ -343,8 +344,6 @@ def merge_history(ctx: ResumeContext, runs: list[VehicleRun], t0_s: float) -> No
     """Put the earlier segments' LOCAL_POSITION_NED, GLOBAL_POSITION_INT and BATTERY_STATUS rows (from their
     tlogs) in front of this segment's, on this segment's clock, so tracking and the horizon's flown energy
     (the battery counter runs on through the gap) cover the whole mission."""
-    from pymavlink import mavutil
-
     boot_t0 = ctx.boot_t0_s()
     for run in runs:
         if run.info is None:
@@ -359,16 +358,9 @@ def merge_history(ctx: ResumeContext, runs: list[VehicleRun], t0_s: float) -> No
                 continue
             # boot = t_old + offset (that segment's clock), ours = boot − (boot_t0 − t0_s).
             shift = offsets[run.index] - (boot_t0[run.index] - t0_s)
-            log = mavutil.mavlink_connection(str(path), robust_parsing=True)
-            try:
-                while True:
-                    msg = log.recv_match(type=["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "BATTERY_STATUS"])
-                    if msg is None:
-                        break
-                    t_old = msg._timestamp - seg["unix_epoch_us"] / 1e6
-                    old.update(msg, t_old + shift, 0.0, run.info.sysid)
-            finally:
-                log.close()
+            for unix_s, msg in read_tlog(path, ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "BATTERY_STATUS")):
+                t_old = unix_s - seg["unix_epoch_us"] / 1e6
+                old.update(msg, t_old + shift, 0.0, run.info.sysid)
         tel = run.telemetry
         first = tel.local[0][0] if tel.local else math.inf
         tel.local[:0] = [r for r in old.local if r[0] < first]

@@ -1,4 +1,4 @@
-"""MAVLink ``.tlog`` writer: each message prefixed by a big-endian uint64 Unix time in µs.
+"""MAVLink ``.tlog`` writer (and reader): each message prefixed by a big-endian uint64 Unix time in µs.
 
 The format MAVProxy, QGroundControl and pymavlink's ``mavutil.mavlink_connection``
 read. Both directions of a vehicle's traffic go into one file, in the order
@@ -18,9 +18,9 @@ from __future__ import annotations
 import struct
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator, Sequence
 
-__all__ = ["TlogWriter"]
+__all__ = ["TlogWriter", "read_tlog"]
 
 _STAMP = struct.Struct(">Q")
 _BATCH_BYTES = 1 << 16
@@ -71,3 +71,20 @@ class TlogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def read_tlog(path: str | Path, types: Sequence[str]) -> Iterator[tuple[float, object]]:
+    """(Unix time s, message) for each message of ``types`` in a tlog, through pymavlink's own reader.
+
+    ``robust_parsing``: a tlog cut by a SIGKILL mid-record ends in a partial record, skipped."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), robust_parsing=True)
+    try:
+        while True:
+            msg = log.recv_match(type=list(types))
+            if msg is None:
+                return
+            yield msg._timestamp, msg
+    finally:
+        log.close()
