@@ -55,7 +55,7 @@ class Environment:
         # sim time of mission time 0: gusts, glitches and dropouts are timed from it, and none happens before it
         self.mission_origin_s: float | None = None
         self.wind_ned_m_s = (0.0, 0.0, 0.0)
-        self.air = AirInputs()
+        self._air = AirInputs()
         self.wind_max_m_s = 0.0
         self._wind_sum = [0.0, 0.0, 0.0]
         self._wind_steps = 0
@@ -69,8 +69,27 @@ class Environment:
         self._next = i + k
         return tuple(self._buffer[i:i + k])
 
+    def _attach(self, fleet, row: int) -> None:
+        """From now on :class:`sitl.airfleet.AirFleet` ``fleet`` steps this environment as its ``row``."""
+        self._fleet, self._row = fleet, row
+
+    _fleet = None  # the AirFleet stepping this environment, once attached
+    _row = 0
+
+    @property
+    def air(self) -> AirInputs:
+        """The last step's air and estimate errors."""
+        f = self._fleet
+        if f is None:
+            return self._air
+        k = self._row
+        return AirInputs(tuple(f.wind[k].tolist()), tuple(f.offset[k].tolist()), tuple(f.vel_offset[k].tolist()),
+                         bool(f.position_ok[k]))
+
     def advance(self, state: VehicleState, dt_s: float) -> AirInputs:
         """The air and estimate errors for the step from ``state`` (draws the step's noise)."""
+        if self._fleet is not None:
+            raise RuntimeError("this environment is stepped by its fleet (sitl.airfleet.AirFleet)")
         weather, gps = self.weather, self.gps
         params = None
         if weather.turbulent:
@@ -105,40 +124,67 @@ class Environment:
                       f * gps.velocity_noise_m_s)
             self._smoothed = tuple(phi * x + keep * s * z for x, s, z in zip(self._smoothed, scales, draws))
         if gps.perfect:  # weather alone: the estimate is the truth
-            self.air = AirInputs(wind)
-            return self.air
+            self._air = AirInputs(wind)
+            return self._air
         fix = gps_fix(gps, self._gps_state, t_mission, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0,) * 6)
         if fix.fix:
             sm = self._smoothed
             offset = (fix.pos_ned_m[0] + sm[0], fix.pos_ned_m[1] + sm[1], fix.pos_ned_m[2] + sm[2])
-            self.air = AirInputs(wind, offset, (sm[3], sm[4], sm[5]), True)
+            self._air = AirInputs(wind, offset, (sm[3], sm[4], sm[5]), True)
         else:  # dead reckoning: the estimate keeps its last error
-            self.air = AirInputs(wind, self.air.est_offset_ned_m, self.air.est_vel_offset_ned_m_s, False)
-        return self.air
+            self._air = AirInputs(wind, self._air.est_offset_ned_m, self._air.est_vel_offset_ned_m_s, False)
+        return self._air
 
     def raw_fix(self, state: VehicleState) -> GpsFix:
         """The receiver's report for GPS_RAW_INT at the state's time."""
         gauss = self._fix_rng.gauss
         t_mission = -math.inf if self.mission_origin_s is None else state.t_s - self.mission_origin_s
-        fix = gps_fix(self.gps, self._gps_state, t_mission, state.pos_ned_m, state.vel_ned_m_s,
+        bias = self._gps_state if self._fleet is None else GpsState(tuple(self._fleet.bias[self._row].tolist()))
+        fix = gps_fix(self.gps, bias, t_mission, state.pos_ned_m, state.vel_ned_m_s,
                       tuple(gauss(0.0, 1.0) for _ in range(6)), self._last_fix)
         self._last_fix = fix
         return fix
 
     @property
     def wind_mean_ned_m_s(self) -> tuple[float, float, float]:
-        n = max(self._wind_steps, 1)
-        return self._wind_sum[0] / n, self._wind_sum[1] / n, self._wind_sum[2] / n
+        """The mean wind met in the air."""
+        f = self._fleet
+        steps, total = (self._wind_steps, self._wind_sum) if f is None else (
+            int(f.wind_steps[self._row]), f.wind_sum[self._row].tolist())
+        n = max(steps, 1)
+        return total[0] / n, total[1] / n, total[2] / n
+
+    @property
+    def wind_max_m_s(self) -> float:
+        """The strongest horizontal wind met in the air."""
+        return self._wind_max_m_s if self._fleet is None else float(self._fleet.wind_max[self._row])
+
+    @wind_max_m_s.setter
+    def wind_max_m_s(self, value: float) -> None:
+        self._wind_max_m_s = value
+
+    @property
+    def wind_ned_m_s(self) -> tuple[float, float, float]:
+        """The last step's wind."""
+        return self._wind_ned_m_s if self._fleet is None else tuple(self._fleet.wind[self._row].tolist())
+
+    @wind_ned_m_s.setter
+    def wind_ned_m_s(self, value: tuple[float, float, float]) -> None:
+        self._wind_ned_m_s = value
 
 
 _HDOP_X100 = 80  # the receiver's geometry: constant, the error budget is in h_acc/v_acc
 _NO_FIX, _FIX_3D = 1, 3
 
 
-def gps_raw_int(fix: GpsFix, config, time_usec: int):
-    """GPS_RAW_INT for a fix, with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm)."""
-    n, e, d = fix.pos_ned_m
-    lat, lon, alt = pymap3d.ned2geodetic(n, e, d, config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
+def gps_raw_int(fix: GpsFix, config, time_usec: int, geodetic: tuple[float, float, float] | None = None):
+    """GPS_RAW_INT for a fix, with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm).
+
+    ``geodetic``: the fix's (lat °, lon °, alt m) when the caller converted many at once (``sitl.fleet``)."""
+    if geodetic is None:
+        n, e, d = fix.pos_ned_m
+        geodetic = pymap3d.ned2geodetic(n, e, d, config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
+    lat, lon, alt = geodetic
     vn, ve, _vd = fix.vel_ned_m_s
     speed = math.hypot(vn, ve)
     cog = int(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if speed > 0.5 else 65535

@@ -24,10 +24,13 @@ import pymap3d
 
 from .clock import ScaledClock
 from .config import VehicleConfig
+from .fleetstep import FleetStep
 from .wire import MAX_WIDE_INSTANCE, PortLayout, ports_of
 from .vehicle import Vehicle
 
 __all__ = ["Fleet", "FleetStats", "Clock", "ports_of"]
+
+_GPS_RAW_INT = 24  # MAVLINK_MSG_ID_GPS_RAW_INT
 
 
 class Clock(Protocol):
@@ -131,6 +134,7 @@ class Fleet:
         self.vehicles: list[Vehicle] = [Vehicle(c, self.clock.now, self.signing_key) for c in configs]
         for v in self.vehicles:
             v.step_s = self.dt_s
+        self._step = FleetStep(self.vehicles)  # the vehicles in weather step together, in one numpy pass
         self.stats = FleetStats()
         self._t_phys = 0.0
         self._task: Optional[asyncio.Task] = None
@@ -222,8 +226,7 @@ class Fleet:
             now = clock.now()
             steps = 0
             while self._t_phys + dt <= now + 1e-9 and steps < max_steps:
-                for v in vehicles:
-                    v.advance(dt)
+                self._step.advance(dt)
                 self._t_phys += dt
                 steps += 1
                 self._telemetry(self._t_phys)  # a snapshot of every step, so rates hold when steps batch
@@ -253,13 +256,18 @@ class Fleet:
                 work.append((v, due))
                 if v.needs_geo(due):
                     need.append(v)
-        if need:
-            idx = [self._index[id(v)] for v in need]
-            ned = np.array([v.seen.pos_ned_m for v in need])
+        # the receivers' raw fixes for GPS_RAW_INT (weather only), drawn in the order the messages go out
+        fixes = [(v, v.env.raw_fix(v.state)) for v, due in work if v.env is not None
+                 for _link, msgid in due if msgid == _GPS_RAW_INT]
+        if need or fixes:  # every geodetic position of the step in one vectorised call
+            idx = [self._index[id(v)] for v in need] + [self._index[id(v)] for v, _fix in fixes]
+            ned = np.array([v.seen.pos_ned_m for v in need] + [fix.pos_ned_m for _v, fix in fixes]).reshape(-1, 3)
             lat, lon, alt = pymap3d.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], self._lat0[idx],
                                                  self._lon0[idx], self._alt0[idx])
-            lat, lon, alt = np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)
-            for k, v in enumerate(need):
-                v.set_geo(float(lat[k]), float(lon[k]), float(alt[k]))
+            geo = np.stack([np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)], 1).tolist()
+            for v, (la, lo, al) in zip(need, geo):
+                v.set_geo(la, lo, al)
+            for (v, fix), g in zip(fixes, geo[len(need):]):
+                v.raw_fixes.append((fix, tuple(g)))
         for v, due in work:
             v.emit_due(due)

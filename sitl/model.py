@@ -492,17 +492,7 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
     elif d2 > 0.0:
         d2 = 0.0
 
-    # ---- yaw
-    yaw = state.yaw_rad
-    yaw_rate = 0.0
-    sp = state.setpoint
-    if state.mode is Mode.OFFBOARD and sp is not None and not state.guided_takeoff:
-        if sp.yaw_rad is not None:
-            err = math.remainder(sp.yaw_rad - yaw, 2.0 * math.pi)
-            yaw_rate = _clip(err / dt_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S) if not landed else 0.0
-        elif sp.yaw_rate_rad_s is not None and not landed:
-            yaw_rate = _clip(sp.yaw_rate_rad_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S)
-    yaw = math.remainder(yaw + yaw_rate * dt_s, 2.0 * math.pi)
+    yaw, yaw_rate = yaw_step(state, landed, dt_s)
 
     # ---- battery
     if landed:
@@ -529,6 +519,20 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
         vel_integral_ned_m_s2=integral if not landed else (0.0, 0.0, 0.0),
     )
     return _auto_disarm(new, inputs) if landed else new
+
+
+def yaw_step(state: VehicleState, landed: bool, dt_s: float) -> tuple[float, float]:
+    """(yaw, yaw rate) after the step: OFFBOARD's yaw or yaw-rate setpoint, else the heading is kept."""
+    yaw = state.yaw_rad
+    yaw_rate = 0.0
+    sp = state.setpoint
+    if state.mode is Mode.OFFBOARD and sp is not None and not state.guided_takeoff:
+        if sp.yaw_rad is not None:
+            err = math.remainder(sp.yaw_rad - yaw, 2.0 * math.pi)
+            yaw_rate = _clip(err / dt_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S) if not landed else 0.0
+        elif sp.yaw_rate_rad_s is not None and not landed:
+            yaw_rate = _clip(sp.yaw_rate_rad_s, -YAW_RATE_MAX_RAD_S, YAW_RATE_MAX_RAD_S)
+    return math.remainder(yaw + yaw_rate * dt_s, 2.0 * math.pi), yaw_rate
 
 
 def _auto_disarm(state: VehicleState, inputs: StepInputs) -> VehicleState:
@@ -565,3 +569,13 @@ def attitude_rad(state: VehicleState) -> tuple[float, float, float]:
     pitch = math.atan2(-fwd, up)
     roll = math.atan2(right * math.cos(pitch), up)
     return roll, pitch, yaw
+
+
+def attitude_quaternion(state: VehicleState) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of :func:`attitude_rad`'s roll, pitch, yaw (ATTITUDE_QUATERNION)."""
+    roll, pitch, yaw = attitude_rad(state)
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)

@@ -12,7 +12,7 @@ from typing import Optional
 
 from .config import Propulsion
 
-__all__ = ["AirInputs", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState"]
+__all__ = ["AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState"]
 
 Vec3 = tuple[float, float, float]
 OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
@@ -240,3 +240,13 @@ class AirInputs:
     est_offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
     est_vel_offset_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     position_ok: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """What a vehicle in weather reports as its position and velocity (``Vehicle.seen``; without weather the
+    state itself): the truth plus the estimate's errors. ``sitl.fleetstep`` makes one per vehicle and step,
+    which is cheaper than a whole :class:`VehicleState`."""
+
+    pos_ned_m: Vec3
+    vel_ned_m_s: Vec3

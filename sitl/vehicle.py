@@ -85,6 +85,7 @@ class Vehicle:
         self.env = Environment(config.weather, config.gps, config.world_seed, config.instance) \
             if config.weather is not None or config.gps is not None else None
         self.seen = self.state  # what the vehicle reports: its estimate (the truth without an environment)
+        self.raw_fixes: list = []  # (GpsFix, (lat, lon, alt)) for the GPS_RAW_INTs due this step (sitl.fleet)
         self.links: list[Link] = []
         self.step_s = 0.02  # the fleet sets its physics step here
         self.geo: Optional[tuple[float, float, float]] = None
@@ -216,6 +217,7 @@ class Vehicle:
             builder = builders.get(msgid)
             if builder is not None:
                 link.emit(builder(link))
+        self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:
         raw = text.encode("ascii", "replace")[:50]
@@ -313,17 +315,15 @@ class Vehicle:
         return M.MAVLink_attitude_message(self._t_ms(), roll, pitch, yaw, 0.0, 0.0, self.state.yaw_rate_rad_s)
 
     def _msg_attitude_quaternion(self, link):
-        roll, pitch, yaw = model.attitude_rad(self.state)
-        cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-        cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-        q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+        q = model.attitude_quaternion(self.state)
         return M.MAVLink_attitude_quaternion_message(self._t_ms(), *q, 0.0, 0.0, self.state.yaw_rate_rad_s,
                                                      [0.0, 0.0, 0.0, 0.0])
 
     def _msg_gps_raw_int(self, link):
         if self.env is not None:
+            if self.raw_fixes:  # drawn and converted by the fleet for this step's GPS_RAW_INTs, in order
+                fix, geodetic = self.raw_fixes.pop(0)
+                return gps_raw_int(fix, self.config, self._t_us(), geodetic)
             return gps_raw_int(self.env.raw_fix(self.state), self.config, self._t_us())
         s = self.state
         lat, lon, alt = self._global()
