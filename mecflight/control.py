@@ -119,6 +119,9 @@ class SlotController:
     queues: Callable[[], tuple[Sequence[QueueState], Sequence[QueueState]]]
     available: Callable[[], np.ndarray]
     wall_s: list[float] = field(default_factory=list)
+    # (slot, servers, devices): the queues the last step decided on, i.e. every booking of the tasks
+    # released before that slot — the measured state a replan carries forward (mecflight.replan).
+    snapshot: tuple[int, tuple[QueueState, ...], tuple[QueueState, ...]] | None = None
 
     def route(self, slot: int, tasks: Sequence) -> dict[int, tuple[int | None, float]]:
         s = self.step.scenario
@@ -133,6 +136,7 @@ class SlotController:
             p = self.positions(m)
             pos[m] = self.fallback_pos_m(m, slot) if p is None else p
         servers, devices = self.queues()
+        self.snapshot = (slot, tuple(servers), tuple(devices))
         release_s = slot * s.time.slot_s
         decision = self.step.decide(release_s, bits, cpb, tau, pos, servers, devices, self.available())
         self.wall_s.append(decision.wall_s)

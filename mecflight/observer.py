@@ -113,7 +113,8 @@ class MissionObserver(FlightObserver):
                 self.plan, self.replan_config, clock, setpoints, flown_xy=lambda m: self.flown_position(m, 0.0),
                 lost=lambda: self.dispatcher.lost_uavs, link_down_since=lambda: dict(self.link_down),
                 backlog_s=self._backlog_s, deadlines=self._deadlines, frames=self._frames,
-                on_version=self._on_version, blocking=self.blocking_replans, say=self.say)
+                on_version=self._on_version, blocking=self.blocking_replans, say=self.say,
+                snapshot=lambda: self.controller.snapshot, released=self._released)
             self._replan_task = asyncio.ensure_future(self.replanner.run())
         if self.actions:
             self._action_task = asyncio.ensure_future(self._run_actions(clock))
@@ -187,6 +188,18 @@ class MissionObserver(FlightObserver):
                 known[t.user] = t.deadline_s
         return known
 
+    def _released(self, slot: int):
+        """A released slot's true tasks as (bits, cycles_per_bit, deadline_s), each (n_user,); None before."""
+        if self.dispatcher is None or slot * self.plan.scenario.time.slot_s > self.dispatcher.clock.now():
+            return None
+        s = self.plan.scenario
+        bits, cpb = np.zeros(s.users.count), np.full(s.users.count, s.users.cycles_per_bit)
+        tau = self.plan.instance.deadline_s.copy()
+        for t in self.dispatcher.ledger.tasks:
+            if t.slot == slot:
+                bits[t.user], cpb[t.user], tau[t.user] = t.bits, t.cycles_per_bit, t.deadline_s
+        return bits, cpb, tau
+
     def _frames(self, uav: int):
         run = self._runs[uav] if uav < len(self._runs) else None
         return None if run is None or run.ned is None or run.frame is None else (run.ned, run.frame)
@@ -195,11 +208,10 @@ class MissionObserver(FlightObserver):
         if self.dispatcher is not None:
             self.dispatcher.plan_version = record.version
         rec = self.recorder
-        if rec.enabled and hasattr(rec, "log_replan"):
+        if rec.enabled:
             rec.log_replan(record.effect_s, record.version, record.trigger, old.pos_m, new.pos_m, record.first_slot,
-                           self.plan.scenario.uav.altitude_m)
-        elif rec.enabled:
-            rec.log_event(record.effect_s, f"replan v{record.version} ({record.trigger})")
+                           self.plan.scenario.uav.altitude_m, rho_before=record.rho_before,
+                           rho_after=record.rho_after, changed=record.survivors)
 
     def control_record(self) -> dict | None:
         """report.json's ``control`` block (:func:`mecflight.control.control_record`)."""

@@ -11,15 +11,18 @@ warm-started from the plan in effect:
   *measured* position carried along the plan in effect to slot ``first`` (telemetry minus setpoint at the
   epoch, plus the plan's position there) and ending at its q_F (``uav.end_pos_m``: the plan's last point);
 * the forecast tasks of those slots, with every user's deadline as measured from its released tasks;
-* Q⁰ = the plan in effect from ``first`` on, its offset to the start point blended out linearly over the
-  remaining slots (which keeps the dynamics exact), A/F from scratch.
+* under the queued model, the measured queues (:func:`carried_backlog`): the executor's bookings of every
+  released task (a lost UAV's restarted tasks are on their devices by then), carried to slot ``first`` by the
+  per-slot step on the slots in between, so the sub-problem's evaluation starts from the real backlog;
+* the warm start is the whole plan in effect (Q, A, F) from ``first`` on, Q's offset to the start point
+  blended out linearly over the remaining slots (which keeps the dynamics exact). JTORATC starts from it and
+  keeps a step only where ρ falls, so a replan is never predicted worse than keeping the plan.
 
 The result takes effect at epoch + ``budget_s`` on the mission clock whatever its wall time, so a flight in
 virtual time is deterministic; its wall time is measured and reported. It is kept only if its predicted ρ of the
 remaining horizon is below the plan in effect's on the same sub-problem, its constraints hold and every
-survivor's splice (:mod:`mecflight.splice`) fits. The queues are the one part of the measured state the
-sub-problem does not carry (the planner's evaluation starts from idle processors); the per-slot step
-(:mod:`mecflight.control`) decides every real task on the real queues.
+survivor's splice (:mod:`mecflight.splice`) fits. The per-slot step (:mod:`mecflight.control`) still
+decides every real task on the real queues.
 """
 
 from __future__ import annotations
@@ -36,10 +39,14 @@ from planner.instance import Instance
 from planner.jtoratc import plan_jtoratc
 from planner.model import Decisions, evaluate
 from planner.plan import Plan
+from planner.queued import queued_slot_step
+from planner.queueing import QueueState
 from planner.scenario import Scenario
 
-__all__ = ["TRIGGERS", "ReplanConfig", "ReplanOutcome", "ReplanRecord", "Replanner", "merge", "remaining_problem",
-           "replan_remaining"]
+__all__ = ["TRIGGERS", "Backlog", "ReplanConfig", "ReplanOutcome", "ReplanRecord", "Replanner", "carried_backlog",
+           "merge", "remaining_problem", "replan_remaining", "shift_queue"]
+
+Backlog = tuple[tuple[QueueState, ...], tuple[QueueState, ...]]  # (servers, devices), as Instance.backlog
 
 _TRACKING_NOISE_M = 1.0  # a measured offset below this is the autopilot's tracking, not a deviation to plan for
 TRIGGERS = ("periodic", "uav_lost", "link_down", "tracking", "backlog")
@@ -100,12 +107,46 @@ class ReplanOutcome:
     reason: str = ""
 
 
+def shift_queue(q: QueueState, by_s: float) -> QueueState:
+    """The same bookings on a clock ``by_s`` later in its zero (every time minus ``by_s``)."""
+    return QueueState(q.last_start_s - by_s, tuple((f - by_s, share) for f, share in q.running))
+
+
+def carried_backlog(plan: Plan, current: Decisions, snapshot, first: int, survivors: list[int],
+                    released: Callable[[int], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]) -> Backlog:
+    """The queues at slot ``first``, on its clock (slot ``first`` at 0): the survivors' servers and every device.
+
+    snapshot: (k, servers (n_uav,), devices (n_user,)), the bookings of every task released before slot k (the
+    fast step's view at k's release; None: idle at slot 0). Slots k … first−1 are walked with the planner's
+    per-slot step (what the fast step will do there) on their tasks — ``released(n)``: the true (bits,
+    cycles_per_bit, deadline_s), each (n_user,), of a slot already released, else None and the forecast's — at
+    the plan in effect's positions, the lost servers not offered."""
+    from mecflight.control import SlotStep
+
+    s = plan.scenario
+    k, servers, devices = snapshot if snapshot is not None else (0, (QueueState(),) * s.uav.count,
+                                                                 (QueueState(),) * s.users.count)
+    step = SlotStep.for_plan(plan)
+    alive = np.zeros(s.uav.count, dtype=bool)
+    alive[list(survivors)] = True
+    inst = plan.instance
+    for n in range(k, first):
+        tasks = released(n)
+        bits, cpb, tau = tasks if tasks is not None else (inst.task_bits[n], inst.cycles_per_bit, inst.deadline_s)
+        booked = queued_slot_step(s, bits, cpb, tau, step.rates_bps(current.pos_m[:, n]), step.weights,
+                                  n * s.time.slot_s, servers, devices, step.concurrency, alive)
+        servers, devices = booked.servers, booked.devices
+    t0 = first * s.time.slot_s
+    return (tuple(shift_queue(servers[m], t0) for m in survivors), tuple(shift_queue(q, t0) for q in devices))
+
+
 def remaining_problem(plan: Plan, current: Decisions, first: int, start_m: np.ndarray, survivors: list[int],
-                      deadline_s: np.ndarray) -> tuple[Scenario, Instance, Decisions]:
-    """(scenario, instance, Q⁰ with the plan in effect's A/F) of slots ``first`` … N−1 for ``survivors``.
+                      deadline_s: np.ndarray, backlog: Backlog | None = None) -> tuple[Scenario, Instance, Decisions]:
+    """(scenario, instance, warm start (Q⁰ and the plan in effect's A/F)) of slots ``first`` … N−1 for ``survivors``.
 
     current: the plan in effect over the whole horizon (all UAVs); start_m: (n_survivor, 2) measured start
-    points; deadline_s: (n_user,) the deadlines known now."""
+    points; deadline_s: (n_user,) the deadlines known now; backlog: the queues at ``first`` on its clock
+    (:func:`carried_backlog`; None: idle)."""
     s, n_slot = plan.scenario, plan.scenario.time.n_slots
     n_rest = n_slot - first
     keep = np.asarray(survivors)
@@ -114,7 +155,7 @@ def remaining_problem(plan: Plan, current: Decisions, first: int, start_m: np.nd
                     uav={"count": len(keep), "start_pos_m": [[float(x), float(y)] for x, y in start_m],
                          "end_pos_m": [[float(x), float(y)] for x, y in ends]})
     inst = replace(plan.instance, task_bits=plan.instance.task_bits[first:].copy(),
-                   deadline_s=np.asarray(deadline_s, dtype=float))
+                   deadline_s=np.asarray(deadline_s, dtype=float), backlog=backlog)
     pos, vel, acc = (x[keep, first:].copy() for x in (current.pos_m, current.vel_m_s, current.acc_m_s2))
     delta = np.asarray(start_m, dtype=float) - pos[:, 0]  # (S, 2), blended out by the last slot
     fade = 1.0 - np.arange(n_rest) / max(n_rest - 1, 1)
@@ -126,10 +167,10 @@ def remaining_problem(plan: Plan, current: Decisions, first: int, start_m: np.nd
 
 
 def replan_remaining(plan: Plan, current: Decisions, first: int, start_m: np.ndarray, survivors: list[int],
-                     deadline_s: np.ndarray) -> ReplanOutcome:
-    """JTORATC on :func:`remaining_problem`, warm-started from the plan in effect; timed."""
+                     deadline_s: np.ndarray, backlog: Backlog | None = None) -> ReplanOutcome:
+    """JTORATC on :func:`remaining_problem`, warm-started from the whole plan in effect; timed."""
     t0 = time.perf_counter()
-    sub, inst, warm = remaining_problem(plan, current, first, start_m, survivors, deadline_s)
+    sub, inst, warm = remaining_problem(plan, current, first, start_m, survivors, deadline_s, backlog)
     before = evaluate(sub, inst, warm).metrics.objective
     result = plan_jtoratc(sub, inst, warm_start=warm)
     wall = time.perf_counter() - t0
@@ -162,17 +203,21 @@ class Replanner:
     ``flown_xy(m)``: the latest telemetry (x, y) or None; ``lost()``: the UAVs given up; ``link_down_since()``:
     {uav: mission time its link went down}; ``backlog_s(now)``: the longest server backlog; ``deadlines()``:
     (n_user,) the deadlines known now; ``frames``: per UAV (ned arrays, frame) or None, for the bridge's copy of
-    the setpoints; ``on_version(record, old, new)``: called when a replan takes effect. ``blocking``: compute
-    on the loop (virtual time: the clock does not move while it runs) rather than in a worker thread.
+    the setpoints; ``on_version(record, old, new)``: called when a replan takes effect. ``snapshot()``: the fast
+    step's last view of the queues (``SlotController.snapshot``) and ``released(n)``: a released slot's true
+    tasks, for :func:`carried_backlog`. ``blocking``: compute on the loop (virtual time: the clock does not
+    move while it runs) rather than in a worker thread.
     """
 
     def __init__(self, plan: Plan, config: ReplanConfig, clock, setpoints, *, flown_xy: Callable, lost: Callable,
                  link_down_since: Callable, backlog_s: Callable, deadlines: Callable, frames: Callable,
-                 on_version: Callable | None = None, blocking: bool = True, say: Callable[[str], None] | None = None):
+                 on_version: Callable | None = None, blocking: bool = True, say: Callable[[str], None] | None = None,
+                 snapshot: Callable[[], Any] = lambda: None, released: Callable[[int], Any] = lambda n: None):
         self.plan, self.config, self.clock, self.sp = plan, config, clock, setpoints
         self.flown_xy, self.lost, self.link_down_since = flown_xy, lost, link_down_since
         self.backlog_s, self.deadlines, self.frames = backlog_s, deadlines, frames
         self.on_version, self.blocking, self.say = on_version, blocking, say or (lambda line: None)
+        self.snapshot, self.released = snapshot, released
         self.current = plan.decisions
         self.version = 0
         self.records: list[ReplanRecord] = []
@@ -246,7 +291,10 @@ class Replanner:
             if np.linalg.norm(offset) <= _TRACKING_NOISE_M:
                 offset = np.zeros(2)  # tracking noise: start on the plan in effect, whose Q⁰ is then feasible
             start[i] = np.clip(self.current.pos_m[m, first] + offset, 0.0, [s.area.size_x_m, s.area.size_y_m])
-        args = (self.plan, self.current, first, start, survivors, self.deadlines())
+        backlog = None
+        if s.compute.occupancy == "queued":
+            backlog = carried_backlog(self.plan, self.current, self.snapshot(), first, survivors, self.released)
+        args = (self.plan, self.current, first, start, survivors, self.deadlines(), backlog)
         record = dict(version=self.version + 1, epoch_s=epoch, effect_s=effect, trigger=trigger, first_slot=first,
                       survivors=tuple(survivors))
         try:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.queueing import QueueState
 from planner.scenario import Scenario
 
 __all__ = ["Instance", "generate_instance"]
@@ -25,6 +26,9 @@ class Instance:
     task_bits: (n_slot, n_user) task size D_u[n]; 0 where a user has no task.
     cycles_per_bit: (n_user,) computation intensity C_u.
     deadline_s: (n_user,) deadline tau_u.
+    backlog: under the queued model, (servers (n_uav,), devices (n_user,)) the processors' bookings left at
+      slot 0 by tasks before it, times relative to slot 0 (a replan mid-flight starts from the measured
+      queues); None: every processor idle. Not stored in plan files, not compared.
     """
 
     seed: int
@@ -32,6 +36,7 @@ class Instance:
     task_bits: np.ndarray
     cycles_per_bit: np.ndarray
     deadline_s: np.ndarray
+    backlog: tuple[tuple[QueueState, ...], tuple[QueueState, ...]] | None = None
 
     @property
     def n_user(self) -> int:

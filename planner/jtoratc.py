@@ -223,7 +223,14 @@ def run_bcd(
     except Infeasible as exc:
         return PlanResult(Status.INFEASIBLE, blocks.name, None, None, reason=exc.reason)
     shape = (scenario.time.n_slots, scenario.users.count, scenario.uav.count)
-    current = Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, np.zeros(shape, dtype=bool), np.zeros(shape))
+    # A start that carries its own (A, F) — a replan's incumbent plan — is the loop's first point, and its
+    # first offload proposal must then improve on it like every later one: ρ never rises above the start's.
+    warm = base.offload is not None and base.cpu_hz is not None
+    if warm:
+        current = Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, np.asarray(base.offload, dtype=bool),
+                            np.asarray(base.cpu_hz, dtype=float))
+    else:
+        current = Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, np.zeros(shape, dtype=bool), np.zeros(shape))
     w = objective_weights(scenario, instance)
     ev = evaluate(scenario, instance, current)
     rho = ev.metrics.objective
@@ -249,7 +256,7 @@ def run_bcd(
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
         ev_c = evaluate(scenario, instance, candidate)
-        given = not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
+        given = not warm and not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
         accepted = ev_c.metrics.objective < rho or given
         offload_useful = accepted and not dropped  # a re-allocation winning does not bring the block back
         if accepted:
@@ -333,8 +340,9 @@ def plan_jtoratc(
 ) -> PlanResult:
     """The paper's method. ``offloading``: ``auto`` (default: ``exact`` where it fits the budget,
     else ``search``), ``exact``, ``search``, ``assignment`` (linear costs, exact assignment) or
-    ``rounding`` (the paper's LP relaxation and rounding). ``warm_start``: a trajectory Q⁰ to start
-    from instead of the reference loop (a replan starts from the current plan's)."""
+    ``rounding`` (the paper's LP relaxation and rounding). ``warm_start``: the point to start from
+    instead of the reference loop: a trajectory Q⁰, or with its ``offload``/``cpu_hz`` set a whole plan
+    (Q, A, F), whose ρ the result then never exceeds (a replan starts from the plan in effect)."""
     strategy = resolve_strategy(scenario, parse_strategy(offloading))
     blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear,
                     sees_queues=True, queued_concurrency=True, drop_losing_offload=True,

@@ -247,18 +247,21 @@ def overload_warning(metrics: "Metrics") -> str | None:
 
 
 def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.ndarray, cpu_hz: np.ndarray,
-                    trans_s: np.ndarray) -> np.ndarray:
+                    trans_s: np.ndarray, backlog: tuple | None = None) -> np.ndarray:
     """Finish time of every task under the queued model, (n_slot, n_user); NaN where there is no task.
 
     work_cycles: (n_slot, n_user), 0 where no task; offload, cpu_hz, trans_s: (n_slot, n_user, n_uav).
     Tasks are booked in release order (slot, then user) through :func:`planner.queueing.admit` — the
-    dispatcher's emulated executor books flown tasks through the same function.
+    dispatcher's emulated executor books flown tasks through the same function. backlog: the bookings at
+    slot 0 (``Instance.backlog``); None: idle processors.
     """
     n_slot, n_user = work_cycles.shape
     dt = scenario.time.slot_s
     f_user, f_max = scenario.users.cpu_hz, scenario.uav.cpu_max_hz
-    servers = [QueueState()] * offload.shape[2]
-    devices = [QueueState()] * n_user
+    if backlog is None:
+        servers, devices = [QueueState()] * offload.shape[2], [QueueState()] * n_user
+    else:
+        servers, devices = list(backlog[0]), list(backlog[1])
     finish = np.full((n_slot, n_user), np.nan)
     uav_of = np.where(offload.any(axis=2), offload.argmax(axis=2), -1)
     # A Python loop: each booking depends on the ones before it on the same processor.
@@ -296,7 +299,7 @@ def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, ra
     is_off = offload.any(axis=2)
     if scenario.compute.occupancy == "queued":
         release_s = np.arange(bits.shape[0])[:, None] * scenario.time.slot_s
-        delay = np.where(has_task, queued_finish_s(scenario, work, offload, decisions.cpu_hz, trans_s) - release_s, 0.0)
+        delay = np.where(has_task, queued_finish_s(scenario, work, offload, decisions.cpu_hz, trans_s, instance.backlog) - release_s, 0.0)
     else:
         delay = np.where(is_off, offload_delay.sum(axis=2), np.where(has_task, local_delay, 0.0))
     missed = has_task & (delay > instance.deadline_s[None, :] * (1 + 1e-9))

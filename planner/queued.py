@@ -71,8 +71,8 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
     offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
     cpu_hz = np.zeros((n_slot, n_user, n_uav))
-    servers = _ServerQueues(n_uav, f_max)
-    devices = [QueueState()] * n_user
+    servers = _ServerQueues(n_uav, f_max, None if instance.backlog is None else instance.backlog[0])
+    devices = [QueueState()] * n_user if instance.backlog is None else list(instance.backlog[1])
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
     # servers are priced all at once (_ServerQueues), with the same floats as admit.
     for n in range(n_slot):
@@ -111,15 +111,15 @@ class _ServerQueues:
     only when it books.
     """
 
-    def __init__(self, n_uav: int, capacity_hz: float) -> None:
+    def __init__(self, n_uav: int, capacity_hz: float, states: Sequence[QueueState] | None = None) -> None:
         self.capacity_hz = capacity_hz
         self.limit_hz = capacity_hz * (1.0 + _CAPACITY_RTOL)
-        self.states = [QueueState()] * n_uav
+        self.states = [QueueState()] * n_uav if states is None else list(states)
         self.last_start = np.full(n_uav, -np.inf)
         self.count = np.zeros(n_uav, dtype=int)
         self.busy = [-np.inf] * n_uav  # the last finish of the running jobs
         self.min_share = [np.inf] * n_uav  # the least share among them
-        self._resize(4)
+        self._resize(max(4, max((len(q.running) for q in self.states), default=0) + 1))
 
     def _resize(self, width: int) -> None:
         n_uav = len(self.states)
