@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -46,6 +46,10 @@ class NullRecorder:
         pass
 
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        pass
+
+    def log_replan(self, effect_s: float, version: int, trigger: str, old_pos_m: np.ndarray, new_pos_m: np.ndarray,
+                   first_slot: int, altitude_m: float, **values: Any) -> None:
         pass
 
     def flush(self) -> None:

@@ -27,8 +27,9 @@ from mecflight.viz.buffers import NullRecorder, _Buffer, _Group, _take_points, _
 from mecflight.viz.series import PlanSeries, _plan_summary, plan_series
 from mecflight.viz.sinks import (DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, RecorderError, SinkSpec, _listening, _no_display,
                                  _pick_port, _start_viewer_process, _stop_process, parse_sink)
-from mecflight.viz.style import (AREA_COLOR, ITERATION_TIMELINE, RESERVED_METRICS, TIMELINE, TRAIL_SEGMENT_POINTS,
-                                 USER_IDLE_COLOR, USER_LOCAL_COLOR, _dim, _LOCAL, _light, uav_color)
+from mecflight.viz.style import (AREA_COLOR, ITERATION_TIMELINE, RESERVED_METRICS, TIMELINE, USER_IDLE_COLOR,
+                                 USER_LOCAL_COLOR, _dim, _LOCAL, _light, uav_color)
+from mecflight.viz.tracks import extend_trail, log_replan
 
 __all__ = ["NullRecorder", "Recorder", "make_recorder", "view_plan"]
 
@@ -509,26 +510,15 @@ class Recorder(NullRecorder):
             group.recent = []
 
     def _extend_trail(self, uav_id: int | str, t: np.ndarray, pos: np.ndarray) -> None:
-        """Grow the flown trail: one row per flush on the current segment entity
-        ``flown_trail/<k>``; a new segment (starting at the last point) every 400 points."""
-        rr, rec = self._rr, self._rec
-        k, parts = self._trail.get(uav_id, (-1, []))
-        start = 0
-        while start < len(t):
-            have = sum(len(p) for p in parts)
-            if k < 0 or have >= TRAIL_SEGMENT_POINTS:
-                parts = [parts[-1][-1:]] if parts else []
-                have = len(parts)
-                k += 1
-                rec.log(f"world/uav/{uav_id}/flown_trail/{k}", rr.LineStrips3D.from_fields(
-                    colors=[uav_color(uav_id)], radii=rr.Radius.ui_points(2.0)), static=True)
-            take = min(len(t) - start, TRAIL_SEGMENT_POINTS - have)
-            parts.append(pos[start:start + take])
-            start += take
-            rec.send_columns(f"world/uav/{uav_id}/flown_trail/{k}",
-                             [rr.TimeColumn(TIMELINE, duration=t[start - 1:start])],
-                             rr.LineStrips3D.columns(strips=[np.concatenate(parts)]))
-        self._trail[uav_id] = (k, parts)
+        extend_trail(self._rr, self._rec, self._trail, uav_id, t, pos)
+
+    def log_replan(self, effect_s: float, version: int, trigger: str, old_pos_m: np.ndarray, new_pos_m: np.ndarray,
+                   first_slot: int, altitude_m: float, **values: Any) -> None:
+        """An accepted replan (:func:`mecflight.viz.tracks.log_replan`: new and superseded paths, a text line,
+        the predicted ρ before/after as ``values``)."""
+        self._require_open()
+        log_replan(self._rr, self._rec, effect_s, version, trigger, old_pos_m, new_pos_m, first_slot, altitude_m,
+                   **values)
 
     # ---------------------------------------------------------------- lifetime
 
