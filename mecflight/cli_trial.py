@@ -60,11 +60,11 @@ def cmd_trial(args: argparse.Namespace) -> int:
                    workers=args.workers, cluster=args.cluster, fresh=args.fresh, replan_every=args.replan_every,
                    replan_budget_s=args.replan_budget_s, progress=progress)
     table = Table(title="trial: realised ρ (true tasks' weights), mean over seeds")
-    for col in ("world", "policy", "seeds", "rho_mean", "misses", "lost", "replans", "landed", "speed_ok"):
+    for col in ("world", "policy", "seeds", "rho_mean", "misses", "lost", "replans", "rejected", "landed", "speed_ok"):
         table.add_column(col, justify="right")
     for row in summary(result.rows):
         table.add_row(*(_fmt(row[c]) for c in ("world", "policy", "seeds", "rho_mean", "misses", "lost", "replans",
-                                               "landed", "speed_ok")))
+                                               "rejected", "landed", "speed_ok")))
     out.print(table)
     out.print(f"wrote {result.csv_path} ({result.computed} flown, {result.resumed} resumed)")
     for e in result.errors:

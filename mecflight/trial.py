@@ -250,6 +250,7 @@ def summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         out.append({"world": world, "policy": policy, "seeds": len(rs),
                     "rho_mean": float(np.mean([r["realised_objective"] for r in rs])),
                     "misses": sum(r["deadline_misses"] for r in rs), "lost": sum(r["tasks_lost"] for r in rs),
-                    "replans": sum(r["replans"] for r in rs), "landed": all(r["landed"] for r in rs),
+                    "replans": sum(r["replans"] for r in rs),
+                    "rejected": sum(r["replans_rejected"] for r in rs), "landed": all(r["landed"] for r in rs),
                     "speed_ok": all(r["speed_ok"] for r in rs)})
     return out

@@ -8,7 +8,9 @@ Per size: plan with JTORATC (seed 0), then time
   plan's own bookings leave (planner.queued.queued_slot_step walked over the horizon), at the planned
   positions — the work the dispatcher does at each release (budget: ≤ 20 ms at the default size);
 * a replan (:func:`mecflight.replan.replan_remaining`) of the remaining horizon from slot N/2 with UAV 1 lost
-  (survivors only, warm-started) and with every UAV (budget: p95 ≤ one slot, 2 s, at the default size).
+  (survivors only) and with every UAV, warm-started from the plan and starting from the queues the plan's own
+  bookings leave at slot N/2 (:func:`mecflight.replan.carried_backlog`), as in flight (budget: p95 ≤ one slot,
+  2 s, at the default size).
 
 ``--load N`` runs N busy-looping processes beside the benchmark (the "under load" figures); the machine's own
 other work is not controlled, so the figures say what they were measured under.
@@ -32,7 +34,7 @@ from planner.scenario import Scenario
 
 from mecflight.control import SlotStep, plan_concurrency
 from mecflight.planning import make_plan
-from mecflight.replan import replan_remaining
+from mecflight.replan import carried_backlog, replan_remaining
 
 SIZES = {"default": {}, "large": {"uav": {"count": 6}, "users": {"count": 40}, "time": {"n_slots": 100, "horizon_s": 200.0}}}
 
@@ -59,7 +61,11 @@ def bench(name: str, reps: int) -> None:
     servers, devices = [QueueState()] * s.uav.count, [QueueState()] * s.users.count
     walls = []
     alive = np.ones(s.uav.count, bool)
+    first = s.time.n_slots // 2
+    snapshot = None
     for n in range(s.time.n_slots):
+        if n == first:
+            snapshot = (n, tuple(servers), tuple(devices))
         for _ in range(max(1, reps // 10)):
             walls.append(step.decide(n * s.time.slot_s, inst.task_bits[n], inst.cycles_per_bit, inst.deadline_s,
                                      d.pos_m[:, n], servers, devices, alive).wall_s)
@@ -69,11 +75,11 @@ def bench(name: str, reps: int) -> None:
     print(f"{name}: M{s.uav.count}/U{s.users.count}/N{s.time.n_slots}, plan {plan_s:.2f} s")
     print(f"  per-slot step: median {1e3 * statistics.median(walls):.2f} ms, p95 {1e3 * _p(walls, 95):.2f} ms, "
           f"max {1e3 * max(walls):.2f} ms over {len(walls)} calls")
-    first = s.time.n_slots // 2
     for label, survivors in (("all UAVs", list(range(s.uav.count))), ("UAV 1 lost", [m for m in range(s.uav.count) if m != 1])):
         times, gains = [], []
         for _ in range(max(1, reps // 4)):
-            out = replan_remaining(plan, d, first, d.pos_m[survivors, first], survivors, inst.deadline_s)
+            backlog = carried_backlog(plan, d, snapshot, first, survivors, lambda n: None)
+            out = replan_remaining(plan, d, first, d.pos_m[survivors, first], survivors, inst.deadline_s, backlog)
             times.append(out.wall_s)
             gains.append((out.rho_before, out.rho_after))
         print(f"  replan from slot {first} ({label}): median {statistics.median(times):.3f} s, "
