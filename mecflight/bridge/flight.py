@@ -366,7 +366,7 @@ class Flight:
             run.step = "follow"
             await self._follow(run, sp, t0)
             if run.lost:
-                await self._end_safely(run)
+                await self._end_when_heard(run, until_s=t0 + sp.t_s[-1])
                 return
             event(run, config.end_action)
             await b.end(config.end_action, timeouts.command_s * 2)
@@ -465,6 +465,29 @@ class Flight:
         if self.config.end_action == "rtl" and run.ned is not None:
             extra = float(np.linalg.norm(run.ned[0][-1, :2] - run.frame.home_local_ned_m[:2])) / 5.0
         return 60.0 + 2.0 * self.plan.scenario.uav.altitude_m + extra
+
+    async def _end_when_heard(self, run: VehicleRun, until_s: float) -> None:
+        """A given-up vehicle: its work is re-routed, but the vehicle still needs to come down. Command the end
+        action until it is accepted (the link may return a moment after the give-up: a blackout a little longer
+        than ``give_up_s``), retrying until the timeline's end (``until_s``, mission s); once accepted, wait
+        until it is down, bounded by the landing timeout."""
+        action, command_s, clock = self.config.end_action, self.config.timeouts.command_s, self.clock
+        while True:
+            try:
+                await asyncio.wait_for(run.backend.end(action, command_s), clock.wall_s(command_s) + 1.0)
+                break
+            except (FlightError, asyncio.TimeoutError, OSError) as exc:
+                if clock.now() >= until_s:
+                    self._event(run, action, f"could not command after the give-up: {exc}")
+                    return
+                await clock.sleep_until(min(until_s, clock.now() + command_s))
+        self._event(run, action, "commanded after the give-up")
+        try:
+            await run.backend.wait_landed(self._land_timeout(run), clock)
+            run.landed = True
+            self._event(run, "landed", "after the give-up")
+        except (FlightError, OSError) as exc:
+            self._event(run, "landing", f"not confirmed after the give-up: {exc}")
 
     async def _end_safely(self, run: VehicleRun, wait_landed: bool = False) -> None:
         """Best effort on the way out: command the end action, bounded; with ``wait_landed`` (an interrupt) then

@@ -79,6 +79,19 @@ def test_a_blackout_cuts_both_directions_of_one_link_and_the_vehicle_resumes(pla
     assert data["world"]["tasks"]["unforeseen"] == 0  # clairvoyant: the plan's own tasks
 
 
+def test_a_vehicle_given_up_in_a_blackout_lands_when_its_link_returns(plan, tmp_path):
+    """A blackout a little longer than give-up: the work is re-routed at the give-up, and the end action,
+    retried, reaches the vehicle once its link is back, so it lands instead of holding until the battery ends."""
+    world = world_from_dict({"blackout": [{"uav": 0, "from_s": 10.0, "duration_s": 8.0}]}, source="dark.toml")
+    report = fly(plan, speedup="max", out_dir=tmp_path, world=world, give_up_s=6.0, say=_quiet)
+    data = report.data
+    hit, steady = data["uavs"]
+    [gap] = hit["link_gaps"]
+    assert gap["gave_up"] and hit["lost"] and data["jobs"]["lost"] == 0 and data["jobs"]["rerouted"] > 0
+    assert hit["landed"] and steady["landed"] and not steady["lost"]
+    assert any(e["event"] == "landed: after the give-up" for e in hit["events"]), hit["events"]
+
+
 def test_online_tasks_are_the_worlds_and_clairvoyant_is_todays_flight(plan, tmp_path):
     online = fly(plan, speedup="max", out_dir=tmp_path / "online", say=_quiet,
                  world=world_from_dict({"tasks": {"knowledge": "online", "seed": 5}}, source="online.toml"))
