@@ -2,7 +2,9 @@
 
 Every UAV flies the same circle shape, started from its own q_I in the same
 direction, so the formation only translates: pairwise distances stay equal to
-the start separations (validated ≥ D_min) at every instant.
+the start separations (validated ≥ D_min) at every instant. With no-fly zones the
+search skips the loops that enter one; when none is left, the zone-free loop is
+moved out of the zones by the feasibility phase (planner.restore).
 
 The discrete dynamics (1a, 1b) with constant acceleration per slot admit an
 exact rotating solution. With angular step φ = 2π/(N−1), radius r and
@@ -15,12 +17,14 @@ and mid-slot the speed dips to V cos(φ/2) — the reference speed is raised by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner.keepout import hull_rows
+from planner.restore import RestoreResult, RestoreStatus, restore_clearance
 from planner.scenario import Scenario
 
 __all__ = ["Infeasible", "ReferenceLoop", "circle_loop", "reference_loop"]
@@ -36,7 +40,8 @@ class Infeasible(Exception):
 
 @dataclass(frozen=True, eq=False)
 class ReferenceLoop:
-    """pos_m, vel_m_s, acc_m_s2: (n_uav, n_slot, 2); centre_m: (n_uav, 2)."""
+    """pos_m, vel_m_s, acc_m_s2: (n_uav, n_slot, 2); centre_m: (n_uav, 2). ``restored``: how the feasibility
+    phase moved the zone-free loop out of the no-fly zones (None: the circles themselves clear them)."""
 
     pos_m: np.ndarray
     vel_m_s: np.ndarray
@@ -44,6 +49,7 @@ class ReferenceLoop:
     centre_m: np.ndarray
     radius_m: float
     speed_m_s: float
+    restored: RestoreResult | None = None
 
 
 def circle_loop(start_m: np.ndarray, direction_rad: float, speed_m_s: float, n_slot: int, slot_s: float,
@@ -116,7 +122,20 @@ def reference_loop(scenario: Scenario) -> ReferenceLoop:
                 return loop
         reason = f"the V_min loop (radius {radius:.0f} m) does not fit the area from every UAV start" + (
             " clear of the no-fly zones" if scenario.no_fly else "")
+    if scenario.no_fly:  # no loop clears the zones: move the zone-free one out (the feasibility phase)
+        return _restored(scenario, reason)
     raise Infeasible(reason)
+
+
+def _restored(scenario: Scenario, reason: str) -> ReferenceLoop:
+    """The zone-free reference loop moved out of the zones by :func:`planner.restore.restore_clearance`, or
+    :class:`Infeasible` (``reason`` and how far the phase got). centre_m and radius_m stay the zone-free loop's."""
+    free = reference_loop(dataclasses.replace(scenario, no_fly=()))  # Infeasible without zones: propagates
+    out = restore_clearance(scenario, free.pos_m, free.vel_m_s, free.acc_m_s2)
+    if out.status is not RestoreStatus.CLEAR:
+        raise Infeasible(f"{reason}, and moving the zone-free loop out of them ended {out.status.value} "
+                         f"{out.shortfall_m:.1f} m inside a zone's margin after {out.steps} steps")
+    return ReferenceLoop(out.pos_m, out.vel_m_s, out.acc_m_s2, free.centre_m, free.radius_m, free.speed_m_s, out)
 
 
 def _clear(scenario: Scenario, loop: ReferenceLoop) -> np.ndarray:

@@ -30,7 +30,8 @@ compile per step) and handed to Clarabel (default) or SCS:
   candidates differ by solver round-off and change ρ by < 1e-9, and the loop
   halved the region down to 1 m, 5–16 solves per plan;
 * separation rows only where they can bind (:mod:`planner.separation`);
-* no-fly zones: per zone, UAV and slot one linearised half-plane for the slot's hull (:mod:`planner.keepout`).
+* no-fly zones: per zone, UAV and slot one linearised half-plane for the slot's hull (:mod:`planner.keepout`);
+  the same step with a slack on those rows is the feasibility phase that clears a start loop (:mod:`planner.restore`).
 
 Internal units: positions in hectometres, rates in Mbit/s, sizes in Mbit, so
 the conic data is well scaled.
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from planner.conic import Conic, add_cones3, add_difference_cones, affine
 from planner.constraints import check_constraints
 from planner.instance import Instance
 from planner.keepout import keepout_rows
@@ -116,34 +118,6 @@ class ScaResult:
     statuses: tuple[StepStatus, ...] = ()  # one per convex solve
 
 
-class _Conic:
-    """Rows of A x + s = b, s ∈ K, gathered block by block in cone order."""
-
-    def __init__(self) -> None:
-        self.rows: list[np.ndarray] = []
-        self.cols: list[np.ndarray] = []
-        self.vals: list[np.ndarray] = []
-        self.b: list[np.ndarray] = []
-        self.n_rows = 0
-
-    def add(self, cols: np.ndarray, vals: np.ndarray, b: np.ndarray) -> None:
-        """cols, vals: (n_rows, k) terms per row (val 0 = absent); b: (n_rows,)."""
-        cols = np.asarray(cols).reshape(len(b), -1)
-        vals = np.broadcast_to(np.asarray(vals, dtype=float).reshape(len(b), -1) if np.ndim(vals) else vals, cols.shape)
-        rows = np.broadcast_to(self.n_rows + np.arange(len(b))[:, None], cols.shape)
-        keep = np.abs(vals) > 1e-12  # round-off coefficients (e.g. of a unit vector) are dropped
-        self.rows.append(rows[keep])
-        self.cols.append(cols[keep])
-        self.vals.append(vals[keep])
-        self.b.append(np.asarray(b, dtype=float))
-        self.n_rows += len(b)
-
-    def matrix(self, n_var: int) -> tuple[sp.csc_matrix, np.ndarray]:
-        A = sp.csc_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
-                          shape=(self.n_rows, n_var))
-        return A, np.concatenate(self.b)
-
-
 StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
 
 
@@ -154,10 +128,12 @@ def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend):
 
 
 def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float, w,
-                  separation: SeparationRows | None = None):
+                  separation: SeparationRows | None = None, restore_m: float | None = None):
     """Assemble the convex step at the current point d. Returns data and unpacking indices.
 
-    separation: the separation rows to state (None: every pair in every slot)."""
+    separation: the separation rows to state (None: every pair in every slot). restore_m: the feasibility
+    phase (:mod:`planner.restore`) instead: each keep-out row gets a slack r ≥ 0 and asks restore_m more
+    clearance, and the objective is Σ r plus a small pull towards d (w unused)."""
     uav, dt = scenario.uav, scenario.time.slot_s
     prop = scenario.propulsion
     M, N = uav.count, scenario.time.n_slots
@@ -188,7 +164,9 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     o_t = o_p + M * N
     o_e = o_t + K
     o_wa = o_e + K  # airspeed epigraph ‖v − c‖ ≤ w_a (wind only)
-    n_var = o_wa + (M * N if c is not None else 0)
+    o_r = o_wa + (M * N if c is not None else 0)  # keep-out slacks (restore_m only)
+    ko = keepout_rows(scenario.no_fly, d.pos_m, v_r, dt, np.sqrt(2) * trust_m + uav.speed_max_m_s * dt)
+    n_var = o_r + (len(ko) if restore_m is not None else 0)
     iq = o_q + np.arange(n_q).reshape(M, N, 2)
     iv = o_v + np.arange(n_q).reshape(M, N, 2)
     ia = o_a + np.arange(M * (N - 1) * 2).reshape(M, N - 1, 2)
@@ -201,7 +179,7 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     ie = o_e + np.arange(K)
     i_wa = o_wa + np.arange(M * N).reshape(M, N) if c is not None else iw
 
-    con = _Conic()
+    con = Conic()
     # --- zero cone: dynamics (1a, 1b) and fixed periodic start/end.
     cols = np.stack([iq[:, 1:], iq[:, :-1], iv[:, :-1], ia], axis=-1).reshape(-1, 4)
     con.add(cols, np.tile([1.0, -1.0, -dt * _V / _L, -0.5 * dt**2 / _L], (len(cols), 1)), np.zeros(len(cols)))
@@ -242,13 +220,19 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
         if len(rows):
             cols = np.concatenate([iq[rows.i, rows.n], iq[rows.j, rows.n]], axis=-1)
             con.add(cols, np.concatenate([-rows.unit, rows.unit], axis=-1), rows.b)
-    if scenario.no_fly:  # keep-out rows uᵀx ≥ β at q[n], q[n+1] and q[n] + v[n]·dt/2 (planner.keepout); rows
-        ko = keepout_rows(scenario.no_fly, d.pos_m, v_r, dt, np.sqrt(2) * trust_m + uav.speed_max_m_s * dt)
-        if len(ko):  # with more slack than a hull point can move in this step cannot bind and are left out
-            qv = [np.concatenate([iq[ko.uav, ko.slot + j], iv[ko.uav, ko.slot]], -1) for j in (0, 1, 0)]
-            u = -ko.unit
-            vals = [np.concatenate([u, u * s], -1) for s in (0.0, 0.0, 0.5 * dt * _V / _L)]
+    if len(ko):  # keep-out rows uᵀx ≥ β at q[n], q[n+1] and q[n] + v[n]·dt/2 (planner.keepout); rows with
+        # more slack than a hull point can move in this step cannot bind and are left out
+        qv = [np.concatenate([iq[ko.uav, ko.slot + j], iv[ko.uav, ko.slot]], -1) for j in (0, 1, 0)]
+        u = -ko.unit
+        vals = [np.concatenate([u, u * s], -1) for s in (0.0, 0.0, 0.5 * dt * _V / _L)]
+        if restore_m is None:
             con.add(np.stack(qv, 1).reshape(-1, 4), np.stack(vals, 1).reshape(-1, 4), np.repeat(-ko.beta / _L, 3))
+        else:  # −uᵀx − r ≤ −(β + restore_m), one slack r per row shared by its three hull points; r ≥ 0
+            ir = o_r + np.arange(len(ko))
+            cols = np.concatenate([np.stack(qv, 1), np.repeat(ir[:, None, None], 3, 1)], -1).reshape(-1, 5)
+            vals = np.concatenate([np.stack(vals, 1), -np.ones((len(ko), 3, 1))], -1).reshape(-1, 5)
+            con.add(cols, vals, np.repeat(-(ko.beta + restore_m) / _L, 3))
+            con.add(ir[:, None], -np.ones((len(ko), 1)), np.zeros(len(ko)))
     # Rate tangents and deadline rows R_lb ≥ D/(τ − W/f).
     bits = instance.task_bits[kn, ku]
     work = bits * instance.cycles_per_bit[ku]
@@ -292,8 +276,8 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     soc_dims += [3] * (M * (N - 1))
     jump = 0.5 * uav.jerk_max_m_s3 * dt
     if jump < 2 * uav.accel_max_m_s2 and N > 2:  # otherwise ‖a‖ ≤ a_max implies it
-        soc_dims += _add_difference_cones(con, ia, jump)
-    soc_dims += _add_difference_cones(con, iq, uav.speed_max_m_s * dt / _L)  # ‖q[n+1] − q[n]‖ ≤ V_max dt
+        soc_dims += add_difference_cones(con, ia, jump)
+    soc_dims += add_difference_cones(con, iq, uav.speed_max_m_s * dt / _L)  # ‖q[n+1] − q[n]‖ ≤ V_max dt
     if K:
         # ẽ ≥ ‖q − w‖²/e_ref:  ‖(2(q − w)/√e_ref, ẽ − 1)‖ ≤ ẽ + 1
         root = np.sqrt(e_ref)
@@ -325,18 +309,24 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     l_const = -yr2 * (yr2 + (air_speed_r**2 + shift) / v0**2)
     l_terms = [(iy, 2 * yr2**2), (iv[..., 0], 2 * yr2 * air_r[..., 0] * _V / v0**2),
                (iv[..., 1], 2 * yr2 * air_r[..., 1] * _V / v0**2)]
-    _add_cones3(con, _affine(0.0, (iu, ones), (iy, ones)), _affine(2.0), _affine(0.0, (iu, ones), (iy, -ones)))
-    _add_cones3(con, _affine(l_const + 1, *l_terms), _affine(0.0, (iu, 2 * ones)), _affine(l_const - 1, *l_terms))
+    add_cones3(con, affine(0.0, (iu, ones), (iy, ones)), affine(2.0), affine(0.0, (iu, ones), (iy, -ones)))
+    add_cones3(con, affine(l_const + 1, *l_terms), affine(0.0, (iu, 2 * ones)), affine(l_const - 1, *l_terms))
     # Parasite power ‖v‖³ = w_c³·s̃ with w_c the current speed (≥ 1 m/s) and ω = w/w_c:
     # ω³ ≤ s̃ as p̃ ≥ ω² and p̃² ≤ s̃·ω.
     w_c = np.maximum(air_speed_r, 1.0)
     omega = (i_wa, _V / w_c)
-    _add_cones3(con, _affine(1.0, (ip, ones)), _affine(0.0, (omega[0], 2 * omega[1])), _affine(-1.0, (ip, ones)))
-    _add_cones3(con, _affine(0.0, (i_s, ones), omega), _affine(0.0, (ip, 2 * ones)),
-                _affine(0.0, (i_s, ones), (omega[0], -omega[1])))
+    add_cones3(con, affine(1.0, (ip, ones)), affine(0.0, (omega[0], 2 * omega[1])), affine(-1.0, (ip, ones)))
+    add_cones3(con, affine(0.0, (i_s, ones), omega), affine(0.0, (ip, 2 * ones)),
+                affine(0.0, (i_s, ones), (omega[0], -omega[1])))
     soc_dims += [3] * (4 * M * N)
 
     A, b = con.matrix(n_var)
+    if restore_m is not None:  # Σ r (hm) + ε‖q − q_r‖²: the pull keeps the rest of the loop where it was
+        qvec, p_diag = np.zeros(n_var), np.zeros(n_var)
+        qvec[o_r:] = 1.0
+        qvec[iq.reshape(-1)] = -2 * _RESTORE_PULL * q_r.reshape(-1)
+        p_diag[iq.reshape(-1)] = 2 * _RESTORE_PULL
+        return (sp.diags(p_diag, format="csc"), qvec, A, b, n_zero, n_nonneg, soc_dims), (iq, iv, ia)
     scale = objective_scale(scenario, w)
     parasite = 0.5 * prop.fuselage_drag_ratio * prop.air_density_kg_m3 * prop.rotor_solidity * prop.rotor_disc_area_m2
     qvec = np.zeros(n_var)
@@ -354,6 +344,7 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
 
 
 ACCEL_MARGIN = 0.01
+_RESTORE_PULL = 1e-3  # per hm² of move: small next to a metre of shortfall (0.01 hm), so it only breaks ties
 
 
 def planned_accel_max_m_s2(scenario: Scenario) -> float:
@@ -475,43 +466,6 @@ def _solve_rows(scenario, instance, d, trust_m, w, backend, separation) -> StepS
         return StepSolution(None, float("nan"), status, text, solve_s)
     P, q = data[0], data[1]
     return StepSolution(_unpack(x, idx, d), float(q @ x + 0.5 * x @ (P @ x)), status, text, solve_s)
-
-
-def _add_difference_cones(con: _Conic, index: np.ndarray, bound: float) -> list[int]:
-    """‖x[n+1] − x[n]‖ ≤ bound for an (M, T, 2) index array; returns the cone dims."""
-    nxt, prev = index[:, 1:], index[:, :-1]
-    pairs = [np.stack([nxt[..., 0], prev[..., 0]], -1), np.stack([nxt[..., 0], prev[..., 0]], -1),
-             np.stack([nxt[..., 1], prev[..., 1]], -1)]
-    cols = np.stack(pairs, axis=2).reshape(-1, 2)  # rows: bound (no terms), dx, dy
-    count = nxt.shape[0] * nxt.shape[1]
-    vals = np.tile([[0.0, 0.0], [-1.0, 1.0], [-1.0, 1.0]], (count, 1))
-    con.add(cols, vals, np.tile([bound, 0.0, 0.0], count))
-    return [3] * count
-
-
-def _affine(const, *terms):
-    """An affine expression per UAV-slot, const + Σ coef·x[index] for terms (index, coef) of shape
-    (M, N); returned flat as (cols (n, k), coefs (n, k), const (n,))."""
-    if not terms:
-        return np.zeros((np.size(const), 0), dtype=int), np.zeros((np.size(const), 0)), np.atleast_1d(const)
-    cols = np.stack([np.asarray(i) for i, _ in terms], -1)
-    coefs = np.stack([np.broadcast_to(c, cols.shape[:-1]) for _, c in terms], -1)
-    const = np.broadcast_to(const, cols.shape[:-1])
-    return cols.reshape(-1, len(terms)), coefs.reshape(-1, len(terms)), const.reshape(-1).astype(float)
-
-
-def _add_cones3(con: _Conic, e0, e1, e2) -> None:
-    """The cones ‖(e1, e2)‖ ≤ e0, one per row of the affine expressions (scalar ones broadcast)."""
-    n = max(len(e[2]) for e in (e0, e1, e2))
-    k = max(e[0].shape[1] for e in (e0, e1, e2))
-    cols = np.zeros((n, 3, k), dtype=int)
-    vals = np.zeros((n, 3, k))
-    b = np.zeros((n, 3))
-    for j, (c, v, const) in enumerate((e0, e1, e2)):
-        cols[:, j, :c.shape[1]] = c
-        vals[:, j, :c.shape[1]] = -v  # s = b − A x is the expression
-        b[:, j] = const
-    con.add(cols.reshape(n * 3, k), vals.reshape(n * 3, k), b.reshape(-1))
 
 
 def _unpack(x: np.ndarray, idx, d: Decisions) -> Decisions:
