@@ -7,8 +7,8 @@ standard SCA restoration step: the same convex step with every other row unchang
 accelerations, separation, area: the start loop satisfies them, so every step's problem is feasible), a
 slack r ≥ 0 on each keep-out row and the objective Σ r (plus a small pull towards the current point that
 keeps the rest of the loop in place). The rows are inner approximations: a point that satisfies a row
-with slack r is at most r inside the zone's grown boundary, so the largest true shortfall never grows
-from one step to the next; the phase ends as soon as it is below zero, asking ``buffer_m`` more
+with slack r is at most r inside the zone's grown boundary, so the summed true shortfall never grows
+from one step to the next (the current point is feasible for the step with its own shortfalls as slacks); the phase ends as soon as it is below zero, asking ``buffer_m`` more
 clearance than the margin so that solver round-off cannot leave the result a millimetre inside.
 """
 
@@ -39,7 +39,7 @@ class RestoreStatus(enum.Enum):
 @dataclass(frozen=True, eq=False)
 class RestoreResult:
     """pos_m, vel_m_s, acc_m_s2: (M, N, 2), the last iterate; shortfall_m: how far its worst slot hull is
-    inside a zone's margin (≤ 0: clear); history_m: the shortfall before each step and after the last."""
+    inside a zone's margin (≤ 0: clear); history_m: that shortfall before each step and after the last."""
 
     status: RestoreStatus
     pos_m: np.ndarray
@@ -51,13 +51,18 @@ class RestoreResult:
     history_m: tuple[float, ...]
 
 
-def hull_shortfall_m(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray) -> float:
-    """The largest shortfall (m) of the SCA's keep-out rows at their own point, over zones, UAVs and slots:
-    > 0 when a slot's hull (q[n], q[n+1], q[n] + v[n]·dt/2) comes inside a zone's margin. No zones: −inf."""
-    worst = -np.inf
+def hull_shortfall_m(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray) -> tuple[float, float]:
+    """How far the SCA's keep-out rows at their own point are missed (m): the largest shortfall over zones, UAVs
+    and slots (> 0 when a slot's hull q[n], q[n+1], q[n] + v[n]·dt/2 comes inside a zone's margin; −inf without
+    zones) and the sum of the positive ones (the phase's objective, which no step raises)."""
+    worst, total = -np.inf, 0.0
     for zone in scenario.no_fly:
-        worst = max(worst, float(-hull_rows(zone, pos_m, vel_m_s, scenario.time.slot_s)[2].min()))
-    return worst
+        short = -hull_rows(zone, pos_m, vel_m_s, scenario.time.slot_s)[2]
+        worst, total = max(worst, float(short.max())), total + float(np.maximum(short, 0.0).sum())
+    return worst, total
+
+
+_PROGRESS_M = 1e-2  # a step that lowers the summed shortfall by less has stalled
 
 
 def _taskless(scenario: Scenario) -> Instance:
@@ -80,7 +85,7 @@ def restore_clearance(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray
         backend = "clarabel"
     instance = _taskless(scenario)
     shape = (scenario.time.n_slots, 0, scenario.uav.count)
-    shortfall = hull_shortfall_m(scenario, pos, vel)
+    shortfall, total = hull_shortfall_m(scenario, pos, vel)
     history = [shortfall]
     solve_s, done, status = 0.0, 0, RestoreStatus.ITERATION_LIMIT
     while shortfall > 0 and done < steps:
@@ -94,11 +99,11 @@ def restore_clearance(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray
             status = RestoreStatus.SOLVER_FAILED
             break
         new = _unpack(sol.x, idx, d)
-        after = hull_shortfall_m(scenario, new.pos_m, new.vel_m_s)
-        if after >= shortfall - 1e-3:  # no progress (only round-off: the rows never let it grow)
+        after, total_after = hull_shortfall_m(scenario, new.pos_m, new.vel_m_s)
+        if total_after > total - _PROGRESS_M:  # the rows never let the sum grow: only round-off is left
             status = RestoreStatus.STALLED
             break
-        pos, vel, acc, shortfall = new.pos_m, new.vel_m_s, new.acc_m_s2, after
+        pos, vel, acc, shortfall, total = new.pos_m, new.vel_m_s, new.acc_m_s2, after, total_after
         history.append(shortfall)
     if shortfall <= 0:
         status = RestoreStatus.CLEAR
