@@ -400,8 +400,10 @@ def flight_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_r
         u1 = _direction(path[-1] - path[-2] if len(path) > 1 else u0)
         want = v_last ** 2 / (2 * brake) + brake + 5.0
         end = path[-1]
-        if _room_m(path[-1], u1, want, size) >= want:  # a run-out only where it fits: past the edge is a fence breach
-            end = path[-1] + u1 * want
+        run_out = path[-1] + u1 * want
+        # a run-out only where it fits: past the edge, or into a no-fly zone's margin, is a fence breach
+        if _room_m(path[-1], u1, want, size) >= want and not _enters(all_zones, path[-1], run_out):
+            end = run_out
         elat, elon = _latlon(origin, end)
         if sc.flight.end_action == "rtl":
             if end is not path[-1]:
@@ -431,6 +433,13 @@ def _keep_out(zones: Sequence[ExclusionZone], path_m: np.ndarray, uav: int) -> N
             leg = int(np.argmin(clear))
             raise InputError("mission", f"UAV {uav} leg {leg}", f"enters exclusion zone #{k + 1} of the fence by "
                              f"{-clear[leg]:.1f} m; nothing uploaded")
+
+
+def _enters(zones: Sequence[ExclusionZone], a_m: np.ndarray, b_m: np.ndarray) -> bool:
+    """Whether the straight leg a_m → b_m ((2,) each) comes inside a zone's margin."""
+    from planner.keepout import segment_clearance_m
+
+    return any(float(segment_clearance_m(z, a_m, b_m)) < z.margin_m for z in zones)
 
 
 def _direction(v: np.ndarray) -> np.ndarray:
