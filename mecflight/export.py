@@ -400,10 +400,10 @@ def flight_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_r
         u1 = _direction(path[-1] - path[-2] if len(path) > 1 else u0)
         want = v_last ** 2 / (2 * brake) + brake + 5.0
         end = path[-1]
-        run_out = path[-1] + u1 * want
-        # a run-out only where it fits: past the edge, or into a no-fly zone's margin, is a fence breach
-        if _room_m(path[-1], u1, want, size) >= want and not _enters(all_zones, path[-1], run_out):
-            end = run_out
+        # a run-out only where it fits: past the edge is a fence breach; short of a no-fly zone's margin, where the
+        # vehicle would brake into it (the fence is the zone, the margin its room for this)
+        if _room_m(path[-1], u1, want, size) >= want:
+            end = path[-1] + u1 * _short_of_zones_m((*sc.no_fly, *zones), path[-1], u1, want)  # with their margins
         elat, elon = _latlon(origin, end)
         if sc.flight.end_action == "rtl":
             if end is not path[-1]:
@@ -435,11 +435,17 @@ def _keep_out(zones: Sequence[ExclusionZone], path_m: np.ndarray, uav: int) -> N
                              f"{-clear[leg]:.1f} m; nothing uploaded")
 
 
-def _enters(zones: Sequence[ExclusionZone], a_m: np.ndarray, b_m: np.ndarray) -> bool:
-    """Whether the straight leg a_m → b_m ((2,) each) comes inside a zone's margin."""
-    from planner.keepout import segment_clearance_m
+def _short_of_zones_m(zones: Sequence, p_m: np.ndarray, u: np.ndarray, want_m: float) -> float:
+    """How far (≤ want_m, 1 m steps) the ray p_m + t·u stays a metre outside every zone's margin."""
+    from planner.keepout import point_clearance_m
 
-    return any(float(segment_clearance_m(z, a_m, b_m)) < z.margin_m for z in zones)
+    t = np.arange(0.0, want_m + 1.0, 1.0)
+    ray = p_m[None, :] + t[:, None] * u[None, :]
+    ok = np.ones(len(t), dtype=bool)
+    for z in zones:
+        ok &= point_clearance_m(z, ray) >= z.margin_m + 1.0
+    first_bad = int(np.argmin(ok)) if not ok.all() else len(t)
+    return float(min(want_m, t[first_bad - 1])) if first_bad > 0 else 0.0
 
 
 def _direction(v: np.ndarray) -> np.ndarray:

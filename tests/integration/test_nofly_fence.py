@@ -65,6 +65,8 @@ def test_the_zoned_plan_flies_as_a_mission_inside_the_fence_of_its_zones(plan, t
         events = [e["event"] for e in u["events"]]
         assert u["landed"] and any("slot boundary: 49 passed" in e for e in events), events
         assert not any("eofence" in e for e in events), events
+        for z in plan.scenario.no_fly:  # braking past the last boundary included: the run-out stops short of them
+            assert point_clearance_m(z, _flown_xy(tmp_path / "mis", u)).min() > z.margin_m - 5.0
 
 
 async def _upload(client, items, kind, timeout_s=10.0) -> int:
