@@ -272,6 +272,41 @@ _WORLD_TOML = re.search(r"`world\.toml`:\n\n```toml\n(.*?)```", (REPO / "docs" /
 _BREEZE_TOML = re.search(r"`breeze\.toml`:\n\n```toml\n(.*?)```",
                          (REPO / "docs" / "flying.md").read_text(encoding="utf-8"), re.S).group(1)
 
+_NOFLY_COPY = f"mkdir -p examples && cp '{REPO / 'examples' / 'nofly.toml'}' examples/ && "
+
+
+def _keeps_out(path: str) -> Check:
+    """The plan has the example's two zones and keeps every slot chord their margin away."""
+    def check(work: Path, output: str) -> None:
+        from planner.keepout import trajectory_clearance
+        from planner.plan import read_plan
+
+        plan = read_plan(work / path)
+        assert len(plan.scenario.no_fly) == 2
+        clear = trajectory_clearance(plan.scenario.no_fly, plan.decisions.pos_m)
+        assert clear is not None and clear.shortfall_m <= 1e-3, clear
+    return check
+
+
+def _evaluated_clear(work: Path, output: str) -> None:
+    """evaluate's clearance line: the minimum is at least the margin."""
+    m = re.search(r"no-fly clearance: min (-?[\d.]+) m \(margin ([\d.]+) m\)", output)
+    assert m is not None, output
+    assert float(m.group(1)) >= float(m.group(2)), m.group(0)
+
+
+def _mission_inside_fence(out: str) -> Check:
+    """Every vehicle passed its last slot boundary and no fence breach was reported."""
+    def check(work: Path, output: str) -> None:
+        report = json.loads((work / out / "report.json").read_text())
+        assert report["mission"]["lateness_p95_s"] <= 1.0
+        for u, m in zip(report["uavs"], report["mission"]["uavs"]):
+            events = [e["event"] for e in u["events"]]
+            assert m["items"]["fence"] == 9 and not any("eofence" in e for e in events), events
+            assert any("slot boundary: 49 passed" in e for e in events), events
+    return check
+
+
 RUNS: dict[str, Run | str] = {
     # README: the main job and the tests (the second is what CI runs: not again from inside the suite).
     "pip install . && mecflight fly --speedup 10 --out out":  # scaled: the short scenario
@@ -397,6 +432,18 @@ RUNS: dict[str, Run | str] = {
             "python -c \"import json; c = json.load(open('mission10/report.json'))['mission']['comparison']; "
             "assert abs(c['objective_vs_offboard']) <= 0.02, c\"",
             writes=("mission10/report.json",)),
+    # docs/flying.md, Missions, "No-fly zones" (the repository's examples/nofly.toml, copied in)
+    "mecflight plan examples/nofly.toml -o nofly.json":
+        Run(_NOFLY_COPY + "mecflight plan examples/nofly.toml -o nofly.json", says=("jtoratc plan, seed 0 (converged)",),
+            checks=(_plan("nofly.json", 50), _keeps_out("nofly.json"))),
+    "mecflight evaluate nofly.json":
+        Run(_NOFLY_COPY + "mecflight plan examples/nofly.toml -o nofly.json >/dev/null && mecflight evaluate nofly.json",
+            says=("0 violations", "no-fly clearance: min"), checks=(_evaluated_clear,)),
+    "mecflight fly nofly.json --mode mission --speedup max --out nofly-mission":
+        Run(_NOFLY_COPY + "mecflight plan examples/nofly.toml -o nofly.json >/dev/null && "
+            "mecflight fly nofly.json --mode mission --speedup max --out nofly-mission",
+            says=("mission: lateness at slot boundaries",),
+            checks=(_flew("nofly-mission", speedup="max", slots=50), _mission_inside_fence("nofly-mission"))),
 }
 
 
