@@ -402,8 +402,9 @@ def flight_missions(plan: Plan, zones: Sequence[ExclusionZone] = (), *, accept_r
         end = path[-1]
         # a run-out only where it fits: past the edge is a fence breach; short of a no-fly zone's margin, where the
         # vehicle would brake into it (the fence is the zone, the margin its room for this)
-        if _room_m(path[-1], u1, want, size) >= want:
-            end = path[-1] + u1 * _short_of_zones_m((*sc.no_fly, *zones), path[-1], u1, want)  # with their margins
+        run_m = _short_of_zones_m((*sc.no_fly, *zones), path[-1], u1, want)  # the zones with their margins
+        if _room_m(path[-1], u1, want, size) >= want and run_m > 0:
+            end = path[-1] + u1 * run_m
         elat, elon = _latlon(origin, end)
         if sc.flight.end_action == "rtl":
             if end is not path[-1]:
