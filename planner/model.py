@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.instance import Instance
-from planner.queueing import QueueState, admit
+from planner.queueing import _CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Channel, Propulsion, Scenario
 
 __all__ = [
@@ -38,6 +38,7 @@ __all__ = [
     "objective_weights",
     "overload_warning",
     "pathloss_linear",
+    "queued_finish_reference",
     "queued_finish_s",
     "propulsion_power_w",
     "rate_bps",
@@ -253,7 +254,63 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
     work_cycles: (n_slot, n_user), 0 where no task; offload, cpu_hz, trans_s: (n_slot, n_user, n_uav).
     Tasks are booked in release order (slot, then user) through :func:`planner.queueing.admit` — the
     dispatcher's emulated executor books flown tasks through the same function.
+
+    A processor on which no two consecutive tasks fit side by side (every device, and every server at
+    the default weights, where each task holds f_max) is serial: admit then starts a task at the later
+    of its ready time and the previous finish. Such processors are booked with that one ``max`` on
+    floats instead of admit's state tuples — the same floats (tested against :func:`queued_finish_reference`),
+    ten times faster; the others go through admit.
     """
+    n_slot, n_user = work_cycles.shape
+    dt = scenario.time.slot_s
+    f_user, f_max = scenario.users.cpu_hz, scenario.uav.cpu_max_hz
+    n_uav = offload.shape[2]
+    finish = np.full((n_slot, n_user), np.nan)
+    n_idx, u_idx = np.nonzero(work_cycles > 0)  # release order
+    uav_of = np.where(offload.any(axis=2), offload.argmax(axis=2), -1)[n_idx, u_idx]
+    on = uav_of >= 0
+    m_safe = np.maximum(uav_of, 0)
+    share = np.where(on, np.minimum(cpu_hz[n_idx, u_idx, m_safe], f_max), f_user)  # admit clips to capacity
+    serial = _serial_servers(uav_of, share, n_uav, f_max)
+    ready = n_idx * dt + np.where(on, trans_s[n_idx, u_idx, m_safe], 0.0)
+    # A Python loop: each booking depends on the ones before it on the same processor.
+    busy_dev = [-np.inf] * n_user
+    busy_srv = [-np.inf] * n_uav
+    servers = [QueueState()] * n_uav
+    out = np.empty(len(n_idx))
+    work = work_cycles[n_idx, u_idx]
+    for i, (u, m, r, w_c, s) in enumerate(zip(u_idx.tolist(), uav_of.tolist(), ready.tolist(), work.tolist(),
+                                              share.tolist())):
+        if m < 0:
+            t = busy_dev[u] if busy_dev[u] > r else r
+            busy_dev[u] = out[i] = t + w_c / s
+        elif serial[m]:
+            t = busy_srv[m] if busy_srv[m] > r else r
+            busy_srv[m] = out[i] = t + w_c / s
+        else:
+            _, out[i], servers[m] = admit(servers[m], f_max, r, cpu_hz[n_idx[i], u, m], w_c)
+    finish[n_idx, u_idx] = out
+    return finish
+
+
+def _serial_servers(uav_of: np.ndarray, share_hz: np.ndarray, n_uav: int, capacity_hz: float) -> list[bool]:
+    """(n_uav,) whether every task booked on the server (uav_of, share_hz: (n_task,) in booking order,
+    shares clipped to the capacity) has a positive share and does not fit beside the one before it:
+    admit then keeps one running job and starts each task at max(ready, the previous finish)."""
+    on = uav_of >= 0
+    m, s = uav_of[on], share_hz[on]
+    order = np.argsort(m, kind="stable")
+    m, s = m[order], s[order]
+    fits_beside = (m[1:] == m[:-1]) & ~(s[1:] + s[:-1] > capacity_hz * (1.0 + _CAPACITY_RTOL))
+    bad = np.zeros(n_uav, dtype=bool)
+    bad[m[1:][fits_beside]] = True
+    bad[m[~(s > 0)]] = True  # admit raises for these: leave them to it
+    return (~bad).tolist()
+
+
+def queued_finish_reference(scenario: Scenario, work_cycles: np.ndarray, offload: np.ndarray, cpu_hz: np.ndarray,
+                            trans_s: np.ndarray) -> np.ndarray:
+    """:func:`queued_finish_s` by one admit call per task, the readable definition the fast path is tested against."""
     n_slot, n_user = work_cycles.shape
     dt = scenario.time.slot_s
     f_user, f_max = scenario.users.cpu_hz, scenario.uav.cpu_max_hz
@@ -261,7 +318,6 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
     devices = [QueueState()] * n_user
     finish = np.full((n_slot, n_user), np.nan)
     uav_of = np.where(offload.any(axis=2), offload.argmax(axis=2), -1)
-    # A Python loop: each booking depends on the ones before it on the same processor.
     for n, u in zip(*np.nonzero(work_cycles > 0)):
         m = uav_of[n, u]
         if m < 0:

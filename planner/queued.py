@@ -71,135 +71,119 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
     offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
     cpu_hz = np.zeros((n_slot, n_user, n_uav))
-    servers = _ServerQueues(n_uav, f_max)
-    devices = [QueueState()] * n_user
+    servers = _ServerQueues(n_uav, f_max, min(queued_share_hz(scenario, w), f_max / concurrency))
+    # What does not depend on the bookings, for every task and server at once (admit's own float operations).
+    ready_s = (np.arange(n_slot) * dt)[:, None, None] + trans_s  # release + upload
+    with np.errstate(divide="ignore"):
+        service_s = work[:, :, None] / share  # share ≤ f_max: admit's clip changes nothing
+    raised = share != servers.base_hz  # a deadline floor above the base share
+    raised_any = raised.any(axis=2)
+    # A device runs one task at a time at its whole f_u, so admit books it serially: a task starts at the
+    # later of its release and the device's last finish (the same floats, without admit's state tuples).
+    device_busy = [-np.inf] * n_user
+    work_list, tau_list, gain_list = work.tolist(), tau.tolist(), bits_gain.tolist()
+    not_full = np.ones(n_uav, dtype=bool)
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
     # servers are priced all at once (_ServerQueues), with the same floats as admit.
     for n in range(n_slot):
         release = n * dt
-        used = np.zeros(n_uav, dtype=int)
-        for u in np.nonzero(bits[n] > 0)[0]:
-            _, finish, device_after = admit(devices[u], f_user, release, f_user, work[n, u])
-            best_cost = _timed_cost(w, finish - release, tau[u])
-            open_ = np.nonzero((used < cap) & own_ok[n, u])[0]
-            if len(open_):
-                ready = release + trans_s[n, u]
-                m, cost = servers.cheapest(open_, ready, share[n, u], work[n, u], release, tau[u], w,
-                                           energy_cost[n, u], bits_gain[n, u])
+        used = [0] * n_uav
+        not_full[:] = True
+        for u in np.nonzero(bits[n] > 0)[0].tolist():
+            busy, w_c = device_busy[u], work_list[n][u]
+            finish = (busy if busy > release else release) + w_c / f_user
+            best_cost = _timed_cost(w, finish - release, tau_list[u])
+            open_ = own_ok[n, u] & not_full
+            if open_.any():
+                m, cost = servers.cheapest(open_, ready_s[n, u], share[n, u], service_s[n, u],
+                                           raised[n, u] if raised_any[n, u] else None, release, tau_list[u], w,
+                                           energy_cost[n, u], gain_list[n][u])
                 if cost < best_cost:
-                    servers.book(m, ready[m], share[n, u, m], work[n, u])
+                    servers.book(m, ready_s[n, u, m], share[n, u, m], w_c)
                     used[m] += 1
+                    if used[m] >= cap:
+                        not_full[m] = False
                     offload[n, u, m] = True
                     cpu_hz[n, u, m] = share[n, u, m]
                     continue
-            devices[u] = device_after
+            device_busy[u] = finish
     return offload, cpu_hz
 
 
-_VECTOR_FROM_UAVS = 16  # fewer servers are priced one admit call each: numpy's per-call cost is more
+_VECTOR_FROM_UAVS = 16  # fewer servers are priced one by one: numpy's per-call cost is more
 
 
 class _ServerQueues:
-    """Every server's :class:`planner.queueing.QueueState`, and the same state as padded arrays so one
-    task's finish on all servers is priced at once, float for float as :func:`planner.queueing.admit`:
+    """Every server's :class:`planner.queueing.QueueState`, priced for one task on all servers at once,
+    float for float as :func:`planner.queueing.admit`.
 
     admit starts at t0 = max(ready, last start) and, while the still-running jobs' shares (summed in
-    finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, so
-    after waiting the remaining set is a suffix of them: the start is the finish before the first
-    suffix (from the first job running at t0, at a new finish value) whose left-to-right share sum
-    leaves room, or t0 if the first does. ``suffix[m, p]`` holds those sums, recomputed for a server
-    only when it books.
+    finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, and
+    their suffix sums (admit's own sums, left to right) fall along the list, so "room" holds from some
+    finish-value group p₀ on, whatever t0 is: the start is max(t0, R(s)) with R(s) the finish before
+    p₀ (−inf if the first group has room). R depends on the server's state and the task's share s only,
+    so ``room`` keeps it at the step's base share (the share of every task whose deadline floor is
+    below it) and is recomputed for a server only when it books; a raised share is priced on its own.
     """
 
-    def __init__(self, n_uav: int, capacity_hz: float) -> None:
+    def __init__(self, n_uav: int, capacity_hz: float, base_share_hz: float) -> None:
         self.capacity_hz = capacity_hz
         self.limit_hz = capacity_hz * (1.0 + _CAPACITY_RTOL)
+        self.base_hz = min(base_share_hz, capacity_hz)
+        self.vector = n_uav >= _VECTOR_FROM_UAVS
         self.states = [QueueState()] * n_uav
         self.last_start = np.full(n_uav, -np.inf)
-        self.count = np.zeros(n_uav, dtype=int)
-        self.busy = [-np.inf] * n_uav  # the last finish of the running jobs
-        self.min_share = [np.inf] * n_uav  # the least share among them
-        self._resize(4)
+        self.room = np.full(n_uav, -np.inf)  # R(base share) per server
+        self._last_start = self.last_start.tolist()  # the same, as floats for the loop over few servers
+        self._room = self.room.tolist()
 
-    def _resize(self, width: int) -> None:
-        n_uav = len(self.states)
-        self.finish = np.full((n_uav, width), np.inf)
-        self._place = np.arange(width + 1)
-        self.suffix = np.zeros((n_uav, width + 1))
-        self.group = np.zeros((n_uav, width + 1), dtype=bool)  # first job of its finish value (or the end)
-        for m in range(n_uav):
-            self._fill(m)
-
-    def _fill(self, m: int) -> None:
+    def room_s(self, m: int, share_hz: float) -> float:
+        """R(share) of server m: the finish before the first finish-value group whose suffix of shares
+        leaves room for ``share_hz`` (≤ capacity), −inf if the first does."""
         running = self.states[m].running
-        c = len(running)
-        self.busy[m] = max((f for f, _ in running), default=-np.inf)
-        self.min_share[m] = min((f for _, f in running), default=np.inf)
-        self.count[m] = c
-        self.last_start[m] = self.states[m].last_start_s
-        self.finish[m] = np.inf
-        self.suffix[m] = 0.0
-        self.group[m] = False
-        self.group[m, c] = True
-        for p in range(c):
-            self.finish[m, p] = running[p][0]
-            self.suffix[m, p] = sum(s for _, s in running[p:])  # admit's own sum, in its order
-            self.group[m, p] = p == 0 or running[p][0] > running[p - 1][0]
+        before = -np.inf
+        for p, (finish, _) in enumerate(running):
+            if (p == 0 or finish > running[p - 1][0]) and \
+                    sum(s for _, s in running[p:]) + share_hz <= self.limit_hz:
+                return before
+            before = finish
+        return before  # after every job: a share ≤ capacity always has room
 
-    def finish_s(self, ready_s: np.ndarray, share_hz: np.ndarray, work_cycles: float) -> np.ndarray:
-        """(n_uav,) finish of one task booked on each server, all at once; ready_s, share_hz: (n_uav,)."""
-        share = np.minimum(share_hz, self.capacity_hz)
-        t0 = np.maximum(ready_s, self.last_start)  # inf where the upload never ends (then never chosen)
-        first = np.sum(self.finish <= t0[:, None], axis=1)  # first job still running at t0
-        # The suffix sums fall along a row and are 0 from the last job on, where a share ≤ capacity
-        # always has room: the first group start at or after `first` with room is where admit stops.
-        stop = self.group & (self.suffix + share[:, None] <= self.limit_hz) & (self._place >= first[:, None])
-        p = np.argmax(stop, axis=1)
-        waited = np.take_along_axis(self.finish, np.maximum(p - 1, 0)[:, None], axis=1)[:, 0]
-        t = np.where(p > first, waited, t0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return t + work_cycles / share
-
-    def cheapest(self, open_: np.ndarray, ready_s: np.ndarray, share_hz: np.ndarray, work_cycles: float,
-                 release_s: float, deadline_s: float, w: Weights, energy: np.ndarray,
+    def cheapest(self, open_: np.ndarray, ready_s: np.ndarray, share_hz: np.ndarray, service_s: np.ndarray,
+                 raised: np.ndarray | None, release_s: float, deadline_s: float, w: Weights, energy: np.ndarray,
                  gain: float) -> tuple[int, float]:
         """(server, cost) of the least ``timed cost + energy − gain`` (in that order of float operations)
-        among the servers ``open_`` (ascending), the first of equal costs, as a loop over them in order
-        takes it; ready_s, share_hz, energy: (n_uav,)."""
-        if len(self.states) < _VECTOR_FROM_UAVS:
+        among the servers where ``open_``, the first of equal costs, as a loop over them in order takes it.
+        All (n_uav,): open_, ready_s, share_hz (≤ capacity), service_s = work/share, energy; raised: where
+        the share is not the base share (None: nowhere)."""
+        if not self.vector:
             best_m, best = -1, np.inf
-            for m in open_.tolist():
-                finish = self._finish_one(m, float(ready_s[m]), float(share_hz[m]), work_cycles)
-                cost = _timed_cost(w, finish - release_s, deadline_s) + energy[m] - gain
+            for m in np.nonzero(open_)[0].tolist():
+                room = self._room[m] if raised is None or not raised[m] else self.room_s(m, float(share_hz[m]))
+                t = max(float(ready_s[m]), self._last_start[m], room)
+                cost = _timed_cost(w, t + float(service_s[m]) - release_s, deadline_s) + energy[m] - gain
                 if cost < best:
                     best_m, best = m, cost
             return best_m, best
-        delay = self.finish_s(ready_s, share_hz, work_cycles)[open_] - release_s
-        cost = w.delay_per_s * delay + np.where(delay > deadline_s, w.miss_per_task, 0.0) + energy[open_] - gain
-        k = int(np.argmin(cost))
-        return int(open_[k]), float(cost[k])
-
-    def _finish_one(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> float:
-        """admit's finish on server m, without building its new state. Where the task and every running
-        job cannot share the server pairwise (serial, e.g. every share f_max), admit waits until all have
-        finished, so the start is max(t0, the last finish): no loop."""
-        state = self.states[m]
-        share = min(share_hz, self.capacity_hz)
-        t = max(ready_s, state.last_start_s)
-        if not state.running or share + self.min_share[m] > self.limit_hz:
-            return max(t, self.busy[m]) + work_cycles / share
-        return admit(state, self.capacity_hz, ready_s, share_hz, work_cycles)[1]
+        room = self.room
+        if raised is not None:
+            room = room.copy()
+            for m in np.nonzero(raised & open_)[0].tolist():
+                room[m] = self.room_s(m, float(share_hz[m]))
+        with np.errstate(invalid="ignore"):
+            start = np.maximum(np.maximum(ready_s, self.last_start), room)  # inf where the upload never ends
+            delay = start + service_s - release_s
+        cost = w.delay_per_s * delay
+        if w.miss_per_task:
+            cost = cost + np.where(delay > deadline_s, w.miss_per_task, 0.0)
+        cost = np.where(open_, cost + energy - gain, np.inf)
+        m = int(np.argmin(cost))
+        return m, float(cost[m])
 
     def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> None:
-        self.states[m] = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
-        if len(self.states) < _VECTOR_FROM_UAVS:  # priced one server at a time: no arrays to keep
-            running = self.states[m].running
-            self.busy[m] = max(f for f, _ in running)
-            self.min_share[m] = min(f for _, f in running)
-        elif len(self.states[m].running) >= self.finish.shape[1]:
-            self._resize(2 * self.finish.shape[1])
-        else:
-            self._fill(m)
+        self.states[m] = state = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
+        self.last_start[m] = self._last_start[m] = state.last_start_s
+        self.room[m] = self._room[m] = self.room_s(m, self.base_hz)
 
 
 @dataclass(frozen=True, eq=False)

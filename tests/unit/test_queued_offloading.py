@@ -48,12 +48,15 @@ def _task_by_task(scenario, instance, rate_bps, w, concurrency):
 
 
 @pytest.mark.parametrize("vector", [True, False])
-@pytest.mark.parametrize("n_uav, concurrency, weight_energy", [(3, 1, 1.0), (4, 3, 10.0), (2, 4, 1.0)])
-def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, vector, monkeypatch):
+@pytest.mark.parametrize("n_uav, concurrency, weight_energy, weight_miss",
+                         [(3, 1, 1.0, 0.0), (4, 3, 10.0, 0.0), (2, 4, 1.0, 0.0), (3, 2, 1.0, 5.0)])
+def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, weight_miss, vector,
+                                                       monkeypatch):
     if vector:  # the array path, which the planner takes from _VECTOR_FROM_UAVS servers on
         monkeypatch.setattr(queued, "_VECTOR_FROM_UAVS", 1)
     s = Scenario().replace(uav={"count": n_uav}, users={"count": 4 * n_uav, "task_probability": 0.6},
-                           time={"n_slots": 20, "horizon_s": 40.0}, objective={"weight_energy": weight_energy})
+                           time={"n_slots": 20, "horizon_s": 40.0},
+                           objective={"weight_energy": weight_energy, "weight_miss": weight_miss})
     inst = generate_instance(s, n_uav + concurrency)
     loop = reference_loop(s)
     shape = (s.time.n_slots, s.users.count, n_uav)

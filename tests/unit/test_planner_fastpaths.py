@@ -1,0 +1,30 @@
+"""Fast paths of the planner against their readable definitions, float for float."""
+
+import numpy as np
+import pytest
+
+from planner.model import queued_finish_reference, queued_finish_s
+from planner.scenario import Scenario
+
+
+def _random_bookings(rng, n_slot, n_user, n_uav, shares):
+    work = np.where(rng.random((n_slot, n_user)) < 0.7, rng.uniform(1e9, 6e9, (n_slot, n_user)), 0.0)
+    choice = rng.integers(-1, n_uav, (n_slot, n_user))
+    offload = np.zeros((n_slot, n_user, n_uav), bool)
+    n_idx, u_idx = np.nonzero(choice >= 0)
+    offload[n_idx, u_idx, choice[n_idx, u_idx]] = True
+    cpu = np.where(offload, rng.choice(shares, (n_slot, n_user, n_uav)), 0.0)
+    trans = np.where(offload, rng.uniform(0.0, 3.0, (n_slot, n_user, n_uav)), 0.0)
+    return work, offload, cpu, trans
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("shares", [[1.2e9], [1.2e9, 2.0e9], [1.2e9, 0.6e9, 0.4e9, 0.9e9], [0.6e9]])
+def test_queued_finish_equals_one_admit_per_task(seed, shares):
+    s = Scenario.default()
+    rng = np.random.default_rng(seed)
+    work, offload, cpu, trans = _random_bookings(rng, 12, 9, 3, shares)
+    fast = queued_finish_s(s, work, offload, cpu, trans)
+    slow = queued_finish_reference(s, work, offload, cpu, trans)
+    assert np.array_equal(fast, slow, equal_nan=True)
+    assert np.isfinite(fast[work > 0]).all()
