@@ -248,7 +248,7 @@ def run_bcd(
         max_violation = max(max_violation, step.violation)
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate)
+        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
         given = not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
         accepted = ev_c.metrics.objective < rho or given
         offload_useful = accepted and not dropped  # a re-allocation winning does not bring the block back
@@ -258,7 +258,7 @@ def run_bcd(
             # Re-allocate the kept A: KKT is optimal for it, so this cannot raise ρ.
             offload, cpu = blocks.allocate(scenario, instance, current.offload, ev.rate_bps, w)
             candidate = replace(current, offload=offload, cpu_hz=cpu)
-            ev_c = evaluate(scenario, instance, candidate)
+            ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
             if ev_c.metrics.objective <= rho:
                 current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         if queued:
@@ -269,7 +269,7 @@ def run_bcd(
                 if not blocks.queued_concurrency:
                     offload, cpu = blocks.allocate(scenario, instance, offload, rate, w)  # its own share rule
                 candidate = replace(current, offload=offload, cpu_hz=cpu)
-                ev_c = evaluate(scenario, instance, candidate)
+                ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
                 if ev_c.metrics.objective < rho:
                     current, ev, rho = candidate, ev_c, ev_c.metrics.objective
                     offload_useful = False
@@ -296,7 +296,7 @@ def run_bcd(
         solver_s += step.solver_s
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate)
+        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
         if ev_c.metrics.objective < rho:
             current, ev, rho = candidate, ev_c, ev_c.metrics.objective
             history[-1] = rho
