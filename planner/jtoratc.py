@@ -235,6 +235,7 @@ def run_bcd(
     status = Status.ITERATION_LIMIT
     outer = 0
     queued = blocks.sees_queues and scenario.compute.occupancy == "queued"
+    settled: Decisions | None = None  # where the last SCA call stopped for want of a predicted gain
     offload_useful = True  # drop_losing_offload: whether the offload block's A/F is still the one kept
     for outer in range(1, scenario.solver.outer_iterations_max + 1):
         rho_start = rho
@@ -273,12 +274,14 @@ def run_bcd(
                 if ev_c.metrics.objective < rho:
                     current, ev, rho = candidate, ev_c, ev_c.metrics.objective
                     offload_useful = False
-        # P1.3
-        if blocks.optimise_trajectory:
+        # P1.3 — not where the last SCA call settled on exactly these (Q, A, F): its first solve would
+        # be that call's last one, which predicted no gain from here at the full trust region.
+        if blocks.optimise_trajectory and not (settled is not None and _same(current, settled)):
             sca = optimise_trajectory(scenario, instance, current)
             solver_s += sca.solver_s
             sca_total += sca.iterations
             sca_status.extend(st.value for st in sca.statuses)
+            settled = sca.decisions if sca.settled else None
             if sca.objective < rho:
                 current = sca.decisions
                 ev = evaluate(scenario, instance, current)
@@ -313,6 +316,11 @@ def run_bcd(
         details={**({"rounding_violation": max_violation} if max_violation else {}),
                  **({"solvers": solvers} if solvers else {})},
     )
+
+
+def _same(a: Decisions, b: Decisions) -> bool:
+    """Whether two plans have the same trajectory, offloading and shares, to the bit."""
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("pos_m", "vel_m_s", "acc_m_s2", "offload", "cpu_hz"))
 
 
 def parse_strategy(offloading: str | None) -> Strategy:

@@ -112,6 +112,9 @@ class ScaResult:
     solver_s: float
     objective_history: tuple[float, ...]
     statuses: tuple[StepStatus, ...] = ()  # one per convex solve
+    # The last solve started from `decisions` at the initial trust region and predicted no gain: a
+    # call on the same decisions would begin with that solve and stop (run_bcd then skips it).
+    settled: bool = False
 
 
 class _Conic:
@@ -553,6 +556,7 @@ def optimise_trajectory(
     solver_s = 0.0
     solves = accepted = 0
     statuses: list[StepStatus] = []
+    settled = False
     watch = None  # separation rows that mattered in earlier steps (planner.separation)
     w = objective_weights(scenario, instance)
     for _ in range(iterations):
@@ -578,10 +582,11 @@ def optimise_trajectory(
             if improvement < tol or futile:
                 break
         elif futile:
+            settled = trust == (trust_m or scenario.solver.trust_region_m)
             break  # a smaller trust region can only predict less (module text, "stop rule")
         else:
             trust *= 0.5
             if trust < 1.0:
                 break
-    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses))
+    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses), settled)
 

@@ -28,3 +28,33 @@ def test_queued_finish_equals_one_admit_per_task(seed, shares):
     slow = queued_finish_reference(s, work, offload, cpu, trans)
     assert np.array_equal(fast, slow, equal_nan=True)
     assert np.isfinite(fast[work > 0]).all()
+
+
+def test_a_settled_sca_call_repeats_its_last_solve_and_run_bcd_skips_it(monkeypatch):
+    """Where the SCA stopped for want of a predicted gain at the full region, calling it again on its
+    own output solves once and stops there; JTORATC skips that call and plans the same ρ."""
+    from dataclasses import replace
+
+    import planner.jtoratc as jt
+    from planner.instance import generate_instance
+    from planner.trajectory import optimise_trajectory
+
+    s = Scenario.default().replace(time={"n_slots": 25, "horizon_s": 50.0})
+    inst = generate_instance(s, 1)
+    plan = jt.plan_jtoratc(s, inst)
+    calls = []
+
+    def never_settled(*args, **kwargs):
+        out = optimise_trajectory(*args, **kwargs)
+        calls.append(out)
+        return replace(out, settled=False)
+
+    monkeypatch.setattr(jt, "optimise_trajectory", never_settled)
+    unskipped = jt.plan_jtoratc(s, inst)
+    assert any(c.settled for c in calls)
+    assert plan.sca_iterations < unskipped.sca_iterations
+    assert plan.objective_history == unskipped.objective_history
+    settled = next(c for c in calls if c.settled)
+    again = optimise_trajectory(s, inst, settled.decisions)
+    assert (again.iterations, again.accepted, again.settled) == (1, 0, True)
+    assert again.objective == settled.objective

@@ -81,7 +81,7 @@ def test_stop_rule_saves_the_futile_solves_of_a_queued_plan():
     unruled = optimise_trajectory(s, inst, plan.decisions, stop_on_prediction=False)
     assert ruled.iterations == 1 < unruled.iterations
     assert ruled.objective == pytest.approx(unruled.objective, rel=1e-9)
-    assert plan.sca_iterations == 3  # 16 before the rule (seed 1)
+    assert plan.sca_iterations == 2  # 16 before the rule, 3 before run_bcd skipped a settled call (seed 1)
 
 
 def test_a_losing_per_slot_offload_block_is_dropped_under_queued_compute():
