@@ -274,8 +274,9 @@ def run_bcd(
                 if ev_c.metrics.objective < rho:
                     current, ev, rho = candidate, ev_c, ev_c.metrics.objective
                     offload_useful = False
-        # P1.3 — not where the last SCA call settled on exactly these (Q, A, F): its first solve would
-        # be that call's last one, which predicted no gain from here at the full trust region.
+        # P1.3 — not where the last SCA call settled on exactly these (Q, A, F): its last step predicted
+        # no gain at the full trust region from here (a new call would repeat that solve) or from a
+        # point it left by less than the tolerance (a new call would start by predicting about none).
         if blocks.optimise_trajectory and not (settled is not None and _same(current, settled)):
             sca = optimise_trajectory(scenario, instance, current)
             solver_s += sca.solver_s

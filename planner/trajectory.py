@@ -112,8 +112,8 @@ class ScaResult:
     solver_s: float
     objective_history: tuple[float, ...]
     statuses: tuple[StepStatus, ...] = ()  # one per convex solve
-    # The last solve started from `decisions` at the initial trust region and predicted no gain: a
-    # call on the same decisions would begin with that solve and stop (run_bcd then skips it).
+    # The stop rule ended the call at the initial trust region: the last solve predicted no gain from
+    # `decisions` (then a call on them repeats it and stops) or from a point it left by less than tol.
     settled: bool = False
 
 
@@ -580,6 +580,7 @@ def optimise_trajectory(
             history.append(rho)
             accepted += 1
             if improvement < tol or futile:
+                settled = futile and trust == (trust_m or scenario.solver.trust_region_m)
                 break
         elif futile:
             settled = trust == (trust_m or scenario.solver.trust_region_m)

@@ -53,8 +53,10 @@ def test_a_settled_sca_call_repeats_its_last_solve_and_run_bcd_skips_it(monkeypa
     unskipped = jt.plan_jtoratc(s, inst)
     assert any(c.settled for c in calls)
     assert plan.sca_iterations < unskipped.sca_iterations
-    assert plan.objective_history == unskipped.objective_history
-    settled = next(c for c in calls if c.settled)
-    again = optimise_trajectory(s, inst, settled.decisions)
-    assert (again.iterations, again.accepted, again.settled) == (1, 0, True)
-    assert again.objective == settled.objective
+    assert plan.metrics.objective == pytest.approx(unskipped.metrics.objective, rel=1e-9)
+    for settled in (c for c in calls if c.settled):
+        again = optimise_trajectory(s, inst, settled.decisions)
+        assert (again.iterations, again.settled) == (1, True)
+        assert again.objective == pytest.approx(settled.objective, rel=1e-9)
+        if settled.accepted < settled.iterations:  # the last step was rejected: a new call repeats it
+            assert again.accepted == 0 and again.objective == settled.objective
