@@ -26,7 +26,7 @@ from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
-from planner.queued import queued_offloading, queued_shares_hz
+from planner.queued import queued_offloading_levels, queued_shares_hz
 from planner.reference import Infeasible, reference_loop
 from planner.search import current_cost, local_search
 from planner.solvers import LP_BACKENDS, MODEL_BACKEND, conic_backend
@@ -265,8 +265,7 @@ def run_bcd(
         if queued:
             levels = scenario.uav.tasks_per_slot_max if blocks.queued_concurrency else 1
             rate = ev.rate_bps
-            for k in range(1, levels + 1):
-                offload, cpu = queued_offloading(scenario, instance, rate, w, concurrency=k)
+            for offload, cpu in queued_offloading_levels(scenario, instance, rate, w, range(1, levels + 1)):
                 if not blocks.queued_concurrency:
                     offload, cpu = blocks.allocate(scenario, instance, offload, rate, w)  # its own share rule
                 candidate = replace(current, offload=offload, cpu_hz=cpu)

@@ -46,7 +46,7 @@ from planner.model import Weights
 from planner.queueing import _CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Scenario
 
-__all__ = ["QueuedSlot", "queued_offloading", "queued_share_hz", "queued_shares_hz", "queued_slot_step"]
+__all__ = ["QueuedSlot", "queued_offloading", "queued_offloading_levels", "queued_share_hz", "queued_shares_hz", "queued_slot_step"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
@@ -56,7 +56,18 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     rate_bps: (n_slot, n_user, n_uav) at the current trajectory. ``concurrency`` k caps each server
     task's share at f_max/k (:func:`queued_shares_hz`), so k tasks can run on a server at once.
     """
+    return queued_offloading_levels(scenario, instance, rate_bps, w, (concurrency,))[0]
+
+
+def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: np.ndarray, w: Weights,
+                             concurrencies: Sequence[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`queued_offloading` at each of these concurrencies, all in one walk over the tasks.
+
+    The levels do not interact; walking them side by side prices one task at every level and server
+    in one set of array operations (K, n_uav), the same floats as one walk per level.
+    """
     n_slot, n_user, n_uav = rate_bps.shape
+    n_level = len(concurrencies)
     bits = instance.task_bits
     work = bits * instance.cycles_per_bit[None, :]
     dt = scenario.time.slot_s
@@ -65,57 +76,72 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     with np.errstate(divide="ignore"):
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
-    share = queued_shares_hz(scenario, w, deadline_floor_hz(instance, rate_bps), concurrency)  # (N, U, M)
-    energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None]  # (N, U, M)
+    floor = deadline_floor_hz(instance, rate_bps)
+    share = np.stack([queued_shares_hz(scenario, w, floor, k) for k in concurrencies])  # (K, N, U, M)
+    energy_cost = w.energy_per_j * kappa * share**2 * work[None, :, :, None]
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
-    offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
-    cpu_hz = np.zeros((n_slot, n_user, n_uav))
-    servers = _ServerQueues(n_uav, f_max, min(queued_share_hz(scenario, w), f_max / concurrency))
+    offload = np.zeros((n_level, n_slot, n_user, n_uav), dtype=bool)
+    cpu_hz = np.zeros((n_level, n_slot, n_user, n_uav))
+    base = [min(queued_share_hz(scenario, w), f_max / k) for k in concurrencies]
+    servers = [_ServerQueues(n_uav, f_max, b) for b in base]
+    room = np.stack([q.room for q in servers])  # (K, M): each level's R(base share), kept current below
+    last_start = np.stack([q.last_start for q in servers])
     # What does not depend on the bookings, for every task and server at once (admit's own float operations).
     ready_s = (np.arange(n_slot) * dt)[:, None, None] + trans_s  # release + upload
     with np.errstate(divide="ignore"):
-        service_s = work[:, :, None] / share  # share ≤ f_max: admit's clip changes nothing
-    raised = share != servers.base_hz  # a deadline floor above the base share
-    raised_any = raised.any(axis=2)
+        service_s = work[None, :, :, None] / share  # share ≤ f_max: admit's clip changes nothing
+    raised = share != np.asarray(base)[:, None, None, None]  # a deadline floor above the base share
+    raised_any = raised.any(axis=(0, 3))
     # A device runs one task at a time at its whole f_u, so admit books it serially: a task starts at the
     # later of its release and the device's last finish (the same floats, without admit's state tuples).
-    device_busy = [-np.inf] * n_user
-    work_list, tau_list, gain_list = work.tolist(), tau.tolist(), bits_gain.tolist()
-    not_full = np.ones(n_uav, dtype=bool)
+    device_busy = np.full((n_level, n_user), -np.inf)
+    levels = np.arange(n_level)
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
-    # servers are priced all at once (_ServerQueues), with the same floats as admit.
+    # servers are priced all at once, with the same floats as admit.
     for n in range(n_slot):
         release = n * dt
-        used = [0] * n_uav
-        not_full[:] = True
+        used = np.zeros((n_level, n_uav), dtype=int)
+        not_full = np.ones((n_level, n_uav), dtype=bool)
         for u in np.nonzero(bits[n] > 0)[0].tolist():
-            busy, w_c = device_busy[u], work_list[n][u]
-            finish = (busy if busy > release else release) + w_c / f_user
-            best_cost = _timed_cost(w, finish - release, tau_list[u])
-            open_ = own_ok[n, u] & not_full
-            if open_.any():
-                m, cost = servers.cheapest(open_, ready_s[n, u], share[n, u], service_s[n, u],
-                                           raised[n, u] if raised_any[n, u] else None, release, tau_list[u], w,
-                                           energy_cost[n, u], gain_list[n][u])
-                if cost < best_cost:
-                    servers.book(m, ready_s[n, u, m], share[n, u, m], w_c)
-                    used[m] += 1
-                    if used[m] >= cap:
-                        not_full[m] = False
-                    offload[n, u, m] = True
-                    cpu_hz[n, u, m] = share[n, u, m]
-                    continue
-            device_busy[u] = finish
-    return offload, cpu_hz
-
-
-_VECTOR_FROM_UAVS = 16  # fewer servers are priced one by one: numpy's per-call cost is more
+            finish = np.maximum(device_busy[:, u], release) + work[n, u] / f_user  # (K,)
+            delay = finish - release
+            best_cost = w.delay_per_s * delay
+            if w.miss_per_task:
+                best_cost = best_cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+            open_ = own_ok[n, u][None, :] & not_full  # (K, M)
+            if not open_.any():
+                device_busy[:, u] = finish
+                continue
+            r = room
+            if raised_any[n, u]:
+                r = room.copy()
+                for k, m in zip(*np.nonzero(raised[:, n, u] & open_)):
+                    r[k, m] = servers[k].room_s(int(m), float(share[k, n, u, m]))
+            with np.errstate(invalid="ignore"):
+                start = np.maximum(np.maximum(ready_s[n, u][None, :], last_start), r)  # inf: no upload end
+                delay = start + service_s[:, n, u] - release
+            cost = w.delay_per_s * delay
+            if w.miss_per_task:
+                cost = cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+            cost = np.where(open_, cost + energy_cost[:, n, u] - bits_gain[n, u], np.inf)
+            pick = np.argmin(cost, axis=1)  # the first of equal costs, as a loop over servers takes it
+            win = cost[levels, pick] < best_cost
+            device_busy[~win, u] = finish[~win]
+            for k in np.nonzero(win)[0].tolist():
+                m = int(pick[k])
+                last_start[k, m], room[k, m] = servers[k].book(m, ready_s[n, u, m], share[k, n, u, m], work[n, u])
+                used[k, m] += 1
+                if used[k, m] >= cap:
+                    not_full[k, m] = False
+                offload[k, n, u, m] = True
+                cpu_hz[k, n, u, m] = share[k, n, u, m]
+    return [(offload[k], cpu_hz[k]) for k in range(n_level)]
 
 
 class _ServerQueues:
-    """Every server's :class:`planner.queueing.QueueState`, priced for one task on all servers at once,
-    float for float as :func:`planner.queueing.admit`.
+    """One level's servers, each a :class:`planner.queueing.QueueState`, priced float for float as
+    :func:`planner.queueing.admit`.
 
     admit starts at t0 = max(ready, last start) and, while the still-running jobs' shares (summed in
     finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, and
@@ -130,17 +156,18 @@ class _ServerQueues:
         self.capacity_hz = capacity_hz
         self.limit_hz = capacity_hz * (1.0 + _CAPACITY_RTOL)
         self.base_hz = min(base_share_hz, capacity_hz)
-        self.vector = n_uav >= _VECTOR_FROM_UAVS
         self.states = [QueueState()] * n_uav
         self.last_start = np.full(n_uav, -np.inf)
         self.room = np.full(n_uav, -np.inf)  # R(base share) per server
-        self._last_start = self.last_start.tolist()  # the same, as floats for the loop over few servers
-        self._room = self.room.tolist()
 
     def room_s(self, m: int, share_hz: float) -> float:
         """R(share) of server m: the finish before the first finish-value group whose suffix of shares
         leaves room for ``share_hz`` (≤ capacity), −inf if the first does."""
         running = self.states[m].running
+        if not running:
+            return -np.inf
+        if share_hz + min(s for _, s in running) > self.limit_hz:  # fits beside none: every suffix is full
+            return running[-1][0]
         before = -np.inf
         for p, (finish, _) in enumerate(running):
             if (p == 0 or finish > running[p - 1][0]) and \
@@ -149,41 +176,10 @@ class _ServerQueues:
             before = finish
         return before  # after every job: a share ≤ capacity always has room
 
-    def cheapest(self, open_: np.ndarray, ready_s: np.ndarray, share_hz: np.ndarray, service_s: np.ndarray,
-                 raised: np.ndarray | None, release_s: float, deadline_s: float, w: Weights, energy: np.ndarray,
-                 gain: float) -> tuple[int, float]:
-        """(server, cost) of the least ``timed cost + energy − gain`` (in that order of float operations)
-        among the servers where ``open_``, the first of equal costs, as a loop over them in order takes it.
-        All (n_uav,): open_, ready_s, share_hz (≤ capacity), service_s = work/share, energy; raised: where
-        the share is not the base share (None: nowhere)."""
-        if not self.vector:
-            best_m, best = -1, np.inf
-            for m in np.nonzero(open_)[0].tolist():
-                room = self._room[m] if raised is None or not raised[m] else self.room_s(m, float(share_hz[m]))
-                t = max(float(ready_s[m]), self._last_start[m], room)
-                cost = _timed_cost(w, t + float(service_s[m]) - release_s, deadline_s) + energy[m] - gain
-                if cost < best:
-                    best_m, best = m, cost
-            return best_m, best
-        room = self.room
-        if raised is not None:
-            room = room.copy()
-            for m in np.nonzero(raised & open_)[0].tolist():
-                room[m] = self.room_s(m, float(share_hz[m]))
-        with np.errstate(invalid="ignore"):
-            start = np.maximum(np.maximum(ready_s, self.last_start), room)  # inf where the upload never ends
-            delay = start + service_s - release_s
-        cost = w.delay_per_s * delay
-        if w.miss_per_task:
-            cost = cost + np.where(delay > deadline_s, w.miss_per_task, 0.0)
-        cost = np.where(open_, cost + energy - gain, np.inf)
-        m = int(np.argmin(cost))
-        return m, float(cost[m])
-
-    def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> None:
+    def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> tuple[float, float]:
+        """Book one task on server m; its new (last start, R(base share))."""
         self.states[m] = state = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
-        self.last_start[m] = self._last_start[m] = state.last_start_s
-        self.room[m] = self._room[m] = self.room_s(m, self.base_hz)
+        return state.last_start_s, self.room_s(m, self.base_hz)
 
 
 @dataclass(frozen=True, eq=False)

@@ -230,7 +230,7 @@ def phases(name: str) -> None:
 
         setattr(module, attr, wrapper)
 
-    for module, attr, label in [(jt, "queued_offloading", "queued A/F step"), (jt, "exact_offloading", "P1.1"),
+    for module, attr, label in [(jt, "queued_offloading_levels", "queued A/F step"), (jt, "exact_offloading", "P1.1"),
                                 (jt, "local_search", "P1.1"), (jt, "kkt_problem", "P1.1"),
                                 (tr, "solve_conic", "SCA conic solves"), (tr, "_step_problem", "SCA assembly"),
                                 (tr, "check_constraints", "SCA checks"), (tr, "step_objective_at", "SCA checks"),

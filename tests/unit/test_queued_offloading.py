@@ -6,8 +6,7 @@ import pytest
 from planner.allocation import deadline_floor_hz
 from planner.instance import generate_instance
 from planner.model import Decisions, evaluate, objective_weights
-from planner import queued
-from planner.queued import queued_offloading, queued_shares_hz
+from planner.queued import queued_offloading, queued_offloading_levels, queued_shares_hz
 from planner.queueing import QueueState, admit
 from planner.reference import reference_loop
 from planner.scenario import Scenario
@@ -47,13 +46,9 @@ def _task_by_task(scenario, instance, rate_bps, w, concurrency):
     return offload
 
 
-@pytest.mark.parametrize("vector", [True, False])
 @pytest.mark.parametrize("n_uav, concurrency, weight_energy, weight_miss",
-                         [(3, 1, 1.0, 0.0), (4, 3, 10.0, 0.0), (2, 4, 1.0, 0.0), (3, 2, 1.0, 5.0)])
-def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, weight_miss, vector,
-                                                       monkeypatch):
-    if vector:  # the array path, which the planner takes from _VECTOR_FROM_UAVS servers on
-        monkeypatch.setattr(queued, "_VECTOR_FROM_UAVS", 1)
+                         [(3, 1, 1.0, 0.0), (4, 3, 10.0, 0.0), (2, 4, 1.0, 0.0), (3, 2, 1.0, 5.0), (17, 2, 10.0, 0.0)])
+def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, weight_miss):
     s = Scenario().replace(uav={"count": n_uav}, users={"count": 4 * n_uav, "task_probability": 0.6},
                            time={"n_slots": 20, "horizon_s": 40.0},
                            objective={"weight_energy": weight_energy, "weight_miss": weight_miss})
@@ -65,6 +60,11 @@ def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weigh
     offload, _ = queued_offloading(s, inst, rate, w, concurrency)
     assert offload.sum() > 0
     assert np.array_equal(offload, _task_by_task(s, inst, rate, w, concurrency))
+    # Every level at once, in one walk over the tasks, as each level alone.
+    together = queued_offloading_levels(s, inst, rate, w, [1, concurrency, 4])
+    for k, (off_k, cpu_k) in zip([1, concurrency, 4], together):
+        alone = queued_offloading(s, inst, rate, w, k)
+        assert np.array_equal(off_k, alone[0]) and np.array_equal(cpu_k, alone[1])
 
 
 def _admit_by_waiting(state, capacity, ready, share_hz, work):
