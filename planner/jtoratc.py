@@ -140,9 +140,9 @@ def resolve_strategy(scenario: Scenario, strategy: Strategy) -> Strategy:
     return Strategy.EXACT if fits else Strategy.SEARCH
 
 
-def kkt_offload(strategy: Strategy) -> OffloadFn:
+def kkt_offload(strategy: Strategy, refine: bool = True) -> OffloadFn:
     """P1.1 priced with exact KKT shares: the exact DP, or local search from the better of the
-    current A and the congestion-priced assignment's proposal."""
+    current A and the congestion-priced assignment's proposal; without ``refine``, that start itself."""
     linear = optimal_offload(Strategy.ASSIGNMENT)
 
     def step(scenario, instance, d, ev, w, outer):
@@ -152,14 +152,17 @@ def kkt_offload(strategy: Strategy) -> OffloadFn:
             return OffloadStep(exact_offloading(problem).offload, time.perf_counter() - start)
         proposal = linear(scenario, instance, d, ev, w, outer).offload
         seed = proposal if current_cost(problem, proposal).sum() < current_cost(problem, d.offload).sum() else d.offload
+        if not refine:
+            return OffloadStep(seed, time.perf_counter() - start)
         return OffloadStep(local_search(problem, seed).offload, time.perf_counter() - start)
 
     return step
 
 
-def optimal_offload(strategy: Strategy) -> OffloadFn:
+def optimal_offload(strategy: Strategy, refine: bool = True) -> OffloadFn:
+    """The offload block of ``strategy``; ``refine``: see :func:`kkt_offload`."""
     if not strategy.linear:
-        return kkt_offload(strategy)
+        return kkt_offload(strategy, refine)
 
     def step(scenario, instance, d, ev, w, outer):
         work = instance.task_bits * instance.cycles_per_bit[None, :]
@@ -344,7 +347,11 @@ def plan_jtoratc(
     ``rounding`` (the paper's LP relaxation and rounding). ``warm_start``: a trajectory Q⁰ to start
     from instead of the reference loop (a replan starts from the current plan's)."""
     strategy = resolve_strategy(scenario, parse_strategy(offloading))
-    blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear,
+    # Under queued compute the per-slot search refines a cost the plan is not judged by (its A is re-shared
+    # by the queued rule and its delays are the queues'): from 1 to 39 UAVs, seven weightings, it never
+    # changed a plan's ρ and took up to half of the plan's time. Its start is still proposed.
+    refine = scenario.compute.occupancy != "queued"
+    blocks = Blocks("jtoratc", optimal_offload(strategy, refine), _kkt, final_offload=not strategy.linear,
                     sees_queues=True, queued_concurrency=True, drop_losing_offload=True,
                     start=None if warm_start is None else (lambda _scenario: warm_start))
     result = run_bcd(scenario, instance, blocks, progress)

@@ -60,3 +60,21 @@ def test_a_settled_sca_call_repeats_its_last_solve_and_run_bcd_skips_it(monkeypa
         assert again.objective == pytest.approx(settled.objective, rel=1e-9)
         if settled.accepted < settled.iterations:  # the last step was rejected: a new call repeats it
             assert again.accepted == 0 and again.objective == settled.objective
+
+
+def test_queued_jtoratc_proposes_the_search_start_and_plans_the_same(monkeypatch):
+    """Under queued compute the per-slot local search is not run (its A is re-shared by the queued rule);
+    a plan with it has the same ρ at a size where the search, not the exact DP, is P1.1."""
+    import planner.jtoratc as jt
+    from planner.instance import generate_instance
+    from planner.offloading import Strategy
+
+    s = Scenario.default().replace(uav={"count": 4}, users={"count": 16, "task_probability": 0.6},
+                                   time={"n_slots": 20, "horizon_s": 40.0})
+    assert jt.resolve_strategy(s, Strategy.AUTO) is Strategy.SEARCH
+    inst = generate_instance(s, 0)
+    searched = jt.run_bcd(s, inst, jt.Blocks("jtoratc", jt.optimal_offload(Strategy.SEARCH), jt._kkt, final_offload=True,
+                                             sees_queues=True, queued_concurrency=True, drop_losing_offload=True))
+    monkeypatch.setattr(jt, "local_search", lambda *a, **k: pytest.fail("local search under queued compute"))
+    plan = jt.plan_jtoratc(s, inst)
+    assert plan.metrics.objective == searched.metrics.objective
