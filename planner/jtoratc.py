@@ -142,13 +142,14 @@ def resolve_strategy(scenario: Scenario, strategy: Strategy) -> Strategy:
 
 def kkt_offload(strategy: Strategy, refine: bool = True) -> OffloadFn:
     """P1.1 priced with exact KKT shares: the exact DP, or local search from the better of the
-    current A and the congestion-priced assignment's proposal; without ``refine``, that start itself."""
+    current A and the congestion-priced assignment's proposal; without ``refine``, that start itself
+    (neither the DP nor the search)."""
     linear = optimal_offload(Strategy.ASSIGNMENT)
 
     def step(scenario, instance, d, ev, w, outer):
         start = time.perf_counter()
         problem = kkt_problem(scenario, instance, ev.rate_bps, w)
-        if resolve_strategy(scenario, strategy) is Strategy.EXACT:
+        if refine and resolve_strategy(scenario, strategy) is Strategy.EXACT:
             return OffloadStep(exact_offloading(problem).offload, time.perf_counter() - start)
         proposal = linear(scenario, instance, d, ev, w, outer).offload
         seed = proposal if current_cost(problem, proposal).sum() < current_cost(problem, d.offload).sum() else d.offload
@@ -347,9 +348,10 @@ def plan_jtoratc(
     ``rounding`` (the paper's LP relaxation and rounding). ``warm_start``: a trajectory Q⁰ to start
     from instead of the reference loop (a replan starts from the current plan's)."""
     strategy = resolve_strategy(scenario, parse_strategy(offloading))
-    # Under queued compute the per-slot search refines a cost the plan is not judged by (its A is re-shared
-    # by the queued rule and its delays are the queues'): from 1 to 39 UAVs, seven weightings, it never
-    # changed a plan's ρ and took up to half of the plan's time. Its start is still proposed.
+    # Under queued compute the per-slot exact DP or search refines a cost the plan is not judged by (its A
+    # is re-shared by the queued rule and its delays are the queues'): from 2 to 39 UAVs, seven weightings,
+    # seeds 0-2, it never changed a plan's ρ, and took up to half of the plan's time. Its start is still
+    # proposed.
     refine = scenario.compute.occupancy != "queued"
     blocks = Blocks("jtoratc", optimal_offload(strategy, refine), _kkt, final_offload=not strategy.linear,
                     sees_queues=True, queued_concurrency=True, drop_losing_offload=True,

@@ -62,19 +62,22 @@ def test_a_settled_sca_call_repeats_its_last_solve_and_run_bcd_skips_it(monkeypa
             assert again.accepted == 0 and again.objective == settled.objective
 
 
-def test_queued_jtoratc_proposes_the_search_start_and_plans_the_same(monkeypatch):
-    """Under queued compute the per-slot local search is not run (its A is re-shared by the queued rule);
-    a plan with it has the same ρ at a size where the search, not the exact DP, is P1.1."""
+@pytest.mark.parametrize("n_uav, n_user, strategy", [(4, 16, "search"), (2, 8, "exact")])
+def test_queued_jtoratc_proposes_the_per_slot_start_and_plans_the_same(n_uav, n_user, strategy, monkeypatch):
+    """Under queued compute neither the per-slot local search nor the exact DP runs (their A is re-shared by
+    the queued rule); a plan with them has the same ρ."""
     import planner.jtoratc as jt
     from planner.instance import generate_instance
     from planner.offloading import Strategy
 
-    s = Scenario.default().replace(uav={"count": 4}, users={"count": 16, "task_probability": 0.6},
+    s = Scenario.default().replace(uav={"count": n_uav}, users={"count": n_user, "task_probability": 0.6},
                                    time={"n_slots": 20, "horizon_s": 40.0})
-    assert jt.resolve_strategy(s, Strategy.AUTO) is Strategy.SEARCH
+    assert jt.resolve_strategy(s, Strategy.AUTO) is Strategy(strategy)
     inst = generate_instance(s, 0)
-    searched = jt.run_bcd(s, inst, jt.Blocks("jtoratc", jt.optimal_offload(Strategy.SEARCH), jt._kkt, final_offload=True,
-                                             sees_queues=True, queued_concurrency=True, drop_losing_offload=True))
-    monkeypatch.setattr(jt, "local_search", lambda *a, **k: pytest.fail("local search under queued compute"))
+    refined = jt.run_bcd(s, inst, jt.Blocks("jtoratc", jt.optimal_offload(Strategy(strategy)), jt._kkt,
+                                            final_offload=True, sees_queues=True, queued_concurrency=True,
+                                            drop_losing_offload=True))
+    for name in ("local_search", "exact_offloading"):
+        monkeypatch.setattr(jt, name, lambda *a, **k: pytest.fail("per-slot refinement under queued compute"))
     plan = jt.plan_jtoratc(s, inst)
-    assert plan.metrics.objective == searched.metrics.objective
+    assert plan.metrics.objective == refined.metrics.objective
