@@ -77,12 +77,12 @@ def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: n
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
     floor = deadline_floor_hz(instance, rate_bps)
-    share = np.stack([queued_shares_hz(scenario, w, floor, k) for k in concurrencies])  # (K, N, U, M)
-    energy_cost = w.energy_per_j * kappa * share**2 * work[None, :, :, None]
+    # Per task, every level's servers side by side: (N, U, K, M), so one task's block is contiguous.
+    share = np.stack([queued_shares_hz(scenario, w, floor, k) for k in concurrencies], axis=2)
+    energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None, None]
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
-    offload = np.zeros((n_level, n_slot, n_user, n_uav), dtype=bool)
-    cpu_hz = np.zeros((n_level, n_slot, n_user, n_uav))
+    offload = np.zeros((n_slot, n_user, n_level, n_uav), dtype=bool)
     base = [min(queued_share_hz(scenario, w), f_max / k) for k in concurrencies]
     servers = [_ServerQueues(n_uav, f_max, b) for b in base]
     room = np.stack([q.room for q in servers])  # (K, M): each level's R(base share), kept current below
@@ -90,53 +90,54 @@ def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: n
     # What does not depend on the bookings, for every task and server at once (admit's own float operations).
     ready_s = (np.arange(n_slot) * dt)[:, None, None] + trans_s  # release + upload
     with np.errstate(divide="ignore"):
-        service_s = work[None, :, :, None] / share  # share ≤ f_max: admit's clip changes nothing
-    raised = share != np.asarray(base)[:, None, None, None]  # a deadline floor above the base share
-    raised_any = raised.any(axis=(0, 3))
+        service_s = work[:, :, None, None] / share  # share ≤ f_max: admit's clip changes nothing
+    raised = share != np.asarray(base)[:, None]  # a deadline floor above the base share
+    raised_any = raised.any(axis=(2, 3))
+    local_s = work / f_user
     # A device runs one task at a time at its whole f_u, so admit books it serially: a task starts at the
     # later of its release and the device's last finish (the same floats, without admit's state tuples).
-    device_busy = np.full((n_level, n_user), -np.inf)
+    device_busy = np.full((n_user, n_level), -np.inf)
     levels = np.arange(n_level)
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
     # servers are priced all at once, with the same floats as admit.
-    for n in range(n_slot):
-        release = n * dt
-        used = np.zeros((n_level, n_uav), dtype=int)
-        not_full = np.ones((n_level, n_uav), dtype=bool)
-        for u in np.nonzero(bits[n] > 0)[0].tolist():
-            finish = np.maximum(device_busy[:, u], release) + work[n, u] / f_user  # (K,)
-            delay = finish - release
-            best_cost = w.delay_per_s * delay
-            if w.miss_per_task:
-                best_cost = best_cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
-            open_ = own_ok[n, u][None, :] & not_full  # (K, M)
-            if not open_.any():
-                device_busy[:, u] = finish
-                continue
-            r = room
-            if raised_any[n, u]:
-                r = room.copy()
-                for k, m in zip(*np.nonzero(raised[:, n, u] & open_)):
-                    r[k, m] = servers[k].room_s(int(m), float(share[k, n, u, m]))
-            with np.errstate(invalid="ignore"):
-                start = np.maximum(np.maximum(ready_s[n, u][None, :], last_start), r)  # inf: no upload end
-                delay = start + service_s[:, n, u] - release
-            cost = w.delay_per_s * delay
-            if w.miss_per_task:
-                cost = cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
-            cost = np.where(open_, cost + energy_cost[:, n, u] - bits_gain[n, u], np.inf)
-            pick = np.argmin(cost, axis=1)  # the first of equal costs, as a loop over servers takes it
-            win = cost[levels, pick] < best_cost
-            device_busy[~win, u] = finish[~win]
-            for k in np.nonzero(win)[0].tolist():
-                m = int(pick[k])
-                last_start[k, m], room[k, m] = servers[k].book(m, ready_s[n, u, m], share[k, n, u, m], work[n, u])
-                used[k, m] += 1
-                if used[k, m] >= cap:
-                    not_full[k, m] = False
-                offload[k, n, u, m] = True
-                cpu_hz[k, n, u, m] = share[k, n, u, m]
-    return [(offload[k], cpu_hz[k]) for k in range(n_level)]
+    with np.errstate(invalid="ignore"):  # inf − inf where an upload never ends: never chosen
+        for n in range(n_slot):
+            release = n * dt
+            used = np.zeros((n_level, n_uav), dtype=int)
+            not_full = np.ones((n_level, n_uav), dtype=bool)
+            for u in np.nonzero(bits[n] > 0)[0].tolist():
+                finish = np.maximum(device_busy[u], release) + local_s[n, u]  # (K,)
+                delay = finish - release
+                best_cost = w.delay_per_s * delay
+                if w.miss_per_task:
+                    best_cost = best_cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+                open_ = own_ok[n, u] & not_full  # (K, M)
+                if not open_.any():
+                    device_busy[u] = finish
+                    continue
+                r = room
+                if raised_any[n, u]:
+                    r = room.copy()
+                    for k, m in zip(*np.nonzero(raised[n, u] & open_)):
+                        r[k, m] = servers[k].room_s(int(m), float(share[n, u, k, m]))
+                delay = np.maximum(np.maximum(ready_s[n, u], last_start), r) + service_s[n, u] - release
+                cost = w.delay_per_s * delay
+                if w.miss_per_task:
+                    cost = cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+                cost = np.where(open_, cost + energy_cost[n, u] - bits_gain[n, u], np.inf)
+                pick = cost.argmin(axis=1)  # the first of equal costs, as a loop over servers takes it
+                win = cost[levels, pick] < best_cost
+                if not win.all():
+                    device_busy[u] = np.where(win, device_busy[u], finish)
+                for k in np.nonzero(win)[0].tolist():
+                    m = int(pick[k])
+                    last_start[k, m], room[k, m] = servers[k].book(m, ready_s[n, u, m], share[n, u, k, m], work[n, u])
+                    used[k, m] += 1
+                    if used[k, m] >= cap:
+                        not_full[k, m] = False
+                    offload[n, u, k, m] = True
+    cpu_hz = np.where(offload, share, 0.0)
+    return [(np.ascontiguousarray(offload[:, :, k]), np.ascontiguousarray(cpu_hz[:, :, k])) for k in range(n_level)]
 
 
 class _ServerQueues:
