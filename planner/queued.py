@@ -46,7 +46,8 @@ from planner.model import Weights
 from planner.queueing import _CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Scenario
 
-__all__ = ["QueuedSlot", "queued_offloading", "queued_offloading_levels", "queued_share_hz", "queued_shares_hz", "queued_slot_step"]
+__all__ = ["QueuedSlot", "queued_offloading", "queued_offloading_levels", "queued_share_hz",
+           "queued_shares_hz", "queued_slot_step"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
@@ -96,6 +97,11 @@ def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: n
     local_s = work / f_user
     # A device runs one task at a time at its whole f_u, so admit books it serially: a task starts at the
     # later of its release and the device's last finish (the same floats, without admit's state tuples).
+    if n_level * n_uav <= _SCALAR_UP_TO:
+        _walk_scalar(bits > 0, work, local_s, own_ok, ready_s, share, service_s, raised, energy_cost, bits_gain, tau,
+                     w, dt, cap, servers, offload)
+        cpu_hz = np.where(offload, share, 0.0)
+        return [(np.ascontiguousarray(offload[:, :, k]), np.ascontiguousarray(cpu_hz[:, :, k])) for k in range(n_level)]
     device_busy = np.full((n_user, n_level), -np.inf)
     levels = np.arange(n_level)
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
@@ -138,6 +144,54 @@ def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: n
                     offload[n, u, k, m] = True
     cpu_hz = np.where(offload, share, 0.0)
     return [(np.ascontiguousarray(offload[:, :, k]), np.ascontiguousarray(cpu_hz[:, :, k])) for k in range(n_level)]
+
+
+_SCALAR_UP_TO = 12  # levels × servers priced one float at a time: numpy's per-call cost is more
+
+
+def _walk_scalar(has_task, work, local_s, own_ok, ready_s, share, service_s, raised, energy_cost, bits_gain, tau,
+                 w, dt, cap, servers, offload) -> None:
+    """The walk of :func:`queued_offloading_levels` on Python floats, for few levels × servers: the same
+    operations in the same order (the first of equal costs wins), writing ``offload`` (N, U, K, M)."""
+    n_slot, n_user, n_level, n_uav = share.shape
+    work, local, ok, ready, serv = work.tolist(), local_s.tolist(), own_ok.tolist(), ready_s.tolist(), service_s.tolist()
+    shares, high, energy = share.tolist(), raised.tolist(), energy_cost.tolist()
+    gain, tau = bits_gain.tolist(), tau.tolist()
+    device_busy = [[-np.inf] * n_level for _ in range(n_user)]
+    room = [q.room.tolist() for q in servers]
+    last_start = [q.last_start.tolist() for q in servers]
+    w_delay, w_miss = w.delay_per_s, w.miss_per_task
+    for n in range(n_slot):
+        release = n * dt
+        used = [[0] * n_uav for _ in range(n_level)]
+        for u in np.nonzero(has_task[n])[0].tolist():
+            ok_u, ready_u, tau_u = ok[n][u], ready[n][u], tau[u]
+            for k in range(n_level):
+                busy = device_busy[u][k]
+                finish = max(busy, release) + local[n][u]
+                delay = finish - release
+                best = w_delay * delay
+                if w_miss:
+                    best = best + (w_miss if delay > tau_u else 0.0)
+                pick, pick_cost = -1, np.inf
+                for m in range(n_uav):
+                    if not ok_u[m] or used[k][m] >= cap:
+                        continue
+                    r = servers[k].room_s(m, shares[n][u][k][m]) if high[n][u][k][m] else room[k][m]
+                    d = max(max(ready_u[m], last_start[k][m]), r) + serv[n][u][k][m] - release
+                    cost = w_delay * d
+                    if w_miss:
+                        cost = cost + (w_miss if d > tau_u else 0.0)
+                    cost = cost + energy[n][u][k][m] - gain[n][u]
+                    if cost < pick_cost:
+                        pick, pick_cost = m, cost
+                if pick >= 0 and pick_cost < best:
+                    last_start[k][pick], room[k][pick] = servers[k].book(pick, ready_u[pick], shares[n][u][k][pick],
+                                                                           work[n][u])
+                    used[k][pick] += 1
+                    offload[n, u, k, pick] = True
+                else:
+                    device_busy[u][k] = finish
 
 
 class _ServerQueues:

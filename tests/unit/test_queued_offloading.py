@@ -6,6 +6,7 @@ import pytest
 from planner.allocation import deadline_floor_hz
 from planner.instance import generate_instance
 from planner.model import Decisions, evaluate, objective_weights
+from planner import queued
 from planner.queued import queued_offloading, queued_offloading_levels, queued_shares_hz
 from planner.queueing import QueueState, admit
 from planner.reference import reference_loop
@@ -46,9 +47,12 @@ def _task_by_task(scenario, instance, rate_bps, w, concurrency):
     return offload
 
 
+@pytest.mark.parametrize("scalar_up_to", [0, 10_000])  # every size on arrays, then every size on floats
 @pytest.mark.parametrize("n_uav, concurrency, weight_energy, weight_miss",
                          [(3, 1, 1.0, 0.0), (4, 3, 10.0, 0.0), (2, 4, 1.0, 0.0), (3, 2, 1.0, 5.0), (17, 2, 10.0, 0.0)])
-def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, weight_miss):
+def test_fast_queued_step_equals_the_task_by_task_step(n_uav, concurrency, weight_energy, weight_miss, scalar_up_to,
+                                                       monkeypatch):
+    monkeypatch.setattr(queued, "_SCALAR_UP_TO", scalar_up_to)
     s = Scenario().replace(uav={"count": n_uav}, users={"count": 4 * n_uav, "task_probability": 0.6},
                            time={"n_slots": 20, "horizon_s": 40.0},
                            objective={"weight_energy": weight_energy, "weight_miss": weight_miss})
