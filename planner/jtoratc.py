@@ -26,7 +26,7 @@ from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Evaluation, Weights, evaluate, objective_weights
 from planner.offloading import Strategy, cpu_estimate, marginal_offload_costs, offload_costs, solve_offloading
-from planner.queued import queued_offloading, queued_shares_hz
+from planner.queued import queued_offloading_levels, queued_shares_hz
 from planner.reference import Infeasible, reference_loop
 from planner.search import current_cost, local_search
 from planner.solvers import LP_BACKENDS, MODEL_BACKEND, conic_backend
@@ -140,26 +140,30 @@ def resolve_strategy(scenario: Scenario, strategy: Strategy) -> Strategy:
     return Strategy.EXACT if fits else Strategy.SEARCH
 
 
-def kkt_offload(strategy: Strategy) -> OffloadFn:
+def kkt_offload(strategy: Strategy, refine: bool = True) -> OffloadFn:
     """P1.1 priced with exact KKT shares: the exact DP, or local search from the better of the
-    current A and the congestion-priced assignment's proposal."""
+    current A and the congestion-priced assignment's proposal; without ``refine``, that start itself
+    (neither the DP nor the search)."""
     linear = optimal_offload(Strategy.ASSIGNMENT)
 
     def step(scenario, instance, d, ev, w, outer):
         start = time.perf_counter()
         problem = kkt_problem(scenario, instance, ev.rate_bps, w)
-        if resolve_strategy(scenario, strategy) is Strategy.EXACT:
+        if refine and resolve_strategy(scenario, strategy) is Strategy.EXACT:
             return OffloadStep(exact_offloading(problem).offload, time.perf_counter() - start)
         proposal = linear(scenario, instance, d, ev, w, outer).offload
         seed = proposal if current_cost(problem, proposal).sum() < current_cost(problem, d.offload).sum() else d.offload
+        if not refine:
+            return OffloadStep(seed, time.perf_counter() - start)
         return OffloadStep(local_search(problem, seed).offload, time.perf_counter() - start)
 
     return step
 
 
-def optimal_offload(strategy: Strategy) -> OffloadFn:
+def optimal_offload(strategy: Strategy, refine: bool = True) -> OffloadFn:
+    """The offload block of ``strategy``; ``refine``: see :func:`kkt_offload`."""
     if not strategy.linear:
-        return kkt_offload(strategy)
+        return kkt_offload(strategy, refine)
 
     def step(scenario, instance, d, ev, w, outer):
         work = instance.task_bits * instance.cycles_per_bit[None, :]
@@ -242,6 +246,7 @@ def run_bcd(
     status = Status.ITERATION_LIMIT
     outer = 0
     queued = blocks.sees_queues and scenario.compute.occupancy == "queued"
+    settled: Decisions | None = None  # where the last SCA call stopped for want of a predicted gain
     offload_useful = True  # drop_losing_offload: whether the offload block's A/F is still the one kept
     for outer in range(1, scenario.solver.outer_iterations_max + 1):
         rho_start = rho
@@ -255,7 +260,7 @@ def run_bcd(
         max_violation = max(max_violation, step.violation)
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate)
+        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
         given = not warm and not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
         accepted = ev_c.metrics.objective < rho or given
         offload_useful = accepted and not dropped  # a re-allocation winning does not bring the block back
@@ -265,27 +270,29 @@ def run_bcd(
             # Re-allocate the kept A: KKT is optimal for it, so this cannot raise ρ.
             offload, cpu = blocks.allocate(scenario, instance, current.offload, ev.rate_bps, w)
             candidate = replace(current, offload=offload, cpu_hz=cpu)
-            ev_c = evaluate(scenario, instance, candidate)
+            ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
             if ev_c.metrics.objective <= rho:
                 current, ev, rho = candidate, ev_c, ev_c.metrics.objective
         if queued:
             levels = scenario.uav.tasks_per_slot_max if blocks.queued_concurrency else 1
             rate = ev.rate_bps
-            for k in range(1, levels + 1):
-                offload, cpu = queued_offloading(scenario, instance, rate, w, concurrency=k)
+            for offload, cpu in queued_offloading_levels(scenario, instance, rate, w, range(1, levels + 1)):
                 if not blocks.queued_concurrency:
                     offload, cpu = blocks.allocate(scenario, instance, offload, rate, w)  # its own share rule
                 candidate = replace(current, offload=offload, cpu_hz=cpu)
-                ev_c = evaluate(scenario, instance, candidate)
+                ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
                 if ev_c.metrics.objective < rho:
                     current, ev, rho = candidate, ev_c, ev_c.metrics.objective
                     offload_useful = False
-        # P1.3
-        if blocks.optimise_trajectory:
+        # P1.3 — not where the last SCA call settled on exactly these (Q, A, F): its last step predicted
+        # no gain at the full trust region from here (a new call would repeat that solve) or from a
+        # point it left by less than the tolerance (a new call would start by predicting about none).
+        if blocks.optimise_trajectory and not (settled is not None and _same(current, settled)):
             sca = optimise_trajectory(scenario, instance, current)
             solver_s += sca.solver_s
             sca_total += sca.iterations
             sca_status.extend(st.value for st in sca.statuses)
+            settled = sca.decisions if sca.settled else None
             if sca.objective < rho:
                 current = sca.decisions
                 ev = evaluate(scenario, instance, current)
@@ -303,7 +310,7 @@ def run_bcd(
         solver_s += step.solver_s
         offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
         candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate)
+        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
         if ev_c.metrics.objective < rho:
             current, ev, rho = candidate, ev_c, ev_c.metrics.objective
             history[-1] = rho
@@ -320,6 +327,11 @@ def run_bcd(
         details={**({"rounding_violation": max_violation} if max_violation else {}),
                  **({"solvers": solvers} if solvers else {})},
     )
+
+
+def _same(a: Decisions, b: Decisions) -> bool:
+    """Whether two plans have the same trajectory, offloading and shares, to the bit."""
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("pos_m", "vel_m_s", "acc_m_s2", "offload", "cpu_hz"))
 
 
 def parse_strategy(offloading: str | None) -> Strategy:
@@ -344,7 +356,12 @@ def plan_jtoratc(
     instead of the reference loop: a trajectory Q⁰, or with its ``offload``/``cpu_hz`` set a whole plan
     (Q, A, F), whose ρ the result then never exceeds (a replan starts from the plan in effect)."""
     strategy = resolve_strategy(scenario, parse_strategy(offloading))
-    blocks = Blocks("jtoratc", optimal_offload(strategy), _kkt, final_offload=not strategy.linear,
+    # Under queued compute the per-slot exact DP or search refines a cost the plan is not judged by (its A
+    # is re-shared by the queued rule and its delays are the queues'): from 2 to 39 UAVs, seven weightings,
+    # seeds 0-2, it never changed a plan's ρ, and took up to half of the plan's time. Its start is still
+    # proposed.
+    refine = scenario.compute.occupancy != "queued"
+    blocks = Blocks("jtoratc", optimal_offload(strategy, refine), _kkt, final_offload=not strategy.linear,
                     sees_queues=True, queued_concurrency=True, drop_losing_offload=True,
                     start=None if warm_start is None else (lambda _scenario: warm_start))
     result = run_bcd(scenario, instance, blocks, progress)

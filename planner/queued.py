@@ -46,7 +46,8 @@ from planner.model import Weights
 from planner.queueing import _CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Scenario
 
-__all__ = ["QueuedSlot", "queued_offloading", "queued_share_hz", "queued_shares_hz", "queued_slot_step"]
+__all__ = ["QueuedSlot", "queued_offloading", "queued_offloading_levels", "queued_share_hz",
+           "queued_shares_hz", "queued_slot_step"]
 
 
 def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarray,
@@ -56,7 +57,18 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     rate_bps: (n_slot, n_user, n_uav) at the current trajectory. ``concurrency`` k caps each server
     task's share at f_max/k (:func:`queued_shares_hz`), so k tasks can run on a server at once.
     """
+    return queued_offloading_levels(scenario, instance, rate_bps, w, (concurrency,))[0]
+
+
+def queued_offloading_levels(scenario: Scenario, instance: Instance, rate_bps: np.ndarray, w: Weights,
+                             concurrencies: Sequence[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`queued_offloading` at each of these concurrencies, all in one walk over the tasks.
+
+    The levels do not interact; walking them side by side prices one task at every level and server
+    in one set of array operations (K, n_uav), the same floats as one walk per level.
+    """
     n_slot, n_user, n_uav = rate_bps.shape
+    n_level = len(concurrencies)
     bits = instance.task_bits
     work = bits * instance.cycles_per_bit[None, :]
     dt = scenario.time.slot_s
@@ -65,141 +77,169 @@ def queued_offloading(scenario: Scenario, instance: Instance, rate_bps: np.ndarr
     with np.errstate(divide="ignore"):
         trans_s = bits[:, :, None] / rate_bps
     own_ok = trans_s + work[:, :, None] / f_max <= instance.deadline_s[None, :, None]
-    share = queued_shares_hz(scenario, w, deadline_floor_hz(instance, rate_bps), concurrency)  # (N, U, M)
-    energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None]  # (N, U, M)
+    floor = deadline_floor_hz(instance, rate_bps)
+    # Per task, every level's servers side by side: (N, U, K, M), so one task's block is contiguous.
+    share = np.stack([queued_shares_hz(scenario, w, floor, k) for k in concurrencies], axis=2)
+    energy_cost = w.energy_per_j * kappa * share**2 * work[:, :, None, None]
     bits_gain = w.bits_per_bit * bits
     tau = instance.deadline_s * (1 + 1e-9)  # evaluate's tolerance for a miss
-    offload = np.zeros((n_slot, n_user, n_uav), dtype=bool)
-    cpu_hz = np.zeros((n_slot, n_user, n_uav))
-    servers = _ServerQueues(n_uav, f_max, None if instance.backlog is None else instance.backlog[0])
-    devices = [QueueState()] * n_user if instance.backlog is None else list(instance.backlog[1])
+    offload = np.zeros((n_slot, n_user, n_level, n_uav), dtype=bool)
+    base = [min(queued_share_hz(scenario, w), f_max / k) for k in concurrencies]
+    backlog_servers, backlog_devices = (None, None) if instance.backlog is None else instance.backlog
+    servers = [_ServerQueues(n_uav, f_max, b, backlog_servers) for b in base]
+    # A device runs one task at a time at its whole f_u: its measured backlog is only when it is next free.
+    busy0 = [-np.inf] * n_user if backlog_devices is None else \
+        [max((f for f, _ in q.running), default=-np.inf) for q in backlog_devices]
+    room = np.stack([q.room for q in servers])  # (K, M): each level's R(base share), kept current below
+    last_start = np.stack([q.last_start for q in servers])
+    # What does not depend on the bookings, for every task and server at once (admit's own float operations).
+    ready_s = (np.arange(n_slot) * dt)[:, None, None] + trans_s  # release + upload
+    with np.errstate(divide="ignore"):
+        service_s = work[:, :, None, None] / share  # share ≤ f_max: admit's clip changes nothing
+    raised = share != np.asarray(base)[:, None]  # a deadline floor above the base share
+    raised_any = raised.any(axis=(2, 3))
+    local_s = work / f_user
+    # A device runs one task at a time at its whole f_u, so admit books it serially: a task starts at the
+    # later of its release and the device's last finish (the same floats, without admit's state tuples).
+    if n_level * n_uav <= _SCALAR_UP_TO:
+        _walk_scalar(bits > 0, work, local_s, own_ok, ready_s, share, service_s, raised, energy_cost, bits_gain, tau,
+                     w, dt, cap, servers, offload, busy0)
+        cpu_hz = np.where(offload, share, 0.0)
+        return [(np.ascontiguousarray(offload[:, :, k]), np.ascontiguousarray(cpu_hz[:, :, k])) for k in range(n_level)]
+    device_busy = np.repeat(np.asarray(busy0, dtype=float)[:, None], n_level, axis=1)
+    levels = np.arange(n_level)
     # Each choice depends on every booking before it, so this walks the tasks in booking order; the
-    # servers are priced all at once (_ServerQueues), with the same floats as admit.
+    # servers are priced all at once, with the same floats as admit.
+    with np.errstate(invalid="ignore"):  # inf − inf where an upload never ends: never chosen
+        for n in range(n_slot):
+            release = n * dt
+            used = np.zeros((n_level, n_uav), dtype=int)
+            not_full = np.ones((n_level, n_uav), dtype=bool)
+            for u in np.nonzero(bits[n] > 0)[0].tolist():
+                finish = np.maximum(device_busy[u], release) + local_s[n, u]  # (K,)
+                delay = finish - release
+                best_cost = w.delay_per_s * delay
+                if w.miss_per_task:
+                    best_cost = best_cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+                open_ = own_ok[n, u] & not_full  # (K, M)
+                if not open_.any():
+                    device_busy[u] = finish
+                    continue
+                r = room
+                if raised_any[n, u]:
+                    r = room.copy()
+                    for k, m in zip(*np.nonzero(raised[n, u] & open_)):
+                        r[k, m] = servers[k].room_s(int(m), float(share[n, u, k, m]))
+                delay = np.maximum(np.maximum(ready_s[n, u], last_start), r) + service_s[n, u] - release
+                cost = w.delay_per_s * delay
+                if w.miss_per_task:
+                    cost = cost + np.where(delay > tau[u], w.miss_per_task, 0.0)
+                cost = np.where(open_, cost + energy_cost[n, u] - bits_gain[n, u], np.inf)
+                pick = cost.argmin(axis=1)  # the first of equal costs, as a loop over servers takes it
+                win = cost[levels, pick] < best_cost
+                if not win.all():
+                    device_busy[u] = np.where(win, device_busy[u], finish)
+                for k in np.nonzero(win)[0].tolist():
+                    m = int(pick[k])
+                    last_start[k, m], room[k, m] = servers[k].book(m, ready_s[n, u, m], share[n, u, k, m], work[n, u])
+                    used[k, m] += 1
+                    if used[k, m] >= cap:
+                        not_full[k, m] = False
+                    offload[n, u, k, m] = True
+    cpu_hz = np.where(offload, share, 0.0)
+    return [(np.ascontiguousarray(offload[:, :, k]), np.ascontiguousarray(cpu_hz[:, :, k])) for k in range(n_level)]
+
+
+_SCALAR_UP_TO = 12  # levels × servers priced one float at a time: numpy's per-call cost is more
+
+
+def _walk_scalar(has_task, work, local_s, own_ok, ready_s, share, service_s, raised, energy_cost, bits_gain, tau,
+                 w, dt, cap, servers, offload, busy0) -> None:
+    """The walk of :func:`queued_offloading_levels` on Python floats, for few levels × servers: the same
+    operations in the same order (the first of equal costs wins), writing ``offload`` (N, U, K, M)."""
+    n_slot, n_user, n_level, n_uav = share.shape
+    work, local, ok, ready, serv = work.tolist(), local_s.tolist(), own_ok.tolist(), ready_s.tolist(), service_s.tolist()
+    shares, high, energy = share.tolist(), raised.tolist(), energy_cost.tolist()
+    gain, tau = bits_gain.tolist(), tau.tolist()
+    device_busy = [[b] * n_level for b in busy0]
+    room = [q.room.tolist() for q in servers]
+    last_start = [q.last_start.tolist() for q in servers]
+    w_delay, w_miss = w.delay_per_s, w.miss_per_task
     for n in range(n_slot):
         release = n * dt
-        used = np.zeros(n_uav, dtype=int)
-        for u in np.nonzero(bits[n] > 0)[0]:
-            _, finish, device_after = admit(devices[u], f_user, release, f_user, work[n, u])
-            best_cost = _timed_cost(w, finish - release, tau[u])
-            open_ = np.nonzero((used < cap) & own_ok[n, u])[0]
-            if len(open_):
-                ready = release + trans_s[n, u]
-                m, cost = servers.cheapest(open_, ready, share[n, u], work[n, u], release, tau[u], w,
-                                           energy_cost[n, u], bits_gain[n, u])
-                if cost < best_cost:
-                    servers.book(m, ready[m], share[n, u, m], work[n, u])
-                    used[m] += 1
-                    offload[n, u, m] = True
-                    cpu_hz[n, u, m] = share[n, u, m]
-                    continue
-            devices[u] = device_after
-    return offload, cpu_hz
-
-
-_VECTOR_FROM_UAVS = 16  # fewer servers are priced one admit call each: numpy's per-call cost is more
+        used = [[0] * n_uav for _ in range(n_level)]
+        for u in np.nonzero(has_task[n])[0].tolist():
+            ok_u, ready_u, tau_u = ok[n][u], ready[n][u], tau[u]
+            for k in range(n_level):
+                busy = device_busy[u][k]
+                finish = max(busy, release) + local[n][u]
+                delay = finish - release
+                best = w_delay * delay
+                if w_miss:
+                    best = best + (w_miss if delay > tau_u else 0.0)
+                pick, pick_cost = -1, np.inf
+                for m in range(n_uav):
+                    if not ok_u[m] or used[k][m] >= cap:
+                        continue
+                    r = servers[k].room_s(m, shares[n][u][k][m]) if high[n][u][k][m] else room[k][m]
+                    d = max(max(ready_u[m], last_start[k][m]), r) + serv[n][u][k][m] - release
+                    cost = w_delay * d
+                    if w_miss:
+                        cost = cost + (w_miss if d > tau_u else 0.0)
+                    cost = cost + energy[n][u][k][m] - gain[n][u]
+                    if cost < pick_cost:
+                        pick, pick_cost = m, cost
+                if pick >= 0 and pick_cost < best:
+                    last_start[k][pick], room[k][pick] = servers[k].book(pick, ready_u[pick], shares[n][u][k][pick],
+                                                                           work[n][u])
+                    used[k][pick] += 1
+                    offload[n, u, k, pick] = True
+                else:
+                    device_busy[u][k] = finish
 
 
 class _ServerQueues:
-    """Every server's :class:`planner.queueing.QueueState`, and the same state as padded arrays so one
-    task's finish on all servers is priced at once, float for float as :func:`planner.queueing.admit`:
+    """One level's servers, each a :class:`planner.queueing.QueueState`, priced float for float as
+    :func:`planner.queueing.admit`.
 
     admit starts at t0 = max(ready, last start) and, while the still-running jobs' shares (summed in
-    finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, so
-    after waiting the remaining set is a suffix of them: the start is the finish before the first
-    suffix (from the first job running at t0, at a new finish value) whose left-to-right share sum
-    leaves room, or t0 if the first does. ``suffix[m, p]`` holds those sums, recomputed for a server
-    only when it books.
+    finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, and
+    their suffix sums (admit's own sums, left to right) fall along the list, so "room" holds from some
+    finish-value group p₀ on, whatever t0 is: the start is max(t0, R(s)) with R(s) the finish before
+    p₀ (−inf if the first group has room). R depends on the server's state and the task's share s only,
+    so ``room`` keeps it at the step's base share (the share of every task whose deadline floor is
+    below it) and is recomputed for a server only when it books; a raised share is priced on its own.
     """
 
-    def __init__(self, n_uav: int, capacity_hz: float, states: Sequence[QueueState] | None = None) -> None:
+    def __init__(self, n_uav: int, capacity_hz: float, base_share_hz: float,
+                 states: Sequence[QueueState] | None = None) -> None:
         self.capacity_hz = capacity_hz
         self.limit_hz = capacity_hz * (1.0 + _CAPACITY_RTOL)
-        self.states = [QueueState()] * n_uav if states is None else list(states)
-        self.last_start = np.full(n_uav, -np.inf)
-        self.count = np.zeros(n_uav, dtype=int)
-        self.busy = [-np.inf] * n_uav  # the last finish of the running jobs
-        self.min_share = [np.inf] * n_uav  # the least share among them
-        self._resize(max(4, max((len(q.running) for q in self.states), default=0) + 1))
+        self.base_hz = min(base_share_hz, capacity_hz)
+        self.states = [QueueState()] * n_uav if states is None else list(states)  # a replan's measured queues
+        self.last_start = np.array([q.last_start_s for q in self.states], dtype=float)
+        self.room = np.array([self.room_s(m, self.base_hz) for m in range(n_uav)])  # R(base share) per server
 
-    def _resize(self, width: int) -> None:
-        n_uav = len(self.states)
-        self.finish = np.full((n_uav, width), np.inf)
-        self._place = np.arange(width + 1)
-        self.suffix = np.zeros((n_uav, width + 1))
-        self.group = np.zeros((n_uav, width + 1), dtype=bool)  # first job of its finish value (or the end)
-        for m in range(n_uav):
-            self._fill(m)
-
-    def _fill(self, m: int) -> None:
+    def room_s(self, m: int, share_hz: float) -> float:
+        """R(share) of server m: the finish before the first finish-value group whose suffix of shares
+        leaves room for ``share_hz`` (≤ capacity), −inf if the first does."""
         running = self.states[m].running
-        c = len(running)
-        self.busy[m] = max((f for f, _ in running), default=-np.inf)
-        self.min_share[m] = min((f for _, f in running), default=np.inf)
-        self.count[m] = c
-        self.last_start[m] = self.states[m].last_start_s
-        self.finish[m] = np.inf
-        self.suffix[m] = 0.0
-        self.group[m] = False
-        self.group[m, c] = True
-        for p in range(c):
-            self.finish[m, p] = running[p][0]
-            self.suffix[m, p] = sum(s for _, s in running[p:])  # admit's own sum, in its order
-            self.group[m, p] = p == 0 or running[p][0] > running[p - 1][0]
+        if not running:
+            return -np.inf
+        if share_hz + min(s for _, s in running) > self.limit_hz:  # fits beside none: every suffix is full
+            return running[-1][0]
+        before = -np.inf
+        for p, (finish, _) in enumerate(running):
+            if (p == 0 or finish > running[p - 1][0]) and \
+                    sum(s for _, s in running[p:]) + share_hz <= self.limit_hz:
+                return before
+            before = finish
+        return before  # after every job: a share ≤ capacity always has room
 
-    def finish_s(self, ready_s: np.ndarray, share_hz: np.ndarray, work_cycles: float) -> np.ndarray:
-        """(n_uav,) finish of one task booked on each server, all at once; ready_s, share_hz: (n_uav,)."""
-        share = np.minimum(share_hz, self.capacity_hz)
-        t0 = np.maximum(ready_s, self.last_start)  # inf where the upload never ends (then never chosen)
-        first = np.sum(self.finish <= t0[:, None], axis=1)  # first job still running at t0
-        # The suffix sums fall along a row and are 0 from the last job on, where a share ≤ capacity
-        # always has room: the first group start at or after `first` with room is where admit stops.
-        stop = self.group & (self.suffix + share[:, None] <= self.limit_hz) & (self._place >= first[:, None])
-        p = np.argmax(stop, axis=1)
-        waited = np.take_along_axis(self.finish, np.maximum(p - 1, 0)[:, None], axis=1)[:, 0]
-        t = np.where(p > first, waited, t0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return t + work_cycles / share
-
-    def cheapest(self, open_: np.ndarray, ready_s: np.ndarray, share_hz: np.ndarray, work_cycles: float,
-                 release_s: float, deadline_s: float, w: Weights, energy: np.ndarray,
-                 gain: float) -> tuple[int, float]:
-        """(server, cost) of the least ``timed cost + energy − gain`` (in that order of float operations)
-        among the servers ``open_`` (ascending), the first of equal costs, as a loop over them in order
-        takes it; ready_s, share_hz, energy: (n_uav,)."""
-        if len(self.states) < _VECTOR_FROM_UAVS:
-            best_m, best = -1, np.inf
-            for m in open_.tolist():
-                finish = self._finish_one(m, float(ready_s[m]), float(share_hz[m]), work_cycles)
-                cost = _timed_cost(w, finish - release_s, deadline_s) + energy[m] - gain
-                if cost < best:
-                    best_m, best = m, cost
-            return best_m, best
-        delay = self.finish_s(ready_s, share_hz, work_cycles)[open_] - release_s
-        cost = w.delay_per_s * delay + np.where(delay > deadline_s, w.miss_per_task, 0.0) + energy[open_] - gain
-        k = int(np.argmin(cost))
-        return int(open_[k]), float(cost[k])
-
-    def _finish_one(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> float:
-        """admit's finish on server m, without building its new state. Where the task and every running
-        job cannot share the server pairwise (serial, e.g. every share f_max), admit waits until all have
-        finished, so the start is max(t0, the last finish): no loop."""
-        state = self.states[m]
-        share = min(share_hz, self.capacity_hz)
-        t = max(ready_s, state.last_start_s)
-        if not state.running or share + self.min_share[m] > self.limit_hz:
-            return max(t, self.busy[m]) + work_cycles / share
-        return admit(state, self.capacity_hz, ready_s, share_hz, work_cycles)[1]
-
-    def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> None:
-        self.states[m] = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
-        if len(self.states) < _VECTOR_FROM_UAVS:  # priced one server at a time: no arrays to keep
-            running = self.states[m].running
-            self.busy[m] = max(f for f, _ in running)
-            self.min_share[m] = min(f for _, f in running)
-        elif len(self.states[m].running) >= self.finish.shape[1]:
-            self._resize(2 * self.finish.shape[1])
-        else:
-            self._fill(m)
+    def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> tuple[float, float]:
+        """Book one task on server m; its new (last start, R(base share))."""
+        self.states[m] = state = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
+        return state.last_start_s, self.room_s(m, self.base_hz)
 
 
 @dataclass(frozen=True, eq=False)

@@ -116,6 +116,9 @@ class ScaResult:
     solver_s: float
     objective_history: tuple[float, ...]
     statuses: tuple[StepStatus, ...] = ()  # one per convex solve
+    # The stop rule ended the call at the initial trust region: the last solve predicted no gain from
+    # `decisions` (then a call on them repeats it and stops) or from a point it left by less than tol.
+    settled: bool = False
 
 
 StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
@@ -516,6 +519,7 @@ def optimise_trajectory(
     solver_s = 0.0
     solves = accepted = 0
     statuses: list[StepStatus] = []
+    settled = False
     watch = None  # separation rows that mattered in earlier steps (planner.separation)
     w = objective_weights(scenario, instance)
     for _ in range(iterations):
@@ -539,12 +543,14 @@ def optimise_trajectory(
             history.append(rho)
             accepted += 1
             if improvement < tol or futile:
+                settled = futile and trust == (trust_m or scenario.solver.trust_region_m)
                 break
         elif futile:
+            settled = trust == (trust_m or scenario.solver.trust_region_m)
             break  # a smaller trust region can only predict less (module text, "stop rule")
         else:
             trust *= 0.5
             if trust < 1.0:
                 break
-    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses))
+    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses), settled)
 
