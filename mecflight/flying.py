@@ -103,6 +103,7 @@ class FlyOptions:
     link_loss_s: float | None = None
     give_up_s: float | None = None
     signing_key: bytes | None = None
+    signing_key_file: str | Path | None = None  # where signing_key was read from: run.json records it for --resume
     world: str | Path | World | None = None
     control: str = "open"
     replan_every: int = 10  # closed loop: replan every K slots (0: on events only), docs/flying.md
@@ -489,9 +490,9 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
                 await proxy.stop()
             raise InputError("sitl", "", f"{exc.strerror or exc}; pass --sitl-port-offset or stop what holds the port") from None
         connect = [f"udpin://127.0.0.1:{ports_of(inst, port_offset, layout)['api_remote']}" for inst in instances]
-    from mecflight.resume import ResumedFlight, RunLog, gap_record, merge_history
+    from mecflight.resume import ResumedFlight, RunLog, gap_record, merge_history, run_options
 
-    runlog = RunLog(out, plan, connect, _run_options(opts, fleet), clock, opts.resume)  # what --resume needs
+    runlog = RunLog(out, plan, connect, run_options(opts, fleet is not None), clock, opts.resume)  # what --resume needs
     observer.journal_factory, observer.timeline_hook = runlog.journal, runlog.on_timeline
     observer.resume_state = opts.resume.journal if opts.resume is not None else None
     backends = [_backend(opts.backend, f"uav{i}", url, clock, factory, runlog.tlog(i), job.signing_key)
@@ -559,14 +560,6 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
     path = doc.write(out)
     runlog.finish()  # last: killed before this, the run can still be resumed (and lands at once)
     return FlyReport(doc, path, result)
-
-
-def _run_options(opts: FlyOptions, fleet) -> dict[str, Any]:
-    """run.json's record of what decides the flight, for ``fly --resume`` (mecflight.resume)."""
-    return {"vehicles": "built-in" if fleet is not None else "external", "speedup": opts.speedup,
-            "backend": opts.backend, "mode": opts.mode, "control": opts.control, "replan_every": opts.replan_every,
-            "replan_budget_s": opts.replan_budget_s, "link_loss_s": opts.link_loss_s, "give_up_s": opts.give_up_s,
-            "signed": opts.signing_key is not None}
 
 
 def _fleet_clock(net: VirtualNetwork | None, config: FlightConfig) -> dict[str, Any]:

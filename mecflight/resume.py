@@ -40,7 +40,8 @@ from mecflight.bridge.common import FlightError, Telemetry, mode_name
 from mecflight.bridge.flight import Flight, VehicleRun
 from mecflight.journal import Journal, JournalState, read_journal
 
-__all__ = ["RUN_FILE", "RUN_SCHEMA", "ResumeContext", "ResumedFlight", "RunLog", "load_resume", "resume_options"]
+__all__ = ["RUN_FILE", "RUN_SCHEMA", "ResumeContext", "ResumedFlight", "RunLog", "load_resume", "resume_options",
+           "run_options"]
 
 RUN_FILE = "run.json"
 RUN_SCHEMA = "mecflight.run/1"
@@ -75,6 +76,17 @@ class ResumeContext:
         """(n_uav,) the timeline's t = 0 on each vehicle's boot clock."""
         first = self.run["segments"][0]
         return [first["t0_s"] + c for c in first["boot_minus_clock_s"]]
+
+
+def run_options(opts, built_in: bool) -> dict[str, Any]:
+    """run.json's record of what decides the flight (a :class:`~mecflight.flying.FlyOptions`), for ``fly --resume``:
+    the signing key file's path, never the key."""
+    key_file = getattr(opts, "signing_key_file", None)
+    return {"vehicles": "built-in" if built_in else "external", "speedup": opts.speedup,
+            "backend": opts.backend, "mode": opts.mode, "control": opts.control, "replan_every": opts.replan_every,
+            "replan_budget_s": opts.replan_budget_s, "link_loss_s": opts.link_loss_s, "give_up_s": opts.give_up_s,
+            "edge_executor": opts.edge_executor or "emulated", "signed": opts.signing_key is not None,
+            "signing_key_file": None if key_file is None or opts.signing_key is None else str(key_file)}
 
 
 class RunLog:
@@ -142,13 +154,10 @@ def load_resume(directory: str | Path, relaunch: bool = False) -> tuple[Plan, Re
                          "behind --connect outlive it")
     if run.get("finished"):
         raise InputError(where, RUN_FILE, "that flight ended (report.json is its report); nothing to resume")
-    if run.get("mode", "offboard") != "offboard":
-        raise InputError(where, "mode", "only --mode offboard flights resume; a mission flies on by itself "
-                         "(docs/reliability.md)")
     plan = read_plan(out / run.get("plan", "plan.json"))
     if not segments or segments[0].get("t0_s") is None or None in segments[0].get("boot_minus_clock_s", [None]):
         raise InputError(where, RUN_FILE, "the controller died before the timeline started (no vehicle was in "
-                         "OFFBOARD yet): fly it again instead")
+                         "OFFBOARD, or at its run-up point, yet): fly it again instead")
     if len(segments[0]["boot_minus_clock_s"]) != plan.scenario.uav.count:
         raise InputError(where, RUN_FILE, "corrupt (one clock offset per UAV expected)")
     from mecflight.dispatch import tasks_from_plan
@@ -171,18 +180,48 @@ def resume_options(args, options):
                          "--world and --link-faults")
     plan, ctx = load_resume(args.resume, args.relaunch)
     run = ctx.run
-    if run.get("signed") and options.signing_key is None:
-        raise InputError("--resume", args.resume, "the flight was MAVLink 2 signed; pass its --signing-key-file")
+    signing = _resume_signing(args, options, run)
+    edge = run.get("edge_executor", "emulated")
+    if args.edge_executor not in ("emulated", edge):
+        raise InputError("--edge-executor", args.edge_executor, f"the flight's tasks run on {edge} (run.json); drop "
+                         "--edge-executor")
     if args.speedup not in (1.0, run["speedup"]):
         raise InputError("--speedup", str(args.speedup), f"the vehicles run at x{run['speedup']:g}; drop --speedup")
+    from mecflight.cli.args import check_reachable
+    from mecflight.executor import CONNECT_TIMEOUT_S
+    from mecflight.observer import parse_edge_executor
+
+    check_reachable("--edge-executor", parse_edge_executor(edge), CONNECT_TIMEOUT_S, edge)
     for url in run["connect"]:  # before anything is printed or planned: a dead vehicle is one line
         _probe(url, 10.0 / float(run["speedup"]) + 1.0, args.resume)
     options = dataclasses.replace(
         options, connect=run["connect"], speedup=run["speedup"], out_dir=ctx.out, backend=run["backend"],
         mode=run["mode"], control=run["control"], replan_every=run["replan_every"],
         replan_budget_s=run["replan_budget_s"], link_loss_s=run["link_loss_s"], give_up_s=run["give_up_s"],
-        method=None, resume=ctx)
+        edge_executor=edge, method=None, resume=ctx, **signing)
     return plan, options
+
+
+def _resume_signing(args, options, run: dict[str, Any]) -> dict[str, Any]:
+    """The signing key of a signed flight: ``--signing-key-file`` if given, else the file run.json names (read
+    again: the key itself is never written); an unsigned flight takes none."""
+    from mecflight.bridge.codec import read_signing_key
+
+    if not run.get("signed"):
+        if options.signing_key is not None:
+            raise InputError("--signing-key-file", str(args.signing_key_file), "the flight was not signed (run.json); "
+                             "drop --signing-key-file")
+        return {}
+    if options.signing_key is not None:
+        return {}
+    path = run.get("signing_key_file")
+    if not path:
+        raise InputError("--resume", args.resume, "the flight was MAVLink 2 signed and run.json names no key file; "
+                         "pass its --signing-key-file")
+    if not Path(path).exists():
+        raise InputError("--resume", args.resume, f"the flight was signed with {path}, which is gone; pass its "
+                         "--signing-key-file")
+    return {"signing_key": read_signing_key(path), "signing_key_file": path}
 
 
 def _probe(url: str, timeout_s: float, where: str) -> None:
@@ -245,16 +284,34 @@ class ResumedFlight(Flight):
         sp = self.result.setpoints
         return int(np.searchsorted(sp.t_s, self.clock.now() - self.result.t0_s))
 
+    def _fly_one(self, run: VehicleRun):
+        if self.config.mode == "mission":
+            from mecflight.resume_mission import resume_mission_vehicle
+
+            return resume_mission_vehicle(self, run)
+        return self._vehicle(run)
+
+    async def connect_resumed(self, run: VehicleRun):
+        """:meth:`connect_vehicle`; a vehicle that never answers is bad input (run.json's URL), nothing sent."""
+        try:
+            return await self.connect_vehicle(run)
+        except FlightError as exc:
+            if run.info is not None:
+                raise
+            raise InputError("--resume", getattr(run.backend, "url", run.name), f"{exc.problem}: the vehicle is not "
+                             f"there (run.json's URL); nothing was sent") from None
+
+    def not_relaunched(self, run: VehicleRun) -> None:
+        """A vehicle found on the ground without ``--relaunch``: reported, its tasks go elsewhere."""
+        run.landed = True
+        run.error = "landed while no controller flew it; not relaunched (fly --resume DIR --relaunch)"
+        self._event(run, "not relaunched", "on the ground; its tasks go elsewhere")
+        self.observer.on_event(run, "lost", "landed meanwhile", self.clock.now())
+
     async def _vehicle(self, run: VehicleRun) -> None:
         b, clock, config, timeouts = run.backend, self.clock, self.config, self.config.timeouts
         try:
-            try:
-                home = await self.connect_vehicle(run)
-            except FlightError as exc:
-                if run.info is not None:
-                    raise
-                raise InputError("--resume", getattr(b, "url", run.name), f"{exc.problem}: the vehicle is not "
-                                 f"there (run.json's URL); nothing was sent") from None
+            home = await self.connect_resumed(run)
             sp = await self._home_gate.arrive(run.index, run.frame)
             found = self._find(run)
             airborne = found["armed"] and found["landed_state"] != 1
@@ -275,10 +332,7 @@ class ResumedFlight(Flight):
             if not airborne:
                 found.setdefault("action", "on the ground")
                 if not self.resume.relaunch:
-                    run.landed = True
-                    run.error = "landed while no controller flew it; not relaunched (fly --resume DIR --relaunch)"
-                    self._event(run, "not relaunched", "on the ground; its tasks go elsewhere")
-                    self.observer.on_event(run, "lost", "landed meanwhile", clock.now())
+                    self.not_relaunched(run)
                     return
                 run.armed_once = True
                 await b.arm(timeouts.arm_s)

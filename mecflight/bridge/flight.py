@@ -255,15 +255,14 @@ class Flight:
         self._home_gate = _Rendezvous(n, self._make_setpoints)
         self._offboard_gate = _Rendezvous(n, self._fix_t0)
         if self.config.mode == "mission":
-            from mecflight.bridge.mission_mode import fix_slot0, fly_mission_vehicle
+            from mecflight.bridge.mission_mode import fix_slot0
 
             self._start_gate = _Rendezvous(n, lambda _: fix_slot0(self))
         status_task = asyncio.create_task(self._status(), name="fleet-status")
         try:
             async with asyncio.TaskGroup() as group:
                 for run in result.vehicles:
-                    fly_one = fly_mission_vehicle(self, run) if self.config.mode == "mission" else self._vehicle(run)
-                    group.create_task(fly_one, name=f"{run.name}-flight")
+                    group.create_task(self._fly_one(run), name=f"{run.name}-flight")
         except BaseExceptionGroup as group_error:
             leaves = _leaves(group_error)
             bad_input = [e for e in leaves if isinstance(e, InputError)]
@@ -285,6 +284,14 @@ class Flight:
                 except Exception:  # noqa: BLE001 - closing is best effort
                     pass
         return result
+
+    def _fly_one(self, run: VehicleRun):
+        """One vehicle's sequence (a coroutine): offboard, or the mission (``fly --resume`` overrides it)."""
+        if self.config.mode == "mission":
+            from mecflight.bridge.mission_mode import fly_mission_vehicle
+
+            return fly_mission_vehicle(self, run)
+        return self._vehicle(run)
 
     def _timeline_t(self) -> float:
         t0 = self.result.t0_s

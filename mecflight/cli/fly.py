@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from rich.table import Table
 
@@ -176,23 +177,27 @@ def signing_kwargs(args: argparse.Namespace) -> dict:
     if args.backend == "mavsdk":
         raise InputError("--backend", "mavsdk", "MAVSDK cannot sign MAVLink 2 messages; use --backend pymavlink "
                          "with --signing-key-file, or fly unsigned")
-    return {"signing_key": key}
+    # the file's absolute path (never the key) goes into run.json, so `fly --resume DIR` signs with it again
+    return {"signing_key": key, "signing_key_file": str(Path(path).resolve())}
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
     signing = signing_kwargs(args)  # a bad key file fails before anything is planned or flown
     if args.speedup == "max":
         check_virtual(args.backend, args.connect, args.edge_executor)
-    # fly() connects to the edge cluster only after planning; an unreachable one is refused first.
-    cli_args.check_reachable("--edge-executor", parse_edge_executor(args.edge_executor), CONNECT_TIMEOUT_S, args.edge_executor)
+    # fly() connects to the edge cluster only after planning; an unreachable one is refused first (a resume: the
+    # cluster run.json names, in resume_options).
+    if args.resume is None:
+        cli_args.check_reachable("--edge-executor", parse_edge_executor(args.edge_executor), CONNECT_TIMEOUT_S, args.edge_executor)
 
     where = ", ".join(args.connect) if args.connect else f"the built-in SITL ({args.personality})"
     where = f"{args.resume}'s vehicles (resuming)" if args.resume else where
 
     def on_plan(plan, speed) -> None:
         # Printed once the plan is made and checked: a bad input before it is the only line printed.
-        err.print(f"flying on {where} {'in' if args.speedup == 'max' else 'at'} {_speed(args.speedup)}"
-                  f"{', MAVLink 2 signed' if signing else ''}; Ctrl-C lands the vehicles")
+        signed = options.signing_key is not None  # a resume may take the key file run.json names
+        err.print(f"flying on {where} {'in' if options.speedup == 'max' else 'at'} {_speed(options.speedup)}"
+                  f"{', MAVLink 2 signed' if signed else ''}; Ctrl-C lands the vehicles")
         err.print(f"plan: {plan.method}, seed {plan.instance.seed}, {plan.scenario.uav.count} UAVs, "
                   f"{plan.scenario.time.n_slots} slots of {plan.scenario.time.slot_s:g} s; setpoints: {speed.describe()}")
         if not speed.ok:

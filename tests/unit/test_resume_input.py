@@ -87,3 +87,51 @@ def test_a_torn_journal_is_read_and_a_bad_one_refused(tmp_path, capsys, plan):
 
 def test_relaunch_needs_resume(tmp_path, capsys):
     assert "--relaunch" in _refused(capsys, tmp_path, ["fly", "--relaunch"])
+
+
+def test_run_json_records_the_key_file_and_the_edge_executor_never_the_key(tmp_path):
+    from mecflight.flying import FlyOptions
+    from mecflight.resume import run_options
+
+    key = bytes(range(32))
+    signed = run_options(FlyOptions(signing_key=key, signing_key_file=str(tmp_path / "k.hex"),
+                                    edge_executor="dask://127.0.0.1:8786"), built_in=False)
+    assert signed["signed"] and signed["signing_key_file"] == str(tmp_path / "k.hex")
+    assert signed["edge_executor"] == "dask://127.0.0.1:8786" and key.hex() not in json.dumps(signed)
+    plain = run_options(FlyOptions(), built_in=False)
+    assert (plain["signed"], plain["signing_key_file"], plain["edge_executor"]) == (False, None, "emulated")
+
+
+def test_the_cli_records_the_key_file_s_absolute_path(tmp_path, monkeypatch):
+    import argparse
+
+    from mecflight.cli.fly import signing_kwargs
+
+    (tmp_path / "k.hex").write_text("ab" * 32 + "\n")
+    monkeypatch.chdir(tmp_path)
+    got = signing_kwargs(argparse.Namespace(signing_key_file="k.hex", backend="pymavlink"))
+    assert got == {"signing_key": bytes([0xAB] * 32), "signing_key_file": str(tmp_path / "k.hex")}
+
+
+def test_a_signed_flight_resumes_with_the_recorded_key_file(tmp_path, capsys, plan):
+    key = tmp_path / "k.hex"
+    key.write_text("cd" * 32)
+    out = _run_dir(tmp_path, plan, signed=True, signing_key_file=str(key))
+    # the key file is read (a bad one would be refused first); then the vehicles are looked for
+    assert "no vehicle heard within" in _refused(capsys, out, ["fly", "--resume", str(out)])
+    key.write_text("not a key")
+    assert f"{key}: signing key:" in _refused(capsys, out, ["fly", "--resume", str(out)])
+
+
+@pytest.mark.parametrize("changes, argv, why", [
+    ({"signed": True, "signing_key_file": None}, [], "run.json names no key file; pass its --signing-key-file"),
+    ({"signed": True, "signing_key_file": "/nonexistent/k.hex"}, [], "/nonexistent/k.hex, which is gone"),
+    ({}, ["--signing-key-file", "KEY"], "the flight was not signed"),
+    ({}, ["--edge-executor", "dask://127.0.0.1:1"], "the flight's tasks run on emulated"),
+])
+def test_signing_and_executor_mismatches_are_refused(tmp_path, capsys, plan, changes, argv, why):
+    key = tmp_path / "k.hex"
+    key.write_text("ef" * 32)
+    out = _run_dir(tmp_path, plan, **changes)
+    argv = [str(key) if a == "KEY" else a for a in argv]
+    assert why in _refused(capsys, out, ["fly", "--resume", str(out), *argv])
