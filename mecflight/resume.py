@@ -457,13 +457,14 @@ def _last_heard_s(ctx: ResumeContext) -> float | None:
 
 
 def _last_stamp_s(data: bytes) -> float:
-    """The Unix time (s) of a tlog's last whole record: walk the records (8-byte stamp, then a MAVLink frame)."""
+    """The Unix time (s) of a tlog's last whole record: walk the records (8-byte stamp, then a MAVLink frame: v2 is
+    a 10-byte header, the payload, 2 CRC bytes and, signed, 13; v1 a 6-byte header, the payload, the CRC)."""
     i, last = 0, -math.inf
-    while i + 10 <= len(data):
+    while i + 11 <= len(data):
         stamp = int.from_bytes(data[i:i + 8], "big")
         magic = data[i + 8]
         if magic == 0xFD:
-            size = 12 + data[i + 9] + 2 + (13 if i + 10 < len(data) and data[i + 10] & 1 else 0)
+            size = 12 + data[i + 9] + (13 if data[i + 10] & 1 else 0)
         elif magic == 0xFE:
             size = 8 + data[i + 9]
         else:

@@ -37,3 +37,25 @@ def test_the_first_waypoint_at_least_the_lead_ahead_with_its_speed_item(mission,
 def test_past_the_last_boundary_its_waypoint(mission):
     k = resume_item(mission, 500.0, 2.0)
     assert k + 1 == mission.boundary_index[-1] == _waypoints(mission)[-1]
+
+
+def _frames(signed: bool):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    if signed:
+        mav.signing.secret_key = bytes(range(32))
+        mav.signing.link_id, mav.signing.sign_outgoing, mav.signing.timestamp = 0, True, 1
+    return [mav.heartbeat_encode(2, 12, 0, 0, 0).pack(mav),
+            mav.local_position_ned_encode(1000, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3).pack(mav)]
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_the_last_tlog_record_is_found_after_mavlink2_frames(signed):
+    from mecflight.resume import _last_stamp_s
+
+    frames = _frames(signed) * 50
+    assert all(len(f) == 12 + f[1] + (13 if signed else 0) for f in frames)
+    data = b"".join((1_000_000 + 10_000 * k).to_bytes(8, "big") + f for k, f in enumerate(frames))
+    assert _last_stamp_s(data) == pytest.approx(1.0 + 0.01 * (len(frames) - 1))
+    assert _last_stamp_s(data + (5_000_000).to_bytes(8, "big") + frames[0][:7]) == _last_stamp_s(data)  # torn tail

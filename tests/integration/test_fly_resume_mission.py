@@ -1,0 +1,84 @@
+"""SIGKILL of `mecflight fly --mode mission` (MAVLink 2 signed) at a seeded time, then `fly --resume DIR`.
+
+The vehicles are one signed `mecflight sitl` process with NAV_DLL_ACT = 1 (Hold) after COM_DL_LOSS_T = 5 s: with
+the controller dead they stop in AUTO.LOITER, the resumed controller verifies each one's mission by download,
+takes it back into its mission at the timeline's waypoint and follows it to its landing. The resume reads the
+signing key file run.json names (no --signing-key-file on its command line)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import random
+import signal
+import subprocess
+import time
+
+import pytest
+
+from planner.scenario import Scenario
+from tests.integration.test_fly_resume import TERMINAL, Lines, _mecflight
+from tests.support.processes import stop_process
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+SPEEDUP = 10.0
+
+
+def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_path, port_offset):
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(Scenario().replace(time={"horizon_s": 60.0, "n_slots": 30}, uav={"altitude_m": 30.0},
+                                           users={"task_probability": 0.3}).to_toml())
+    key = tmp_path / "key.hex"
+    key.write_text("5a" * 32 + "\n")
+    out = tmp_path / "f"
+    wait_s = random.Random(26).uniform(0.5, 1.5)  # wall s after both missions started: 5-15 mission s into the slots
+    sitl = _mecflight("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
+                      "--signing-key-file", str(key), "--param", "NAV_DLL_ACT=1", "--param", "COM_DL_LOSS_T=5",
+                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    Lines(sitl)
+    urls = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in (0, 1)]
+    procs = []
+    try:
+        fly = _mecflight("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
+                         "--mode", "mission", "--signing-key-file", str(key), "--connect", *urls,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        procs.append(fly)
+        Lines(fly).until(r"uav\d: mission — started from item", 2, 120)
+        time.sleep(wait_s)
+        fly.kill()
+        fly.wait(10)
+        killed = time.monotonic()
+        fly = _mecflight("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        procs.append(fly)
+        stdout, log = fly.communicate(timeout=150)
+        assert fly.returncode == 0, log[-3000:] + stdout[-2000:]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+        stop_process(sitl, signal.SIGINT, wait_s=15)
+    assert "MAVLink 2 signed" in log and "mission item" in log, log[-3000:]
+    data = json.loads((out / "report.json").read_text())
+    run = json.loads((out / "run.json").read_text())
+    assert run["finished"] and run["mode"] == "mission" and len(run["segments"]) == 2
+    assert run["signing_key_file"] == str(key) and "5a" * 32 not in (out / "run.json").read_text()
+    assert all(u["landed"] and not u["lost"] for u in data["uavs"]), data["uavs"]
+    resume = data["resume"]
+    assert resume["segment"] == 1 and resume["gap_s"] is not None and resume["gap_s"] > 0, resume
+    for v in resume["vehicles"]:
+        assert v["mode"] == "AUTO.LOITER" and v["action"] == "taken back", resume  # NAV_DLL_ACT = 1 held it
+    mission = data["mission"]
+    assert [m["upload"]["mission"] for m in mission["uavs"]] == ["on the vehicle, verified"] * 2
+    with (out / "jobs.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == data["jobs"]["total"] == len({r["task_id"] for r in rows}) > 0  # one row per task
+    assert {r["state"] for r in rows} <= TERMINAL and data["jobs"]["lost"] == 0
+    assert resume["tasks_done_before"] > 0 and any(r["routed_by"] == "resume" for r in rows)
+    assert data["realized"]["objective"] is not None
+    print(json.dumps(resume))
+    print(f"killed {wait_s * SPEEDUP:.1f} mission s after the starts; resumed flight took "
+          f"{time.monotonic() - killed:.1f} s wall; gap {resume['gap_s']:.1f} mission s; {data['jobs']}; mission "
+          f"lateness p95 {mission['lateness_p95_s']} s; realised objective {data['realized']['objective']:.6g}, "
+          f"planned {data['planned']['objective']:.6g}")
