@@ -396,14 +396,21 @@ class ResumedFlight(Flight):
 def merge_history(ctx: ResumeContext, runs: list[VehicleRun], t0_s: float) -> None:
     """Put the earlier segments' LOCAL_POSITION_NED, GLOBAL_POSITION_INT and BATTERY_STATUS rows (from their
     tlogs) in front of this segment's, on this segment's clock, so tracking and the horizon's flown energy
-    (the battery counter runs on through the gap) cover the whole mission."""
+    (the battery counter runs on through the gap) cover the whole mission. ``--mode mission``: the first
+    controller's MAV_CMD_MISSION_START from the start item (in its tlog) becomes the vehicle's start, so the
+    report's lateness is the whole mission's."""
     from pymavlink import mavutil
+
+    from mecflight.bridge.codec import mavlink
 
     boot_t0 = ctx.boot_t0_s()
     for run in runs:
         if run.info is None:
             continue
         old = Telemetry()
+        mr = run.mission
+        first_start = mr.seq(mr.mission.start_index) if mr is not None else None
+        started: list[float] = []
         for seg in ctx.run["segments"]:
             names, offsets = seg.get("tlogs") or [], seg.get("boot_minus_clock_s") or []
             if run.index >= len(names) or offsets[run.index] is None:
@@ -416,13 +423,19 @@ def merge_history(ctx: ResumeContext, runs: list[VehicleRun], t0_s: float) -> No
             log = mavutil.mavlink_connection(str(path), robust_parsing=True)
             try:
                 while True:
-                    msg = log.recv_match(type=["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "BATTERY_STATUS"])
+                    msg = log.recv_match(type=["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "BATTERY_STATUS",
+                                               "COMMAND_LONG"])
                     if msg is None:
                         break
                     t_old = msg._timestamp - seg["unix_epoch_us"] / 1e6
-                    old.update(msg, t_old + shift, 0.0, run.info.sysid)
+                    if msg.get_type() != "COMMAND_LONG":
+                        old.update(msg, t_old + shift, 0.0, run.info.sysid)
+                    elif msg.command == mavlink.MAV_CMD_MISSION_START and msg.param1 == first_start:
+                        started.append(t_old + shift)
             finally:
                 log.close()
+        if started and mr.start_s is not None:
+            mr.start_s = min(mr.start_s, started[-1])
         tel = run.telemetry
         first = tel.local[0][0] if tel.local else math.inf
         tel.local[:0] = [r for r in old.local if r[0] < first]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import random
+import re
 import signal
 import subprocess
 import time
@@ -22,17 +23,20 @@ from tests.support.processes import stop_process
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
-SPEEDUP = 10.0
+SPEEDUP = 5.0
 
 
 def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_path, port_offset):
+    # 60 s of slots at x5: the new controller (5-10 s wall to start, connect and check the clock on a loaded
+    # machine) takes the vehicles back half-way through or later. x5, not x10: the vehicle cancels an upload after 5 re-requests 250 ms of its
+    # time apart (150 ms wall at x10, which a loaded machine's stall exceeds)
     scenario = tmp_path / "s.toml"
     scenario.write_text(Scenario().replace(time={"horizon_s": 60.0, "n_slots": 30}, uav={"altitude_m": 30.0},
                                            users={"task_probability": 0.3}).to_toml())
     key = tmp_path / "key.hex"
     key.write_text("5a" * 32 + "\n")
     out = tmp_path / "f"
-    wait_s = random.Random(26).uniform(0.5, 1.5)  # wall s after both missions started: 5-15 mission s into the slots
+    wait_s = random.Random(26).uniform(1.0, 3.0)  # wall s after both missions started: 5-15 mission s
     sitl = _mecflight("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
                       "--signing-key-file", str(key), "--param", "NAV_DLL_ACT=1", "--param", "COM_DL_LOSS_T=5",
                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -69,8 +73,11 @@ def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_pa
     assert resume["segment"] == 1 and resume["gap_s"] is not None and resume["gap_s"] > 0, resume
     for v in resume["vehicles"]:
         assert v["mode"] == "AUTO.LOITER" and v["action"] == "taken back", resume  # NAV_DLL_ACT = 1 held it
+    assert len(re.findall(r"uav\d: resumed — the mission goes on from item \d+", log)) == 2, log[-3000:]
     mission = data["mission"]
-    assert [m["upload"]["mission"] for m in mission["uavs"]] == ["on the vehicle, verified"] * 2
+    for m in mission["uavs"]:
+        assert m["upload"]["mission"] == "on the vehicle, verified"
+        assert m["lateness_s"][-1] is not None, m  # taken back into its mission, it flew it to the last boundary
     with (out / "jobs.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == data["jobs"]["total"] == len({r["task_id"] for r in rows}) > 0  # one row per task
