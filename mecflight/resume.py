@@ -302,8 +302,9 @@ class ResumedFlight(Flight):
                              f"there (run.json's URL); nothing was sent") from None
 
     def not_relaunched(self, run: VehicleRun) -> None:
-        """A vehicle found on the ground without ``--relaunch``: reported, its tasks go elsewhere."""
-        run.landed = True
+        """A vehicle found on the ground without ``--relaunch``: reported, its tasks go elsewhere; it is out of the
+        mission (``lost``, exit 1) though it is safely down."""
+        run.landed = run.lost = True
         run.error = "landed while no controller flew it; not relaunched (fly --resume DIR --relaunch)"
         self._event(run, "not relaunched", "on the ground; its tasks go elsewhere")
         self.observer.on_event(run, "lost", "landed meanwhile", self.clock.now())
