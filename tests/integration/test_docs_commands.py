@@ -246,6 +246,31 @@ VIEW_SPAWN_TO_A_RUNNING_VIEWER = Run("mecflight view plan.json", says=(
     "rerun: streaming to the viewer already on 127.0.0.1:", "logged plan.json: jtoratc"))
 
 
+def _resumed(out: str) -> Check:
+    """``out`` is a flight whose controller was SIGKILLed and resumed: both landed, one terminal row per task, the
+    report's resume block, run.json finished with two segments."""
+    def check(work: Path, output: str) -> None:
+        report = json.loads((work / out / "report.json").read_text())
+        run = json.loads((work / out / "run.json").read_text())
+        assert run["finished"] and len(run["segments"]) == 2, run
+        assert all(u["landed"] and not u["lost"] for u in report["uavs"]), report["uavs"]
+        assert report["resume"]["segment"] == 1 and report["resume"]["gap_s"] > 0, report["resume"]
+        with (work / out / "jobs.csv").open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        assert len(rows) == len({r["task_id"] for r in rows}) == report["jobs"]["total"] > 0
+        assert {r["state"] for r in rows} <= {"done_local", "done_uav", "missed_deadline"}
+    return check
+
+
+# docs/reliability.md, Resume: `fly --connect` on a background SITL, SIGKILLed after slot 0, then the documented
+# line (the vehicles hold in AUTO.LOITER through the gap and are taken back; the 10 slots may be over by then: they
+# are landed from there)
+_KILLED_FLY = ("mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:$((14540 + PORT)) "
+               "udpin://127.0.0.1:$((14541 + PORT)) --out f 2>fly.log >/dev/null & fly=$!; "
+               "for i in $(seq 1200); do grep -q 'mission — slot 0' fly.log && break; sleep 0.1; done; "
+               "sleep 0.3; kill -KILL $fly; wait $fly; ")
+
+
 def _with_background_sitl(fly: str) -> str:
     # `mecflight sitl --speedup 10 &` then the fly line, as docs/flying.md shows them (at the allocator's ports);
     # the SITL is stopped after.
@@ -323,6 +348,12 @@ RUNS: dict[str, Run | str] = {
         Run(_with_background_sitl("mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:$((14540 + PORT)) "
                                   "udpin://127.0.0.1:$((14541 + PORT))"),
             says=("flying on udpin://127.0.0.1:", "at x10"), checks=(_flew("flight", speedup=10.0),)),
+    "mecflight fly --resume f":
+        Run(_with_background_sitl(_KILLED_FLY + "mecflight fly --resume f"),
+            says=("f's vehicles (resuming)", "found — armed, AUTO.LOITER", "resumed — the timeline goes on"),
+            writes=("f/report.json", "f/jobs.csv", "f/uav0.resume1.tlog"), checks=(_resumed("f"),)),
+    "mecflight fly --resume f --relaunch":
+        "run by tests/integration/test_fly_resume_relaunch.py::test_a_vehicle_that_landed_in_the_gap",
     "python tools/bench_bridge.py": "the same program as the --duration line (a 60 s benchmark)",
     # scaled: 2 s, 2 vehicles, the allocator's ports (the clients on 4 ports of the offset's 40 the SITL leaves
     # free; at speed-up 1: the bridge waits for the SITL's first heartbeat
