@@ -247,24 +247,21 @@ VIEW_SPAWN_TO_A_RUNNING_VIEWER = Run("mecflight view plan.json", says=(
 
 
 def _resumed(out: str) -> Check:
-    """``out`` is a flight whose controller was SIGKILLed and resumed: both landed, one terminal row per task, the
-    report's resume block, run.json finished with two segments."""
+    """``out``'s controller was SIGKILLed and resumed: both landed, one terminal row per task, a resume block."""
     def check(work: Path, output: str) -> None:
         report = json.loads((work / out / "report.json").read_text())
         run = json.loads((work / out / "run.json").read_text())
         assert run["finished"] and len(run["segments"]) == 2, run
         assert all(u["landed"] and not u["lost"] for u in report["uavs"]), report["uavs"]
         assert report["resume"]["segment"] == 1 and report["resume"]["gap_s"] > 0, report["resume"]
-        with (work / out / "jobs.csv").open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        rows = list(csv.DictReader((work / out / "jobs.csv").read_text().splitlines()))
         assert len(rows) == len({r["task_id"] for r in rows}) == report["jobs"]["total"] > 0
         assert {r["state"] for r in rows} <= {"done_local", "done_uav", "missed_deadline"}
     return check
 
 
 # docs/reliability.md, Resume: `fly --connect` on a background SITL, SIGKILLed after slot 0, then the documented
-# line (the vehicles hold in AUTO.LOITER through the gap and are taken back; the 10 slots may be over by then: they
-# are landed from there)
+# line (the vehicles hold in AUTO.LOITER through the gap and are taken back, and land)
 _KILLED_FLY = ("mecflight fly plan.json --speedup 10 --connect udpin://127.0.0.1:$((14540 + PORT)) "
                "udpin://127.0.0.1:$((14541 + PORT)) --out f 2>fly.log >/dev/null & fly=$!; "
                "for i in $(seq 1200); do grep -q 'mission — slot 0' fly.log && break; sleep 0.1; done; "
