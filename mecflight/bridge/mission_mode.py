@@ -43,7 +43,8 @@ from mecflight.export import FlightMission, flight_missions
 if TYPE_CHECKING:
     from mecflight.bridge.flight import Flight, VehicleRun
 
-__all__ = ["MissionRun", "START_MARGIN_S", "check_missions", "fix_slot0", "fly_mission_vehicle"]
+__all__ = ["MissionRun", "START_MARGIN_S", "check_missions", "fix_slot0", "fly_mission_vehicle", "follow_mission",
+           "vehicle_limits", "wait_at_runup"]
 
 START_MARGIN_S = 1.0  # mission s between the last vehicle at its run-up point and the first MISSION_START
 RUNUP_REACHED_M = 3.0  # at the run-up point: this close, and slower than RUNUP_STILL_M_S
@@ -75,7 +76,7 @@ async def fly_mission_vehicle(flight: "Flight", run: "VehicleRun") -> None:
         home = await flight.connect_vehicle(run)
         await flight._home_gate.arrive(run.index, run.frame)
         ardupilot = run.info.autopilot is Autopilot.ARDUPILOT
-        accel, jerk = await _vehicle_limits(b, ardupilot, timeouts.command_s)
+        accel, jerk = await vehicle_limits(b, ardupilot, timeouts.command_s)
         if accel is not None or jerk is not None:  # the speed items and the run-up allow for this vehicle's limits
             fm = flight_missions(flight.plan, flight.config.zones, accel_m_s2=accel, jerk_m_s3=jerk)[run.index]
             flight.missions = (*flight.missions[:run.index], fm, *flight.missions[run.index + 1:])
@@ -101,7 +102,7 @@ async def fly_mission_vehicle(flight: "Flight", run: "VehicleRun") -> None:
         last = mr.seq(len(fm.mission.mission) - 1)
         await b.start_mission(mr.seq(0), last, timeouts.offboard_s)
         event(run, "takeoff", "mission started from item 0: take-off, then the run-up point")
-        await _wait_at_runup(flight, run, mr)
+        await wait_at_runup(flight, run, mr)
         event(run, "run-up", f"loitering at the run-up point, {fm.runup_s:.1f} s before slot 0")
         # The run-up is predicted while waiting (a model run: CPU time that must not delay anyone's start), then
         # corrected for how far the loiter has crept since, at the run-up speed.
@@ -114,7 +115,7 @@ async def fly_mission_vehicle(flight: "Flight", run: "VehicleRun") -> None:
         await b.start_mission(mr.seq(fm.start_index), last, timeouts.command_s * 2)
         event(run, "mission", f"started from item {mr.seq(fm.start_index)}; slot 0 at t = "
               f"{slot0 - flight.result.t0_s:.1f} s")
-        await _follow_mission(flight, run, mr, slot0)
+        await follow_mission(flight, run, mr, slot0)
         run.landed = True
         event(run, "landed")
     except BaseException as exc:
@@ -161,7 +162,7 @@ def fix_slot0(flight: "Flight") -> float:
     return slot0
 
 
-async def _vehicle_limits(backend, ardupilot: bool, timeout_s: float) -> tuple[float | None, float | None]:
+async def vehicle_limits(backend, ardupilot: bool, timeout_s: float) -> tuple[float | None, float | None]:
     """The autopilot's horizontal acceleration and jerk limits: PX4 MPC_ACC_HOR_MAX / MPC_JERK_MAX, ArduPilot
     WPNAV_ACCEL (cm/s²; its jerk has no single parameter), the built-in SITL's PX4 names as a fallback."""
     accel = await backend.read_param("WPNAV_ACCEL" if ardupilot else "MPC_ACC_HOR_MAX", timeout_s)
@@ -240,7 +241,7 @@ def _local_xy(run: "VehicleRun", area_xy: np.ndarray) -> np.ndarray:
     return run.frame.to_local_ned(np.array([area_xy[0], area_xy[1], 0.0]))[:2]
 
 
-async def _wait_at_runup(flight: "Flight", run: "VehicleRun", mr: MissionRun) -> None:
+async def wait_at_runup(flight: "Flight", run: "VehicleRun", mr: MissionRun) -> None:
     """Until the vehicle loiters at its run-up point (bounded: climb, transit at 5 m/s, a minute)."""
     fm, tel = mr.mission, run.telemetry
     target = _local_xy(run, np.asarray(fm.runup_m))
@@ -258,7 +259,7 @@ async def _wait_at_runup(flight: "Flight", run: "VehicleRun", mr: MissionRun) ->
     await run.backend._wait_state(there, timeout, "run-up", "the run-up point (loitering)")
 
 
-async def _follow_mission(flight: "Flight", run: "VehicleRun", mr: MissionRun, slot0: float) -> None:
+async def follow_mission(flight: "Flight", run: "VehicleRun", mr: MissionRun, slot0: float) -> None:
     """Watch the vehicle fly until it is down: record link outages and progress; end a vehicle that left."""
     clock, b, timeouts, tel = flight.clock, run.backend, flight.config.timeouts, run.telemetry
     plan = flight.plan
