@@ -31,7 +31,6 @@ the planner's exact slot assignment over the remaining UAVs (or go local).
 from __future__ import annotations
 
 import asyncio
-import csv
 import enum
 import hashlib
 import math
@@ -338,12 +337,12 @@ class Ledger:
     def write_csv(self, path: str | Path) -> None:
         """The compacted ledger: one row per task in (slot, user) order, written atomically over the journal."""
         from mecflight.atomic import write_text
-        from mecflight.journal import COLUMNS, _line, _row
+        from mecflight.journal import COLUMNS, csv_line, jobs_row
 
-        lines = [_line(COLUMNS)]
+        lines = [csv_line(COLUMNS)]
         for task in self.tasks:
             r = self.results.get(task.task_id)
-            lines.append(_line(_row(task, r, self.routes.get(task.task_id), task.task_id in self.rerouted)))
+            lines.append(csv_line(jobs_row(task, r, self.routes.get(task.task_id), task.task_id in self.rerouted)))
         write_text(path, "".join(lines))
 
 

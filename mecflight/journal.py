@@ -20,7 +20,7 @@ from planner.errors import InputError
 
 from mecflight.dispatch import JobState, Route, Task, TaskResult
 
-__all__ = ["COLUMNS", "ROUTED", "Journal", "JournalState", "read_journal"]
+__all__ = ["COLUMNS", "ROUTED", "Journal", "JournalState", "csv_line", "jobs_row", "read_journal"]
 
 COLUMNS = ("task_id", "slot", "user", "bits", "deadline_s", "planned_where", "planned_delay_s", "where",
            "realized_delay_s", "met_deadline", "state", "rerouted", "rate_bps", "cpu_hz", "queue_wait_s",
@@ -28,13 +28,13 @@ COLUMNS = ("task_id", "slot", "user", "bits", "deadline_s", "planned_where", "pl
 ROUTED = "routed"  # a journal row's state when the task is released on a route (not a terminal state)
 
 
-def _line(values) -> str:
+def csv_line(values) -> str:
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerow(values)
     return buf.getvalue()
 
 
-def _row(task: Task, r: TaskResult | None, route: Route | None, rerouted: bool, state: str | None = None) -> list:
+def jobs_row(task: Task, r: TaskResult | None, route: Route | None, rerouted: bool, state: str | None = None) -> list:
     """One jobs.csv row: the task's result (terminal), or with ``state`` ``routed`` or ``lost`` only its route."""
     planned = "local" if task.planned_uav is None else f"uav{task.planned_uav}"
     planned = planned if task.foreseen else "unforeseen"
@@ -68,7 +68,7 @@ class Journal:
         flags = os.O_WRONLY | os.O_CREAT | os.O_APPEND | (os.O_TRUNC if fresh else 0)
         self._fd: int | None = os.open(self.path, flags, 0o644)
         if fresh:
-            self._write(_line(COLUMNS))
+            self._write(csv_line(COLUMNS))
         elif not self.path.read_bytes().endswith(b"\n"):
             self._write("\n")  # a row torn by the kill ends here; the reader skips it
 
@@ -77,10 +77,10 @@ class Journal:
             os.write(self._fd, line.encode())
 
     def routed(self, task: Task, route: Route) -> None:
-        self._write(_line(_row(task, None, route, route.rerouted, state=ROUTED)))
+        self._write(csv_line(jobs_row(task, None, route, route.rerouted, state=ROUTED)))
 
     def finished(self, result: TaskResult, route: Route | None) -> None:
-        self._write(_line(_row(result.task, result, route, result.rerouted)))
+        self._write(csv_line(jobs_row(result.task, result, route, result.rerouted)))
 
     def close(self) -> None:
         if self._fd is not None:

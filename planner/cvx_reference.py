@@ -27,7 +27,7 @@ from planner.keepout import keepout_rows
 from planner.model import Decisions, objective_weights
 from planner.scenario import Scenario
 from planner.solvers import SolveStatus, solve_model
-from planner.trajectory import (StepSolution, _induced_y, interior_speed_floor, objective_scale,
+from planner.trajectory import (StepSolution, induced_y, interior_speed_floor, objective_scale,
                                 planned_accel_max_m_s2, rate_tangent)
 
 __all__ = ["CvxStep", "ScaProblem", "allocate_cpu_cvxpy", "kkt_allocation_cvxpy", "lp_relaxation_cvxpy", "sca_problem",
@@ -76,7 +76,7 @@ def sca_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: f
     c = np.asarray(scenario.wind.vector_m_s)  # the forecast wind: propulsion at the airspeed v − c
     air_r = v_r - c
     air_speed_r = np.linalg.norm(air_r, axis=2)
-    y_r = _induced_y(air_speed_r, v0)
+    y_r = induced_y(air_speed_r, v0)
 
     L = 100.0  # positions in hectometres (and distances² in hm²) keep the problem well scaled
     q = [cp.Variable((N, 2)) for _ in range(M)]  # hm

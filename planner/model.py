@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.instance import Instance
-from planner.queueing import _CAPACITY_RTOL, QueueState, admit
+from planner.queueing import CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Channel, Propulsion, Scenario
 
 __all__ = [
@@ -304,7 +304,7 @@ def _serial_servers(uav_of: np.ndarray, share_hz: np.ndarray, n_uav: int, capaci
     m, s = uav_of[on], share_hz[on]
     order = np.argsort(m, kind="stable")
     m, s = m[order], s[order]
-    fits_beside = (m[1:] == m[:-1]) & ~(s[1:] + s[:-1] > capacity_hz * (1.0 + _CAPACITY_RTOL))
+    fits_beside = (m[1:] == m[:-1]) & ~(s[1:] + s[:-1] > capacity_hz * (1.0 + CAPACITY_RTOL))
     bad = np.zeros(n_uav, dtype=bool)
     bad[m[1:][fits_beside]] = True
     bad[m[~(s > 0)]] = True  # admit raises for these: leave them to it

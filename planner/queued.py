@@ -43,7 +43,7 @@ import numpy as np
 from planner.allocation import deadline_floor_hz
 from planner.instance import Instance
 from planner.model import Weights
-from planner.queueing import _CAPACITY_RTOL, QueueState, admit
+from planner.queueing import CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Scenario
 
 __all__ = ["QueuedSlot", "queued_offloading", "queued_offloading_levels", "queued_share_hz",
@@ -214,7 +214,7 @@ class _ServerQueues:
     def __init__(self, n_uav: int, capacity_hz: float, base_share_hz: float,
                  states: Sequence[QueueState] | None = None) -> None:
         self.capacity_hz = capacity_hz
-        self.limit_hz = capacity_hz * (1.0 + _CAPACITY_RTOL)
+        self.limit_hz = capacity_hz * (1.0 + CAPACITY_RTOL)
         self.base_hz = min(base_share_hz, capacity_hz)
         self.states = [QueueState()] * n_uav if states is None else list(states)  # a replan's measured queues
         self.last_start = np.array([q.last_start_s for q in self.states], dtype=float)

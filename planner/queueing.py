@@ -32,9 +32,9 @@ import bisect
 import math
 from dataclasses import dataclass
 
-__all__ = ["QueueState", "admit"]
+__all__ = ["CAPACITY_RTOL", "QueueState", "admit"]
 
-_CAPACITY_RTOL = 1e-12  # shares summing to the capacity up to rounding still fit
+CAPACITY_RTOL = 1e-12  # shares summing to the capacity up to rounding still fit
 
 
 @dataclass(frozen=True)
@@ -57,11 +57,11 @@ def admit(state: QueueState, capacity_hz: float, ready_s: float, share_hz: float
         raise ValueError(f"a task needs a positive CPU share (got {share_hz!r} Hz)")
     t = max(ready_s, state.last_start_s)
     jobs = [j for j in state.running if j[0] > t]
-    if jobs and share + min(s for _, s in jobs) > capacity_hz * (1.0 + _CAPACITY_RTOL):
+    if jobs and share + min(s for _, s in jobs) > capacity_hz * (1.0 + CAPACITY_RTOL):
         # No running job fits beside this one (any non-empty subset of them leaves no room), so the
         # loop below would wait for every one: start at the last finish, in one step, not len(jobs).
         t, jobs = jobs[-1][0], []
-    while jobs and sum(s for _, s in jobs) + share > capacity_hz * (1.0 + _CAPACITY_RTOL):
+    while jobs and sum(s for _, s in jobs) + share > capacity_hz * (1.0 + CAPACITY_RTOL):
         t = jobs[0][0]  # wait for the next finish
         jobs = [j for j in jobs if j[0] > t]
     finish = t + work_cycles / share

@@ -24,7 +24,7 @@ from planner.keepout import hull_rows
 from planner.model import Decisions
 from planner.scenario import Scenario
 from planner.solvers import conic_backend, solve_conic
-from planner.trajectory import _step_problem, _unpack
+from planner.trajectory import step_problem, unpack_step
 
 __all__ = ["RestoreResult", "RestoreStatus", "hull_shortfall_m", "restore_clearance"]
 
@@ -90,7 +90,7 @@ def restore_clearance(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray
     solve_s, done, status = 0.0, 0, RestoreStatus.ITERATION_LIMIT
     while shortfall > 0 and done < steps:
         d = Decisions(pos, vel, acc, np.zeros(shape, dtype=bool), np.zeros(shape))
-        data, idx = _step_problem(scenario, instance, d, trust, None, None, restore_m=buffer_m)
+        data, idx = step_problem(scenario, instance, d, trust, None, None, restore_m=buffer_m)
         P, q, A, b, n_zero, n_nonneg, soc_dims = data
         sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, backend=backend)
         solve_s += sol.solve_s
@@ -98,7 +98,7 @@ def restore_clearance(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray
         if sol.x is None:
             status = RestoreStatus.SOLVER_FAILED
             break
-        new = _unpack(sol.x, idx, d)
+        new = unpack_step(sol.x, idx, d)
         after, total_after = hull_shortfall_m(scenario, new.pos_m, new.vel_m_s)
         if total_after > total - _PROGRESS_M:  # the rows never let the sum grow: only round-off is left
             status = RestoreStatus.STALLED

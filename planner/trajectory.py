@@ -55,8 +55,9 @@ from planner.scenario import Scenario
 from planner.separation import SeparationRows, separation_candidates, separation_rows, violated_rows
 from planner.solvers import MODEL_BACKEND, SolveStatus, conic_backend, solve_conic
 
-__all__ = ["ACCEL_MARGIN", "RateTangent", "ScaResult", "StepSolution", "StepStatus", "induced_bound", "interior_speed_floor",
-           "objective_scale", "optimise_trajectory", "planned_accel_max_m_s2", "rate_tangent", "solve_step", "step_objective_at"]
+__all__ = ["ACCEL_MARGIN", "RateTangent", "ScaResult", "StepSolution", "StepStatus", "induced_bound", "induced_y",
+           "interior_speed_floor", "objective_scale", "optimise_trajectory", "planned_accel_max_m_s2", "rate_tangent",
+           "solve_step", "step_objective_at", "step_problem", "unpack_step"]
 
 _L = 100.0  # metres per internal length unit
 _V = 10.0  # m/s per internal speed unit (velocities and the speed epigraph w)
@@ -102,7 +103,7 @@ def induced_bound(y: np.ndarray, v: np.ndarray, y_r: np.ndarray, v_r: np.ndarray
     return y_r**2 + 2 * y_r * (y - y_r) + (2 * np.sum(v_r * v, axis=-1) - np.sum(v_r * v_r, axis=-1)) / v0**2
 
 
-def _induced_y(speed: np.ndarray, v0: float) -> np.ndarray:
+def induced_y(speed: np.ndarray, v0: float) -> np.ndarray:
     v2 = speed**2
     return np.sqrt(np.sqrt(1 + v2**2 / (4 * v0**4)) - v2 / (2 * v0**2))
 
@@ -130,7 +131,7 @@ def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend):
     return sol.x, sol.solve_s, sol.status, sol.text
 
 
-def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float, w,
+def step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float, w,
                   separation: SeparationRows | None = None, restore_m: float | None = None):
     """Assemble the convex step at the current point d. Returns data and unpacking indices.
 
@@ -149,7 +150,7 @@ def _step_problem(scenario: Scenario, instance: Instance, d: Decisions, trust_m:
     c = np.asarray(scenario.wind.vector_m_s) if scenario.wind.speed_m_s > 0 else None
     air_r = v_r if c is None else v_r - c
     air_speed_r = speed_r if c is None else np.linalg.norm(air_r, axis=2)
-    y_r = _induced_y(air_speed_r, prop.induced_velocity_m_s)
+    y_r = induced_y(air_speed_r, prop.induced_velocity_m_s)
 
     # Offloaded pairs k = (n, u, m) — the only ones whose rate matters.
     kn, ku, km = np.nonzero(d.offload & (instance.task_bits[:, :, None] > 0))
@@ -463,15 +464,15 @@ _SEPARATION_ROUNDS = 6  # rounds of added rows before the step states every cand
 
 
 def _solve_rows(scenario, instance, d, trust_m, w, backend, separation) -> StepSolution:
-    data, idx = _step_problem(scenario, instance, d, trust_m, w, separation)
+    data, idx = step_problem(scenario, instance, d, trust_m, w, separation)
     x, solve_s, status, text = _solve_conic(*data, backend)
     if x is None:
         return StepSolution(None, float("nan"), status, text, solve_s)
     P, q = data[0], data[1]
-    return StepSolution(_unpack(x, idx, d), float(q @ x + 0.5 * x @ (P @ x)), status, text, solve_s)
+    return StepSolution(unpack_step(x, idx, d), float(q @ x + 0.5 * x @ (P @ x)), status, text, solve_s)
 
 
-def _unpack(x: np.ndarray, idx, d: Decisions) -> Decisions:
+def unpack_step(x: np.ndarray, idx, d: Decisions) -> Decisions:
     iq, iv, ia = idx
     pos = x[iq] * _L
     vel = x[iv] * _V

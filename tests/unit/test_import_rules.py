@@ -55,3 +55,17 @@ def test_no_module_is_much_over_600_lines():
     sizes = {str(p.relative_to(ROOT)): len(p.read_text(encoding="utf-8").splitlines())
              for pkg in ("planner", "sitl", "mecflight") for p in (ROOT / pkg).rglob("*.py")}
     assert not {m: n for m, n in sizes.items() if n > 650}, sorted(sizes.items(), key=lambda kv: -kv[1])[:5]
+
+
+def test_no_product_module_imports_another_modules_private_names():
+    """A split made for the size cap must not leave private coupling behind: what a sibling uses is public."""
+    bad = []
+    for pkg in ("planner", "sitl", "mecflight"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module \
+                        and node.module.split(".")[0] in ("planner", "sitl", "mecflight"):
+                    private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+                    if private:
+                        bad.append((str(path.relative_to(ROOT)), node.module, private))
+    assert not bad, bad

@@ -18,7 +18,7 @@ from planner.keepout import hull_rows, point_clearance_m, segment_clearance_m, t
 from planner.model import Decisions, objective_weights
 from planner.reference import reference_loop
 from planner.scenario import NoFlyZone, Scenario, load_scenario
-from planner.trajectory import StepStatus, _step_problem, optimise_trajectory, solve_step
+from planner.trajectory import StepStatus, step_problem, optimise_trajectory, solve_step
 
 CIRCLE = NoFlyZone(center_m=(0.0, 0.0), radius_m=50.0, margin_m=10.0)
 SQUARE = NoFlyZone(polygon_m=((-40.0, -30.0), (40.0, -30.0), (40.0, 30.0), (-40.0, 30.0)), margin_m=5.0)
@@ -147,7 +147,7 @@ def test_zone_free_steps_are_bit_identical_to_before_zones():
     off = np.zeros(shape, bool)
     off[3, 2, 0] = off[10, 5, 1] = True
     d = Decisions(loop.pos_m, loop.vel_m_s, loop.acc_m_s2, off, np.where(off, 6e8, 0.0))
-    (P, q, A, b, nz, nn, soc), _ = _step_problem(s, inst, d, 200.0, objective_weights(s, inst))
+    (P, q, A, b, nz, nn, soc), _ = step_problem(s, inst, d, 200.0, objective_weights(s, inst))
     h = hashlib.sha256()
     for x in (loop.pos_m, loop.vel_m_s, P.toarray(), q, A.toarray(), b, np.array([nz, nn, *soc])):
         h.update(np.ascontiguousarray(x, dtype=float).tobytes())

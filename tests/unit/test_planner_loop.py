@@ -12,7 +12,7 @@ from planner.local import plan_local
 from planner.model import channel_gain, los_probability, rate_bps
 from planner.result import Status
 from planner.scenario import Scenario
-from planner.trajectory import _induced_y, induced_bound, rate_tangent
+from planner.trajectory import induced_y, induced_bound, rate_tangent
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def test_induced_power_and_linearised_bounds_hold_everywhere():
     rng = np.random.default_rng(1)
     v0 = Scenario().propulsion.induced_velocity_m_s
     v_r = rng.normal(0, 25, (200, 2))
-    y_r = _induced_y(np.linalg.norm(v_r, axis=1), v0)
+    y_r = induced_y(np.linalg.norm(v_r, axis=1), v0)
     v = rng.normal(0, 40, (200, 2))
     y = rng.uniform(0.01, 2, 200)
     assert np.all(induced_bound(y, v, y_r, v_r, v0) <= y**2 + np.sum(v * v, axis=1) / v0**2 + 1e-12)
