@@ -8,12 +8,14 @@ next; the loop stops when |Δρ|/|ρ| ≤ ε or at the iteration cap.
 The blocks are parameterised so the baselines can swap one of them
 (random/nearest/matching offloading, equal CPU shares, fixed trajectories).
 A rule-based offloading may be taken as given instead of having to lower ρ
-(``Blocks.offload_must_improve``/``offload_given_always``); only those
-baselines give up the monotonicity, JTORATC keeps it.
+(:class:`OffloadRule`); only those baselines give up the monotonicity, JTORATC
+keeps it. Under queued compute a method may also propose the backlog-aware A/F
+of :mod:`planner.queued` (:class:`QueuedProposal`).
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -34,7 +36,7 @@ from planner.result import PlanResult, Status, Timings
 from planner.scenario import Scenario
 from planner.trajectory import optimise_trajectory
 
-__all__ = ["Blocks", "OffloadStep", "deadline_floor_hz", "feasible_allocation", "kkt_problem", "plan_jtoratc",
+__all__ = ["Blocks", "OffloadRule", "OffloadStep", "QueuedProposal", "deadline_floor_hz", "feasible_allocation", "kkt_problem", "plan_jtoratc",
            "resolve_strategy", "run_bcd"]
 
 
@@ -51,6 +53,36 @@ OffloadFn = Callable[[Scenario, Instance, Decisions, Evaluation, Weights, int], 
 AllocateFn = Callable[[Scenario, Instance, np.ndarray, np.ndarray, Weights], np.ndarray]
 
 
+class OffloadRule(enum.Enum):
+    """When the offload block's proposal replaces the incumbent A."""
+
+    IMPROVE = "improve"  # only where it lowers ρ: the loop is monotone (JTORATC and the optimising baselines)
+    # A rule that ignores the objective (random, matching) is taken as given on the first outer iteration ...
+    GIVEN_FIRST = "given-first"
+    # ... or on every one, so a rule that depends on Q (nearest) follows the trajectory; not monotone.
+    GIVEN_ALWAYS = "given-always"
+
+    def given(self, outer: int) -> bool:
+        """Whether outer iteration ``outer`` takes the proposal without comparing ρ."""
+        return self is OffloadRule.GIVEN_ALWAYS or (self is OffloadRule.GIVEN_FIRST and outer == 1)
+
+
+class QueuedProposal(enum.Enum):
+    """Under compute.occupancy = "queued", what the backlog-aware A/F step of :mod:`planner.queued` adds."""
+
+    NONE = "none"
+    # At concurrency k = 1, its A re-shared by the method's own allocation rule (ERJOTC's equal shares).
+    ONE_AT_A_TIME = "one-at-a-time"
+    # At every concurrency k = 1 … S_max, keeping that step's own shares (JTORATC's, JORACT's, JORAPT's).
+    EVERY_CONCURRENCY = "every-concurrency"
+
+    def levels(self, scenario: Scenario) -> range:
+        """The concurrencies k proposed (empty without queued compute)."""
+        if self is QueuedProposal.NONE or scenario.compute.occupancy != "queued":
+            return range(1, 1)
+        return range(1, (scenario.uav.tasks_per_slot_max if self is QueuedProposal.EVERY_CONCURRENCY else 1) + 1)
+
+
 @dataclass(frozen=True)
 class Blocks:
     name: str
@@ -59,17 +91,8 @@ class Blocks:
     optimise_trajectory: bool = True
     # A fixed trajectory replacing the reference loop as Q⁰ (JORACT/JORAPT); None: the loop.
     start: Callable[[Scenario], Decisions] | None = None
-    # Methods whose offloading ignores the objective (random, nearest, matching) take their A as given
-    # on the first outer iteration instead of only when it lowers ρ ...
-    offload_must_improve: bool = True
-    # ... and, with this set too, on every outer iteration, so a rule that depends on Q (nearest,
-    # matching) follows the trajectory. Such a loop is not monotone; JTORATC never sets it.
-    offload_given_always: bool = False
-    # Under compute.occupancy = "queued", also propose the backlog-aware A/F of planner.queued.
-    sees_queues: bool = False
-    # ... at every concurrency k = 1 … S_max, keeping that step's own shares (JTORATC's allocation,
-    # which JORACT/JORAPT share); unset, the step runs at k = 1 and the method re-shares its A.
-    queued_concurrency: bool = False
+    offload_rule: OffloadRule = OffloadRule.IMPROVE
+    queued: QueuedProposal = QueuedProposal.NONE
     # Re-run P1.1/P1.2 once at the final trajectory (kept if ρ drops), so the plan's (A, F) is the
     # offloading step's answer at its own Q, not at the Q before the last SCA step.
     final_offload: bool = False
@@ -236,84 +259,72 @@ def run_bcd(
     else:
         current = Decisions(base.pos_m, base.vel_m_s, base.acc_m_s2, np.zeros(shape, dtype=bool), np.zeros(shape))
     w = objective_weights(scenario, instance)
-    ev = evaluate(scenario, instance, current)
-    rho = ev.metrics.objective
-    history = [rho]
+    best = _Incumbent(current, evaluate(scenario, instance, current))
+    history = [best.rho]
     solver_s = 0.0
     sca_total = 0
     sca_status: list[str] = []
     max_violation = 0.0
     status = Status.ITERATION_LIMIT
     outer = 0
-    queued = blocks.sees_queues and scenario.compute.occupancy == "queued"
+    levels = blocks.queued.levels(scenario)
     settled: Decisions | None = None  # where the last SCA call stopped for want of a predicted gain
     offload_useful = True  # drop_losing_offload: whether the offload block's A/F is still the one kept
+
+    def at_same_q(offload: np.ndarray, cpu: np.ndarray) -> tuple[Decisions, Evaluation]:
+        candidate = replace(best.d, offload=offload, cpu_hz=cpu)
+        return candidate, evaluate(scenario, instance, candidate, rate_bps_override=best.ev.rate_bps)
+
     for outer in range(1, scenario.solver.outer_iterations_max + 1):
-        rho_start = rho
+        rho_start = best.rho
         # P1.1 then P1.2 — keep the old A/F unless the pair lowers ρ.
-        dropped = queued and blocks.drop_losing_offload and not offload_useful
+        dropped = bool(levels) and blocks.drop_losing_offload and not offload_useful
         if dropped:
-            step = OffloadStep(current.offload)  # re-allocating the kept A, as a rejected proposal would
+            step = OffloadStep(best.d.offload)  # re-allocating the kept A, as a rejected proposal would
         else:
-            step = blocks.offload(scenario, instance, current, ev, w, outer)
+            step = blocks.offload(scenario, instance, best.d, best.ev, w, outer)
         solver_s += step.solver_s
         max_violation = max(max_violation, step.violation)
-        offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
-        candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
-        given = not warm and not blocks.offload_must_improve and (outer == 1 or blocks.offload_given_always)
-        accepted = ev_c.metrics.objective < rho or given
+        given = not warm and blocks.offload_rule.given(outer)
+        accepted = best.offer(*at_same_q(*blocks.allocate(scenario, instance, step.offload, best.ev.rate_bps, w)),
+                              given=given)
         offload_useful = accepted and not dropped  # a re-allocation winning does not bring the block back
-        if accepted:
-            current, ev, rho = candidate, ev_c, ev_c.metrics.objective
-        else:
+        if not accepted:
             # Re-allocate the kept A: KKT is optimal for it, so this cannot raise ρ.
-            offload, cpu = blocks.allocate(scenario, instance, current.offload, ev.rate_bps, w)
-            candidate = replace(current, offload=offload, cpu_hz=cpu)
-            ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
-            if ev_c.metrics.objective <= rho:
-                current, ev, rho = candidate, ev_c, ev_c.metrics.objective
-        if queued:
-            levels = scenario.uav.tasks_per_slot_max if blocks.queued_concurrency else 1
-            rate = ev.rate_bps
-            for offload, cpu in queued_offloading_levels(scenario, instance, rate, w, range(1, levels + 1)):
-                if not blocks.queued_concurrency:
+            best.offer(*at_same_q(*blocks.allocate(scenario, instance, best.d.offload, best.ev.rate_bps, w)),
+                       ties=True)
+        if levels:
+            rate = best.ev.rate_bps
+            for offload, cpu in queued_offloading_levels(scenario, instance, rate, w, levels):
+                if blocks.queued is QueuedProposal.ONE_AT_A_TIME:
                     offload, cpu = blocks.allocate(scenario, instance, offload, rate, w)  # its own share rule
-                candidate = replace(current, offload=offload, cpu_hz=cpu)
-                ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
-                if ev_c.metrics.objective < rho:
-                    current, ev, rho = candidate, ev_c, ev_c.metrics.objective
+                if best.offer(*at_same_q(offload, cpu)):
                     offload_useful = False
         # P1.3 — not where the last SCA call settled on exactly these (Q, A, F): its last step predicted
         # no gain at the full trust region from here (a new call would repeat that solve) or from a
         # point it left by less than the tolerance (a new call would start by predicting about none).
-        if blocks.optimise_trajectory and not (settled is not None and _same(current, settled)):
-            sca = optimise_trajectory(scenario, instance, current)
+        if blocks.optimise_trajectory and not (settled is not None and _same(best.d, settled)):
+            sca = optimise_trajectory(scenario, instance, best.d)
             solver_s += sca.solver_s
             sca_total += sca.iterations
             sca_status.extend(st.value for st in sca.statuses)
             settled = sca.decisions if sca.settled else None
-            if sca.objective < rho:
-                current = sca.decisions
-                ev = evaluate(scenario, instance, current)
-                rho = ev.metrics.objective
-        history.append(rho)
+            if sca.objective < best.rho:
+                best.offer(sca.decisions, evaluate(scenario, instance, sca.decisions), given=True)
+        history.append(best.rho)
         if progress is not None:
-            progress(outer, rho)
-        if abs(rho_start - rho) <= scenario.solver.outer_tolerance * max(abs(rho_start), 1e-12):
+            progress(outer, best.rho)
+        if abs(rho_start - best.rho) <= scenario.solver.outer_tolerance * max(abs(rho_start), 1e-12):
             status = Status.CONVERGED
             break
-    dropped = queued and blocks.drop_losing_offload and not offload_useful
+    dropped = bool(levels) and blocks.drop_losing_offload and not offload_useful
     if blocks.final_offload and blocks.optimise_trajectory and not dropped:
         # The last SCA step moved Q after the last P1.1: re-solve (A, F) at the final Q.
-        step = blocks.offload(scenario, instance, current, ev, w, outer + 1)
+        step = blocks.offload(scenario, instance, best.d, best.ev, w, outer + 1)
         solver_s += step.solver_s
-        offload, cpu = blocks.allocate(scenario, instance, step.offload, ev.rate_bps, w)
-        candidate = replace(current, offload=offload, cpu_hz=cpu)
-        ev_c = evaluate(scenario, instance, candidate, rate_bps_override=ev.rate_bps)  # same Q
-        if ev_c.metrics.objective < rho:
-            current, ev, rho = candidate, ev_c, ev_c.metrics.objective
-            history[-1] = rho
+        if best.offer(*at_same_q(*blocks.allocate(scenario, instance, step.offload, best.ev.rate_bps, w))):
+            history[-1] = best.rho
+    current, ev = best.d, best.ev
     solvers = {"trajectory": conic_backend(scenario.solver.backend)} if blocks.optimise_trajectory else {}
     if scenario.solver.backend == MODEL_BACKEND and blocks.allocate is _kkt and scenario.compute.occupancy != "queued":
         solvers["allocation"] = MODEL_BACKEND  # P1.2 ran through cvxpy too (queued shares are no KKT)
@@ -327,6 +338,21 @@ def run_bcd(
         details={**({"rounding_violation": max_violation} if max_violation else {}),
                  **({"solvers": solvers} if solvers else {})},
     )
+
+
+class _Incumbent:
+    """The loop's current point (d, its evaluation, ρ) and the one rule for replacing it."""
+
+    def __init__(self, d: Decisions, ev: Evaluation) -> None:
+        self.d, self.ev, self.rho = d, ev, ev.metrics.objective
+
+    def offer(self, d: Decisions, ev: Evaluation, *, given: bool = False, ties: bool = False) -> bool:
+        """Take (d, ev) if it lowers ρ (``ties``: or equals it), or unconditionally if ``given``."""
+        rho = ev.metrics.objective
+        if not (given or rho < self.rho or (ties and rho <= self.rho)):
+            return False
+        self.d, self.ev, self.rho = d, ev, rho
+        return True
 
 
 def _same(a: Decisions, b: Decisions) -> bool:
@@ -362,7 +388,7 @@ def plan_jtoratc(
     # proposed.
     refine = scenario.compute.occupancy != "queued"
     blocks = Blocks("jtoratc", optimal_offload(strategy, refine), _kkt, final_offload=not strategy.linear,
-                    sees_queues=True, queued_concurrency=True, drop_losing_offload=True,
+                    queued=QueuedProposal.EVERY_CONCURRENCY, drop_losing_offload=True,
                     start=None if warm_start is None else (lambda _scenario: warm_start))
     result = run_bcd(scenario, instance, blocks, progress)
     details = {**result.details, "offloading": strategy.value}

@@ -59,8 +59,8 @@ from planner.errors import InputError
 from planner.instance import Instance
 from planner.keepout import trajectory_clearance
 from planner.reference import Infeasible
-from planner.jtoratc import (Blocks, OffloadStep, deadline_floor_hz, feasible_allocation, optimal_offload,
-                             parse_strategy, resolve_strategy, run_bcd)
+from planner.jtoratc import (Blocks, OffloadRule, OffloadStep, QueuedProposal, deadline_floor_hz, feasible_allocation,
+                             optimal_offload, parse_strategy, resolve_strategy, run_bcd)
 from planner.model import Decisions, Evaluation, Weights, uav_user_distance_m
 from planner.offloading import Strategy, cpu_estimate, offload_costs
 from planner.result import PlanResult
@@ -173,21 +173,21 @@ def _run(scenario: Scenario, instance: Instance, blocks: Blocks, progress: Progr
 def plan_rojratc(scenario: Scenario, instance: Instance, offloading: str | None = None,
                  progress: Progress = None) -> PlanResult:
     _no_offloading_option("rojratc", offloading)
-    blocks = Blocks("rojratc", random_step, kkt_allocate, offload_must_improve=False)
+    blocks = Blocks("rojratc", random_step, kkt_allocate, offload_rule=OffloadRule.GIVEN_FIRST)
     return _run(scenario, instance, blocks, progress)
 
 
 def plan_nojratc(scenario: Scenario, instance: Instance, offloading: str | None = None,
                  progress: Progress = None) -> PlanResult:
     _no_offloading_option("nojratc", offloading)
-    blocks = Blocks("nojratc", nearest_step, kkt_allocate, offload_must_improve=False, offload_given_always=True)
+    blocks = Blocks("nojratc", nearest_step, kkt_allocate, offload_rule=OffloadRule.GIVEN_ALWAYS)
     return _run(scenario, instance, blocks, progress)
 
 
 def plan_mojratc(scenario: Scenario, instance: Instance, offloading: str | None = None,
                  progress: Progress = None) -> PlanResult:
     _no_offloading_option("mojratc", offloading)
-    blocks = Blocks("mojratc", matching_step, kkt_allocate, offload_must_improve=False)
+    blocks = Blocks("mojratc", matching_step, kkt_allocate, offload_rule=OffloadRule.GIVEN_FIRST)
     return _run(scenario, instance, blocks, progress)
 
 
@@ -195,7 +195,7 @@ def plan_erjotc(scenario: Scenario, instance: Instance, offloading: str | None =
                 progress: Progress = None) -> PlanResult:
     strategy = _strategy(scenario, offloading)
     blocks = Blocks("erjotc", optimal_offload(strategy), equal_allocate, final_offload=not strategy.linear,
-                    sees_queues=True)
+                    queued=QueuedProposal.ONE_AT_A_TIME)
     return _run(scenario, instance, blocks, progress, offloading=strategy.value)
 
 
@@ -210,7 +210,7 @@ def plan_joract(scenario: Scenario, instance: Instance, offloading: str | None =
         return _clear_of_zones(s, decisions_from(circle), "circle")
 
     blocks = Blocks("joract", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
-                    sees_queues=True, queued_concurrency=True)
+                    queued=QueuedProposal.EVERY_CONCURRENCY)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 
@@ -225,7 +225,7 @@ def plan_jorapt(scenario: Scenario, instance: Instance, offloading: str | None =
         return _clear_of_zones(s, decisions_from(track), "racetrack")
 
     blocks = Blocks("jorapt", optimal_offload(strategy), kkt_allocate, optimise_trajectory=False, start=start,
-                    sees_queues=True, queued_concurrency=True)
+                    queued=QueuedProposal.EVERY_CONCURRENCY)
     return _with_route(run_bcd(scenario, instance, blocks, progress), strategy, route)
 
 

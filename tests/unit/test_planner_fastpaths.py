@@ -75,7 +75,7 @@ def test_queued_jtoratc_proposes_the_per_slot_start_and_plans_the_same(n_uav, n_
     assert jt.resolve_strategy(s, Strategy.AUTO) is Strategy(strategy)
     inst = generate_instance(s, 0)
     refined = jt.run_bcd(s, inst, jt.Blocks("jtoratc", jt.optimal_offload(Strategy(strategy)), jt._kkt,
-                                            final_offload=True, sees_queues=True, queued_concurrency=True,
+                                            final_offload=True, queued=jt.QueuedProposal.EVERY_CONCURRENCY,
                                             drop_losing_offload=True))
     for name in ("local_search", "exact_offloading"):
         monkeypatch.setattr(jt, name, lambda *a, **k: pytest.fail("per-slot refinement under queued compute"))

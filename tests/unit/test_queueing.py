@@ -171,15 +171,14 @@ def test_an_energy_heavy_plan_runs_tasks_side_by_side_and_beats_one_at_a_time():
     from dataclasses import replace
 
     from planner.baselines.plans import kkt_allocate
-    from planner.jtoratc import Blocks, optimal_offload, run_bcd
+    from planner.jtoratc import Blocks, QueuedProposal, optimal_offload, run_bcd
     from planner.offloading import Strategy
 
     s = Scenario.default().replace(objective={"weight_energy": 10.0})
     inst = generate_instance(s, 0)
-    levels = Blocks("jtoratc", optimal_offload(Strategy.EXACT), kkt_allocate, final_offload=True, sees_queues=True,
-                    queued_concurrency=True)
+    levels = Blocks("jtoratc", optimal_offload(Strategy.EXACT), kkt_allocate, final_offload=True, queued=QueuedProposal.EVERY_CONCURRENCY)
     with_levels = run_bcd(s, inst, levels)
-    one_at_a_time = run_bcd(s, inst, replace(levels, queued_concurrency=False))
+    one_at_a_time = run_bcd(s, inst, replace(levels, queued=QueuedProposal.ONE_AT_A_TIME))
     assert with_levels.metrics.objective < one_at_a_time.metrics.objective
     assert with_levels.metrics.compute_energy_j < 0.5 * one_at_a_time.metrics.compute_energy_j
     cpu = with_levels.decisions.cpu_hz

@@ -7,7 +7,7 @@ import pytest
 from planner.constraints import check_constraints
 from planner.exact import exact_offloading
 from planner.instance import generate_instance
-from planner.jtoratc import (Blocks, _kkt, feasible_allocation, kkt_problem, optimal_offload, plan_jtoratc,
+from planner.jtoratc import (Blocks, QueuedProposal, _kkt, feasible_allocation, kkt_problem, optimal_offload, plan_jtoratc,
                              resolve_strategy, run_bcd)
 from planner.offloading import Strategy
 from planner.model import Decisions, evaluate, objective_weights
@@ -95,8 +95,7 @@ def test_a_losing_per_slot_offload_block_is_dropped_under_queued_compute():
         calls.append(args[-1])
         return optimal_offload(strategy)(*args)
 
-    plans = [run_bcd(s, inst, Blocks("jtoratc", counted, _kkt, final_offload=True, sees_queues=True,
-                                     queued_concurrency=True, drop_losing_offload=drop)) for drop in (True, False)]
+    plans = [run_bcd(s, inst, Blocks("jtoratc", counted, _kkt, final_offload=True, queued=QueuedProposal.EVERY_CONCURRENCY, drop_losing_offload=drop)) for drop in (True, False)]
     assert plans[0].metrics.objective == plans[1].metrics.objective
     dropped = calls[:calls.index(1, 1)]  # the first plan's calls, up to the second plan's first
     assert len(dropped) < len(calls) - len(dropped)
