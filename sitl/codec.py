@@ -12,6 +12,10 @@ must increase its 48-bit timestamp (10 µs since 2015-01-01), and a new
 stream may start at most one minute behind our clock. The signature is
 verified *before* the stream timestamp is updated, so a forged frame cannot
 poison a stream.
+
+Frames are unpacked and (unsigned) packed by :class:`sitl.wire.FrameCodec`: pymavlink's bytes and message
+objects without pymavlink's per-frame buffer and header objects (at fleet scale the SITL packs some 60
+frames per vehicle-second).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from typing import Optional
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .wire import SignatureCheck, Verdict, signing_timestamp
+from .wire import FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
 __all__ = ["DropCounters", "FrameParser", "Encoder", "signing_timestamp", "CRC_EXTRA", "mavlink"]
 
@@ -31,6 +35,7 @@ _STX_V1, _STX_V2 = 0xFE, 0xFD
 _IFLAG_SIGNED = 0x01
 _SIG_LEN = 13
 _UNSIGNED_OK = frozenset({0, 109})  # HEARTBEAT, RADIO_STATUS
+_FRAMES = FrameCodec(mavlink)
 
 
 @dataclass(slots=True)
@@ -69,8 +74,6 @@ class FrameParser:
         self.drops = drops
         self.key = signing_key
         self._check = SignatureCheck(signing_key) if signing_key is not None else None
-        self._mav = mavlink.MAVLink(None)
-        self._mav.robust_parsing = True
 
     def parse(self, data: bytes) -> list:
         """All acceptable messages in ``data``, in order."""
@@ -126,12 +129,12 @@ class FrameParser:
                 drops.bad_crc += 1
                 i += 1
                 continue
-            frame = data[i : i + total]
+            start = i
             i += total
-            if self.key is not None and not self._signature_ok(frame, signed, msgid):
+            if self.key is not None and not self._signature_ok(data[start:i], signed, msgid):
                 continue
             try:
-                msg = self._mav.decode(bytearray(frame))
+                msg = _FRAMES.message(data, (start, total, msgid, body - plen, plen))
             except Exception:
                 drops.decode_error += 1
                 continue
@@ -169,6 +172,8 @@ class Encoder:
             now = signing_timestamp()
             if now > mav.signing.timestamp:
                 mav.signing.timestamp = now
-        buf = msg.pack(mav)
+            buf = msg.pack(mav)
+        else:
+            buf = _FRAMES.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
         mav.seq = (mav.seq + 1) & 0xFF
         return buf

@@ -1,4 +1,5 @@
-"""MAVLink wire conventions both ends share: signing, the signing key file, PX4/ArduPilot modes, port layouts.
+"""MAVLink wire conventions both ends share: signing, the signing key file, PX4/ArduPilot modes, port layouts,
+and :class:`FrameCodec`, pymavlink's MAVLink 2 framing without its per-byte overhead.
 
 The built-in SITL and the bridge (``mecflight.bridge``) each speak MAVLink,
 and each used to carry its own copy of these rules; the copies drifted (only
@@ -10,12 +11,16 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
+from typing import Any, Callable
 
 __all__ = [
     "APM_MODES",
+    "FrameCodec",
     "MAX_WIDE_INSTANCE",
     "PX4_AUTO_SUBMODES",
     "PX4_MAIN_MODES",
@@ -180,3 +185,156 @@ def ports_of(instance: int, port_offset: int = 0, layout: PortLayout = PortLayou
         "gcs_local": 18570 + instance + port_offset,
         "gcs_remote": 14550 + port_offset,
     }
+
+
+# ---------------------------------------------------------------- framing
+#
+# pymavlink packs a frame through several objects per message (a header object, a bytearray grown three
+# times, a CRC object) and parses a datagram byte run by byte run through a buffer it slices and re-measures
+# per frame; at fleet scale (39 vehicles, ~60 frames per vehicle-second each way) that was a fifth of a
+# virtual-time flight. FrameCodec does the same work in a few struct and CRC calls per frame, with what it
+# needs per message class computed once. Its output is pymavlink's, byte for byte and field for field
+# (tests/unit/test_frame_codec.py holds the two against each other on every message of both dialects).
+
+try:  # pymavlink's own fast CRC (a pymavlink dependency); its pure-Python one otherwise
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
+    _mcrf4xx = None
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_STX_V1 = 0xFE
+
+
+class FrameCodec:
+    """pymavlink's MAVLink 2 encoding and decoding of whole frames for one dialect module, faster.
+
+    :meth:`pack` builds an unsigned MAVLink 2 frame (trailing zero bytes of the payload trimmed, as
+    pymavlink does); :meth:`split` finds the frames of a datagram when every byte of it belongs to a
+    well-formed frame of a known message with a good CRC (``None`` otherwise: the caller then takes its
+    general, robust path, so bad input is handled exactly as before); :meth:`message` unpacks one frame into
+    the pymavlink message object ``MAVLink.decode`` would return (fields, header, ``get_msgbuf()``, CRC).
+    Signatures are neither made nor checked here.
+    """
+
+    def __init__(self, dialect: ModuleType) -> None:
+        self._map: dict[int, type] = dialect.mavlink_map
+        self._header_cls = dialect.MAVLink_header
+        x25 = dialect.x25crc
+        self._crc16: Callable[[bytes], int] = (
+            (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None else (lambda b: x25(b).crc))
+        self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
+        self._unpackers: dict[int, tuple[type, Any, Callable[[tuple], list], int, bytes]] = {}
+        self._extra: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in self._map.items()}
+
+    # ------------------------------------------------------------ encode
+    def _packer(self, msg: Any) -> tuple[Any, Callable[[Any], tuple], int, int]:
+        cls = type(msg)
+        spec = self._packers.get(cls)
+        if spec is None:
+            # The payload values in wire order, as the class's generated pack() lists them: arrays element
+            # by element, char arrays as the raw bytes the constructor kept (pymavlink >= 2.4.41), else as set.
+            alen = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # array_lengths is in wire order
+            ftype = dict(zip(cls.fieldnames, cls.fieldtypes))
+            items = []
+            for name in cls.ordered_fieldnames:
+                if ftype[name] == "char":
+                    items.append(f"m._{name}_raw" if hasattr(msg, f"_{name}_raw") else f"m.{name}")
+                elif alen[name]:
+                    items.extend(f"m.{name}[{k}]" for k in range(alen[name]))
+                else:
+                    items.append(f"m.{name}")
+            # Generated once per class from the dialect's own field names (identifiers), as pymavlink's
+            # generator writes pack(): one tuple display, no per-field loop at run time.
+            values = eval(f"lambda m: ({', '.join(items)},)")  # noqa: S307 - trusted, from the dialect module
+            spec = self._packers[cls] = (cls.unpacker, values, cls.id, cls.crc_extra)
+        return spec
+
+    def pack(self, msg: Any, seq: int, sysid: int, compid: int) -> bytes:
+        """One unsigned MAVLink 2 frame of ``msg``: pymavlink's ``msg.pack(mav)`` for that seq/sysid/compid."""
+        unpacker, values, msgid, extra = self._packer(msg)
+        payload = unpacker.pack(*values(msg)).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros
+        head = _HEADER_V2.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+        body = head + payload
+        return body + _CRC.pack(self._crc16(body[1:] + self._extra[msgid]))
+
+    # ------------------------------------------------------------ decode
+    def split(self, data: bytes) -> list[tuple[int, int, int, int, int]] | None:
+        """``(start, length, msgid, header_len, payload_len)`` of every frame of a clean datagram, else None.
+
+        Clean: MAVLink 1 or 2 frames back to back to the last byte, no incompat flag but signing, every
+        msgid in the dialect, every CRC good. Signed frames keep their 13-byte signature in ``length``."""
+        frames = []
+        n, i = len(data), 0
+        known, extra, crc16 = self._map, self._extra, self._crc16
+        while i < n:
+            stx = data[i]
+            if stx == 0xFD:
+                if n - i < 12:
+                    return None
+                plen, incompat = data[i + 1], data[i + 2]
+                if incompat & ~_IFLAG_SIGNED:
+                    return None
+                hlen = 10
+                total = 12 + plen + (_SIG_LEN if incompat else 0)
+                msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            elif stx == _STX_V1:
+                if n - i < 8:
+                    return None
+                plen, hlen = data[i + 1], 6
+                total = 8 + plen
+                msgid = data[i + 5]
+            else:
+                return None
+            if i + total > n or msgid not in known:
+                return None
+            end = i + hlen + plen
+            if crc16(data[i + 1:end] + extra[msgid]) != data[end] | (data[end + 1] << 8):
+                return None
+            frames.append((i, total, msgid, hlen, plen))
+            i += total
+        return frames
+
+    def _unpacker(self, msgid: int) -> tuple[type, Any, Callable[[tuple], list], int, bytes]:
+        spec = self._unpackers.get(msgid)
+        if spec is None:
+            cls = self._map[msgid]
+            orders, lengths = cls.orders, cls.lengths
+            chars = {i for i, f in enumerate(cls.native_format[1:]) if f in b"cs"}
+            if sum(lengths) == len(lengths):  # no arrays: wire order -> field order
+                items = [f"t[{orders[i]}]" for i in range(len(orders))]
+                is_char = [orders[i] in chars for i in range(len(orders))]
+            else:  # arrays: a list per array field, as MAVLink.decode builds it
+                items, is_char = [], []
+                for order in orders:
+                    tip, width = sum(lengths[:order]), lengths[order]
+                    char = order in chars
+                    items.append(f"t[{tip}]" if width == 1 or char else f"list(t[{tip}:{tip + width}])")
+                    is_char.append(char)
+            # char fields end at their first trailing NUL run, as MAVLink.decode strips them
+            items = [f"{x}.rstrip(b'\\x00')" if c else x for x, c in zip(items, is_char)]
+            args = eval(f"lambda t: [{', '.join(items)}]")  # noqa: S307 - trusted, from the dialect module
+            size = cls.unpacker.size
+            spec = self._unpackers[msgid] = (cls, cls.unpacker, args, size, bytes(size))
+        return spec
+
+    def message(self, data: bytes, frame: tuple[int, int, int, int, int]) -> Any:
+        """The pymavlink message of one frame of :meth:`split` (``_signed`` False: no key checked it here)."""
+        start, total, msgid, hlen, plen = frame
+        cls, unpacker, args, size, zeros = self._unpacker(msgid)
+        end = start + hlen + plen
+        payload = data[start + hlen:end]
+        if plen < size:
+            payload += zeros[plen:]  # MAVLink 2 trims trailing zeros; extensions absent in MAVLink 1
+        m = cls(*args(unpacker.unpack(payload[:size])))
+        buf = bytearray(data[start:start + total])
+        sig = total - hlen - plen - 2
+        m._msgbuf = buf  # noqa: SLF001 - the attributes MAVLink.decode sets, as it sets them
+        m._payload = buf[6:len(buf) - 2 - sig]  # noqa: SLF001 - (pymavlink slices from 6 for both versions)
+        m._crc = data[end] | (data[end + 1] << 8)  # noqa: SLF001
+        if hlen == 10:
+            m._header = self._header_cls(msgid, data[start + 2], data[start + 3], plen, data[start + 4],  # noqa: SLF001
+                                         data[start + 5], data[start + 6])
+        else:
+            m._header = self._header_cls(msgid, 0, 0, plen, data[start + 2], data[start + 3], data[start + 4])  # noqa: SLF001
+        return m

@@ -10,6 +10,12 @@ in :class:`SigningDrops`. The signature is checked *before* a stream's
 timestamp is advanced (pymavlink's own check does it the other way round, so
 one forged frame with a future timestamp would lock out the real vehicle);
 the check itself is :class:`sitl.wire.SignatureCheck`, the SITL's too.
+
+Speed (docs/flying.md, "Virtual time"): a datagram whose every byte belongs to a well-formed frame with a
+good CRC is split and unpacked by :class:`sitl.wire.FrameCodec` (pymavlink's result, in a fraction of its
+per-byte parser's time); anything else takes pymavlink's robust parser as before. Frames of a type the caller
+says it does not read (``decode_ids``) are handed back as :class:`RawFrame` (type, sender, bytes), not
+unpacked; frames are encoded by the same codec unless signed (pymavlink signs).
 """
 
 from __future__ import annotations
@@ -22,12 +28,22 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from planner.errors import InputError
 from sitl import wire
-from sitl.wire import SIGNING_KEY_BYTES, SignatureCheck, Verdict, signing_timestamp
+from sitl.wire import SIGNING_KEY_BYTES, FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "SigningDrops", "mavlink", "read_signing_key",
+__all__ = ["GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "read_signing_key",
            "signing_timestamp"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
+_FRAMES = FrameCodec(mavlink)
+
+
+@dataclass(slots=True, frozen=True)
+class RawFrame:
+    """An accepted frame left undecoded (nobody reads its type): ``msgid``, sender ``sysid``, the frame ``buf``."""
+
+    msgid: int
+    sysid: int
+    buf: bytes
 
 
 def read_signing_key(path: str | Path) -> bytes:
@@ -91,8 +107,28 @@ class MavlinkCodec:
     def signing(self) -> bool:
         return self.key is not None
 
-    def decode(self, data: bytes) -> list[Any]:
-        """The acceptable messages in one datagram (a frame never spans datagrams: leftovers are dropped)."""
+    def decode(self, data: bytes, decode_ids: frozenset[int] | None = None) -> list[Any]:
+        """The acceptable messages in one datagram (a frame never spans datagrams: leftovers are dropped).
+
+        With ``decode_ids``, a clean datagram's frames of other types come back as :class:`RawFrame` (still
+        signature-checked and counted), the others as messages; ``None`` decodes every frame."""
+        frames = _FRAMES.split(data)
+        if frames is None:
+            return self._decode_robust(data)
+        good: list[Any] = []
+        key = self.key
+        for f in frames:
+            start, total, msgid = f[0], f[1], f[2]
+            if key is not None and not self._verify(data[start:start + total]):
+                continue
+            if decode_ids is None or msgid in decode_ids:
+                good.append(_FRAMES.message(data, f))
+            else:
+                good.append(RawFrame(msgid, data[start + (5 if f[3] == 10 else 3)], data[start:start + total]))
+        return good
+
+    def _decode_robust(self, data: bytes) -> list[Any]:
+        """pymavlink's byte-run parser, robust to garbage: for datagrams that are not clean frames."""
         rx = self._rx
         try:
             msgs = rx.parse_buffer(data) or []
@@ -121,9 +157,12 @@ class MavlinkCodec:
         return False
 
     def encode(self, msg: Any) -> bytes:
-        sign = self.mav.signing
+        mav = self.mav
+        sign = mav.signing
         if sign.sign_outgoing:  # wall clock, never backwards (pymavlink adds 1 per frame)
             sign.timestamp = max(sign.timestamp, signing_timestamp())
-        buf = bytes(msg.pack(self.mav))
-        self.mav.seq = (self.mav.seq + 1) % 256
+            buf = bytes(msg.pack(mav))
+        else:
+            buf = _FRAMES.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
         return buf

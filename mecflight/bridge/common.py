@@ -161,9 +161,7 @@ class Telemetry:
         if kind == "HEARTBEAT" and msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: a GCS or companion, not the vehicle
             return
         if kind != "BAD_DATA":
-            if t - self.last_message_t > self.SILENCE_S and math.isfinite(self.last_message_t):
-                self.silences.append((self.last_message_t, t))
-            self.last_message_t = max(self.last_message_t, t)
+            self.heard(t)
         if kind == "HEARTBEAT":
             self.last_heartbeat_t = t
             self.heartbeats += 1
@@ -192,6 +190,12 @@ class Telemetry:
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
             self.statustext.append((t, msg.severity, text.rstrip("\x00")))
+
+    def heard(self, t: float) -> None:
+        """The vehicle said something at ``t`` (any message; what, if anything, is recorded by :meth:`update`)."""
+        if t - self.last_message_t > self.SILENCE_S and math.isfinite(self.last_message_t):
+            self.silences.append((self.last_message_t, t))
+        self.last_message_t = max(self.last_message_t, t)
 
     def last_statustext(self, since_t: float = -math.inf) -> str | None:
         for t, _, text in reversed(self.statustext):

@@ -10,7 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
-from mecflight.bridge.codec import MavlinkCodec
+from mecflight.bridge.codec import MavlinkCodec, RawFrame
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
@@ -22,11 +22,17 @@ class MavlinkLink:
 
     ``on_message(msg, t_mission, wall_s)`` sees every decoded message first;
     then pending waiters whose predicate accepts it are resolved.
+
+    ``reads`` (message ids) says which types ``on_message`` looks into: while no waiter is pending, frames
+    of other types are not unpacked (a fifth of a fleet's telemetry is SYS_STATUS, GPS_RAW_INT and VFR_HUD,
+    which nobody reads); they still count in ``rx``, go to the tlog, and reach ``on_heard(sysid, t_mission)``
+    (so a vehicle that sends only those is not silent). ``None``: every frame is unpacked.
     """
 
     def __init__(self, name: str, url: str, factory: ConnectionFactory, clock, tlog: TlogWriter | None,
                  on_message: Callable[[Any, float, float], None] | None = None, signing_key: bytes | None = None,
-                 link_id: int = 0) -> None:
+                 link_id: int = 0, reads: frozenset[int] | None = None,
+                 on_heard: Callable[[int, float], None] | None = None) -> None:
         self.name = name
         self.url = url
         self.factory = factory
@@ -34,6 +40,8 @@ class MavlinkLink:
         self.tlog = tlog
         self.codec = MavlinkCodec(signing_key=signing_key, link_id=link_id)
         self.on_message = on_message
+        self.reads = reads
+        self.on_heard = on_heard
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self.rx = self.tx = 0
@@ -56,12 +64,20 @@ class MavlinkLink:
 
     def _on_datagram(self, data: bytes) -> bool:
         """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
-        t, wall = self.clock.now(), self.clock.wall_now()
-        msgs = self.codec.decode(data)
+        clock, tlog = self.clock, self.tlog
+        t, wall = clock.now(), clock.wall_now()
+        msgs = self.codec.decode(data, None if self._waiters else self.reads)
+        stamp_us = clock.unix_us(t) if tlog is not None and msgs else 0
         for msg in msgs:
             self.rx += 1
-            if self.tlog is not None:
-                self.tlog.write(self.clock.unix_us(t), bytes(msg.get_msgbuf()))
+            if type(msg) is RawFrame:
+                if tlog is not None:
+                    tlog.write(stamp_us, msg.buf)
+                if self.on_heard is not None:
+                    self.on_heard(msg.sysid, t)
+                continue
+            if tlog is not None:
+                tlog.write(stamp_us, bytes(msg.get_msgbuf()))
             if self.on_message is not None:
                 self.on_message(msg, t, wall)
             if self._waiters:

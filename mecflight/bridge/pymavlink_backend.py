@@ -62,7 +62,7 @@ from mecflight.bridge.udp import udp_factory
 from mecflight.bridge.tlog import TlogWriter
 from mecflight.frames import Geodetic
 
-__all__ = ["MissionProgress", "PymavlinkBackend", "STREAM_IDS", "TYPE_MASK_PVA"]
+__all__ = ["MissionProgress", "PymavlinkBackend", "READ_IDS", "STREAM_IDS", "TYPE_MASK_PVA"]
 
 # Position, velocity and acceleration used; yaw and yaw rate ignored.
 TYPE_MASK_PVA = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
@@ -76,6 +76,15 @@ STREAM_IDS = {
     "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
 }
+
+# What _on_message looks into (Telemetry.update, MissionProgress.update); other types are only heard, not
+# unpacked, unless a waiter is pending (MavlinkLink ``reads``).
+READ_IDS = frozenset({
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+})
 
 _RESULT = {e: v.name.removeprefix("MAV_RESULT_") for e, v in mavlink.enums["MAV_RESULT"].items()}
 _CMD = {e: v.name.removeprefix("MAV_CMD_") for e, v in mavlink.enums["MAV_CMD"].items()}
@@ -112,7 +121,7 @@ class PymavlinkBackend(VehicleBackend):
         self.info: VehicleInfo | None = None
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message,
-                                signing_key=signing_key, link_id=link_id)
+                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._on_heard)
         self.command_retries = max(1, command_retries)
         self._heartbeat_task: asyncio.Task | None = None
         self._setpoint = mavlink.MAVLink_set_position_target_local_ned_message
@@ -133,6 +142,10 @@ class PymavlinkBackend(VehicleBackend):
         self.telemetry.update(msg, t, wall, self.info.sysid if self.info else None)
         if self.info is not None and msg.get_srcSystem() == self.info.sysid:
             self.progress.update(msg, t)
+
+    def _on_heard(self, sysid: int, t: float) -> None:
+        if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
+            self.telemetry.heard(t)
 
     async def open(self) -> None:
         await self.link.open()
