@@ -224,7 +224,7 @@ class FrameCodec:
         self._crc16: Callable[[bytes], int] = (
             (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None else (lambda b: x25(b).crc))
         self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
-        self._unpackers: dict[int, tuple[type, Any, Callable[[tuple], list], int, bytes]] = {}
+        self._unpackers: dict[int, tuple[Any, int, bytes, Callable[..., Any]]] = {}
         self._extra: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in self._map.items()}
 
     # ------------------------------------------------------------ encode
@@ -295,46 +295,74 @@ class FrameCodec:
             i += total
         return frames
 
-    def _unpacker(self, msgid: int) -> tuple[type, Any, Callable[[tuple], list], int, bytes]:
-        spec = self._unpackers.get(msgid)
-        if spec is None:
-            cls = self._map[msgid]
-            orders, lengths = cls.orders, cls.lengths
-            chars = {i for i, f in enumerate(cls.native_format[1:]) if f in b"cs"}
-            if sum(lengths) == len(lengths):  # no arrays: wire order -> field order
-                items = [f"t[{orders[i]}]" for i in range(len(orders))]
-                is_char = [orders[i] in chars for i in range(len(orders))]
-            else:  # arrays: a list per array field, as MAVLink.decode builds it
-                items, is_char = [], []
-                for order in orders:
-                    tip, width = sum(lengths[:order]), lengths[order]
-                    char = order in chars
-                    items.append(f"t[{tip}]" if width == 1 or char else f"list(t[{tip}:{tip + width}])")
-                    is_char.append(char)
-            # char fields end at their first trailing NUL run, as MAVLink.decode strips them
+    def _unpacker(self, msgid: int) -> tuple[Any, int, bytes, Callable[..., Any]]:
+        cls = self._map[msgid]
+        orders, lengths = cls.orders, cls.lengths
+        chars = {i for i, f in enumerate(cls.native_format[1:]) if f in b"cs"}
+        if sum(lengths) == len(lengths):  # no arrays: wire order -> field order
+            items = [f"t[{orders[i]}]" for i in range(len(orders))]
+            is_char = [orders[i] in chars for i in range(len(orders))]
+        else:  # arrays: a list per array field, as MAVLink.decode builds it
+            items, is_char = [], []
+            for order in orders:
+                tip, width = sum(lengths[:order]), lengths[order]
+                char = order in chars
+                items.append(f"t[{tip}]" if width == 1 or char else f"list(t[{tip}:{tip + width}])")
+                is_char.append(char)
+        # Generated once per class from the dialect's own field names (identifiers): see _packer.
+        env = {"cls": cls, "new": object.__new__}
+        if any(is_char):
+            # char fields end at their first trailing NUL run (MAVLink.decode); the constructor keeps the raw
+            # bytes and decodes the text, so it builds these messages
             items = [f"{x}.rstrip(b'\\x00')" if c else x for x, c in zip(items, is_char)]
-            args = eval(f"lambda t: [{', '.join(items)}]")  # noqa: S307 - trusted, from the dialect module
-            size = cls.unpacker.size
-            spec = self._unpackers[msgid] = (cls, cls.unpacker, args, size, bytes(size))
+            code = ("def build(t, header, buf, payload, crc):\n"
+                    f"    m = cls({', '.join(items)})\n"
+                    "    m._header, m._msgbuf, m._payload, m._crc = header, buf, payload, crc\n"
+                    "    return m\n")
+        else:
+            # The constructor only stores its arguments and the class's constants: the attributes it would set
+            # (names and order from a template instance), set directly, without the constructor's default
+            # header object and calls (a third of the time; tests compare vars()).
+            template = vars(cls(*([0] * len(cls.fieldnames))))
+            fresh = {"_header": "header", "_msgbuf": "buf", "_payload": "payload", "_crc": "crc",
+                     "_signed": "False", "_link_id": "None"}
+            fields = dict(zip(cls.fieldnames, items))
+            lines = ["def build(t, header, buf, payload, crc):", "    m = new(cls)"]
+            for key in template:
+                if key in fresh:
+                    lines.append(f"    m.{key} = {fresh[key]}")
+                elif key in fields:
+                    lines.append(f"    m.{key} = {fields[key]}")
+                else:
+                    env[f"c_{key}"] = template[key]
+                    lines.append(f"    m.{key} = c_{key}")
+            code = "\n".join(lines + ["    return m", ""])
+        exec(code, env)  # noqa: S102 - trusted, from the dialect module
+        size = cls.unpacker.size
+        spec = self._unpackers[msgid] = (cls.unpacker, size, bytes(size), env["build"])
         return spec
+
+    def _header(self, msgid: int, incompat: int, compat: int, mlen: int, seq: int, sysid: int, compid: int) -> Any:
+        h = object.__new__(self._header_cls)  # MAVLink_header.__init__'s attributes, in its order, without the call
+        h.mlen, h.seq, h.srcSystem, h.srcComponent, h.msgId = mlen, seq, sysid, compid, msgid
+        h.incompat_flags, h.compat_flags = incompat, compat
+        return h
 
     def message(self, data: bytes, frame: tuple[int, int, int, int, int]) -> Any:
         """The pymavlink message of one frame of :meth:`split` (``_signed`` False: no key checked it here)."""
         start, total, msgid, hlen, plen = frame
-        cls, unpacker, args, size, zeros = self._unpacker(msgid)
-        end = start + hlen + plen
-        payload = data[start + hlen:end]
-        if plen < size:
-            payload += zeros[plen:]  # MAVLink 2 trims trailing zeros; extensions absent in MAVLink 1
-        m = cls(*args(unpacker.unpack(payload[:size])))
-        buf = bytearray(data[start:start + total])
-        sig = total - hlen - plen - 2
-        m._msgbuf = buf  # noqa: SLF001 - the attributes MAVLink.decode sets, as it sets them
-        m._payload = buf[6:len(buf) - 2 - sig]  # noqa: SLF001 - (pymavlink slices from 6 for both versions)
-        m._crc = data[end] | (data[end + 1] << 8)  # noqa: SLF001
-        if hlen == 10:
-            m._header = self._header_cls(msgid, data[start + 2], data[start + 3], plen, data[start + 4],  # noqa: SLF001
-                                         data[start + 5], data[start + 6])
+        unpacker, size, zeros, build = self._unpackers.get(msgid) or self._unpacker(msgid)
+        first = start + hlen
+        end = first + plen
+        if plen < size:  # MAVLink 2 trims trailing zeros; extensions absent in MAVLink 1
+            values = unpacker.unpack(data[first:end] + zeros[plen:])
         else:
-            m._header = self._header_cls(msgid, 0, 0, plen, data[start + 2], data[start + 3], data[start + 4])  # noqa: SLF001
-        return m
+            values = unpacker.unpack(data[first:first + size])
+        buf = bytearray(memoryview(data)[start:start + total])
+        if hlen == 10:
+            header = self._header(msgid, data[start + 2], data[start + 3], plen, data[start + 4], data[start + 5],
+                                  data[start + 6])
+        else:
+            header = self._header(msgid, 0, 0, plen, data[start + 2], data[start + 3], data[start + 4])
+        # the attributes MAVLink.decode sets, as it sets them (its payload slice starts at 6 for both versions)
+        return build(values, header, buf, buf[6:len(buf) - (total - hlen - plen)], data[end] | (data[end + 1] << 8))

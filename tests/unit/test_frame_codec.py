@@ -72,6 +72,7 @@ def test_pack_and_decode_match_pymavlink_on_every_message(dialect):
             assert got.get_msgbuf() == want.get_msgbuf() and got.get_payload() == want.get_payload(), cls.msgname
             assert vars(got.get_header()) == vars(want.get_header()), cls.msgname
             assert got.to_dict() == want.to_dict(), cls.msgname
+            assert vars(got) == {**vars(want), "_header": got.get_header()}, cls.msgname  # every attribute
 
 
 def test_split_takes_back_to_back_frames_of_both_versions_and_signed_ones():
