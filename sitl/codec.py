@@ -77,6 +77,9 @@ class FrameParser:
 
     def parse(self, data: bytes) -> list:
         """All acceptable messages in ``data``, in order."""
+        frames = _FRAMES.split(data)
+        if frames is not None:  # clean frames only: nothing for the checks below to count but signatures
+            return self._unpack(data, frames)
         out = []
         drops = self.drops
         n = len(data)
@@ -139,6 +142,18 @@ class FrameParser:
                 drops.decode_error += 1
                 continue
             out.append(msg)
+        return out
+
+    def _unpack(self, data: bytes, frames: list) -> list:
+        out = []
+        for f in frames:
+            start, total, msgid, hlen, plen = f
+            if self.key is not None and not self._signature_ok(data[start:start + total], total > hlen + plen + 2, msgid):
+                continue
+            try:
+                out.append(_FRAMES.message(data, f))
+            except Exception:
+                self.drops.decode_error += 1
         return out
 
     def _signature_ok(self, frame: bytes, signed: bool, msgid: int) -> bool:
