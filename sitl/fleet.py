@@ -213,10 +213,21 @@ class Fleet:
             await self._task
 
     # ------------------------------------------------------------ loop
+    def step(self) -> None:
+        """One physics step of every vehicle and the telemetry due at its end, collected on the links (sent by
+        :meth:`flush`). The loop calls it; a benchmark or test may drive a fleet whose loop does not run."""
+        self._step.advance(self.dt_s)
+        self._t_phys += self.dt_s
+        self._telemetry(self._t_phys)  # a snapshot of every step, so rates hold when steps batch
+
+    def flush(self) -> None:
+        """Send what every link collected, batched into datagrams."""
+        for v in self.vehicles:
+            v.flush()
+
     async def _run(self) -> None:
         dt = self.dt_s
         clock = self.clock
-        vehicles = self.vehicles
         stats = self.stats
         # Catch up at most max(0.25 s sim, 50 ms wall) per tick, so an overloaded
         # fleet still serves its sockets between ticks.
@@ -226,15 +237,12 @@ class Fleet:
             now = clock.now()
             steps = 0
             while self._t_phys + dt <= now + 1e-9 and steps < max_steps:
-                self._step.advance(dt)
-                self._t_phys += dt
+                self.step()
                 steps += 1
-                self._telemetry(self._t_phys)  # a snapshot of every step, so rates hold when steps batch
             stats.ticks += 1
             stats.steps += steps
             if steps:
-                for v in vehicles:
-                    v.flush()
+                self.flush()
             lag = clock.now() - self._t_phys
             if lag > stats.max_lag_s:
                 stats.max_lag_s = lag
