@@ -1,22 +1,25 @@
-"""One physics step of a whole fleet: the numeric inner loop of every vehicle with weather in one numpy pass.
+"""One physics step of a whole fleet: the numeric inner loop of every airborne vehicle in one numpy pass.
 
-:func:`sitl.model.step` is the readable single-vehicle step; with N vehicles in weather, calling it N times
-costs N times the Python overhead of the controller, the drag, the wind filters and the GPS errors (about
-70 µs per vehicle and step). :class:`FleetStep` splits each step in three:
+:func:`sitl.model.step` is the readable single-vehicle step; with N vehicles, calling it N times costs N
+times the Python overhead of the controller, the drag, the wind filters and the GPS errors. :class:`FleetStep`
+splits each step in three:
 
-1. per vehicle, in Python, what is discrete: the mission and failsafe checks (``sitl.services``,
-   ``sitl.failsafe``), the mode logic and the position failsafe, and the controller's reference (which
-   mode flies to what: ``model._reference``);
-2. for all vehicles at once, in numpy: the weather and sensor errors (:class:`sitl.airfleet.AirFleet`), the
-   position and velocity shapers, the acceleration and jerk limits, the drag and tilt-limited thrust of
-   :mod:`sitl.aero`, the integration, touch-down and the battery — structure-of-arrays, one row per vehicle;
-3. per vehicle again: the new state, the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+1. per vehicle, in Python, what is discrete: the mission checks (``sitl.services``), the mode logic and the
+   position failsafe. The GCS-loss and battery failsafes (``sitl.failsafe.check``) run only for the rows
+   where they can act: a vectorised gate asks the same questions check asks first (is the GCS silent past its
+   timeout, was the datalink lost, is the battery past its next level), with the same arithmetic;
+2. for all vehicles at once, in numpy: the weather and sensor errors (:class:`sitl.airfleet.AirFleet`, rows
+   with an environment), the offboard reference (the setpoint extrapolated, ``model._reference``; other
+   modes' references stay per vehicle), the position and velocity shapers, the acceleration and jerk limits,
+   then either the still-air integration of ``model.step`` or the drag and tilt-limited thrust of
+   :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle;
+3. per vehicle again: the new state (built positionally, not by ``dataclasses.replace``, which cost more than
+   the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
 
-A vehicle airborne and armed takes this path; one on the ground or falling takes ``model.step`` with the
-air its row computed, and a vehicle without weather or sensor errors always steps alone (``Vehicle.advance``:
-the ideal point mass, unchanged to the bit). Either way a vehicle's flight equals the one it flies stepped
-alone, to floating-point tolerance (tests/unit/test_fleet_step.py): the same arithmetic in the same order,
-where only numpy's ``hypot``/``exp``/``log`` may round the last bit differently from ``math``'s.
+A vehicle on the ground or falling takes ``model.step`` with the air its row computed. A vehicle's flight
+equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
+hypotenuses are ``math.hypot``'s, since numpy's rounds differently in about 0.5 % of cases), in weather to
+floating-point tolerance (numpy's ``exp``/``log`` in the air's filters) — tests/unit/test_fleet_step.py.
 
 The MAVLink side stays per vehicle: services, streams, failsafe announcements and missions are untouched.
 """
@@ -24,14 +27,15 @@ The MAVLink side stays per vehicle: services, streams, failsafe announcements an
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+import operator
+from dataclasses import fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
-from .state import AirInputs, Estimate, Mode
+from .state import AirInputs, Estimate, Mode, VehicleState
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -41,6 +45,13 @@ __all__ = ["FleetStep"]
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
+_FIELDS = tuple(f.name for f in fields(VehicleState))
+_VALUES = operator.attrgetter(*_FIELDS)
+(_T, _POS, _VEL, _ACC, _YAW, _YAW_RATE, _LANDED, _LANDED_SINCE, _ENERGY, _CHARGE, _POWER, _INTEGRAL) = (
+    _FIELDS.index(n) for n in ("t_s", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
+                               "landed", "landed_since_s", "energy_used_j", "charge_used_c", "power_w",
+                               "vel_integral_ned_m_s2"))
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _ref_row(ref) -> tuple:
@@ -48,6 +59,18 @@ def _ref_row(ref) -> tuple:
     p = ref.pos
     return (_NAN if p[0] is None else p[0], _NAN if p[1] is None else p[1], _NAN if p[2] is None else p[2],
             *ref.vel, *ref.acc, *ref.vel_fb, ref.xy_limit, ref.z_up, ref.z_dn)
+
+
+def _sp_row(sp) -> tuple:
+    """An offboard setpoint as one row: its time, position, velocity, acceleration (NaN where ignored)."""
+    p, v, a = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
+    return (sp.t_s, *(_NAN if x is None else x for x in p), *(_NAN if x is None else x for x in v),
+            *(_NAN if x is None else x for x in a))
+
+
+def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``math.hypot`` per element: numpy's rounds differently in the last bit in about 0.5 % of cases."""
+    return np.fromiter(map(math.hypot, x.tolist(), y.tolist()), float, len(x))
 
 
 def _shaper(err_m: np.ndarray, kp: float, accel: np.ndarray) -> np.ndarray:
@@ -68,20 +91,27 @@ def _drag(c: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 class _Params:
-    """Per-row parameters (M,) of the vehicles' current inputs, rebuilt when any vehicle's inputs change."""
+    """Per-row parameters (N,) of the vehicles' current inputs, rebuilt when any vehicle's inputs change."""
 
     def __init__(self, vehicles: list["Vehicle"]) -> None:
         self.key = [id(v.inputs) for v in vehicles]
         rows = []
         for v in vehicles:
-            p, q = v.inputs.params, v.inputs.propulsion
+            i = v.inputs
+            p, q, f = i.params, i.propulsion, i.failsafe
             rows.append((p.acc_max_m_s2, p.jerk_max_m_s3, aero.GRAVITY_M_S2 * math.tan(math.radians(p.tilt_max_deg)),
                          p.vel_i_acc, q.drag_per_m, max(p.battery_energy_j, 1.0), float(p.battery_cells),
                          q.blade_profile_power_w, q.induced_power_w, q.tip_speed_m_s, q.induced_velocity_m_s,
-                         q.fuselage_drag_ratio, q.air_density_kg_m3, q.rotor_solidity, q.rotor_disc_area_m2))
-        a = np.array(rows).reshape(len(vehicles), 15).T
+                         q.fuselage_drag_ratio, q.air_density_kg_m3, q.rotor_solidity, q.rotor_disc_area_m2,
+                         p.xy_vel_max_m_s, p.z_vel_up_m_s, p.z_vel_dn_m_s, max(p.z_vel_up_m_s, p.takeoff_speed_m_s),
+                         max(p.z_vel_dn_m_s, p.land_speed_m_s), float(i.ardupilot),
+                         f.gcs_timeout_s if i.ardupilot else f.dl_loss_s, f.bat_low, f.bat_crit, f.bat_emergency))
+        a = np.array(rows).reshape(len(vehicles), 25).T
         (self.acc_max, self.jerk_max, self.tilt_lim, self.ki, self.drag, self.energy_j, self.cells,
-         self.p0, self.pi, self.tip, self.v0, self.d0, self.rho, self.sol, self.area) = a
+         self.p0, self.pi, self.tip, self.v0, self.d0, self.rho, self.sol, self.area,
+         self.xy_max, self.z_up, self.z_dn, self.z_up_abs, self.z_dn_abs, ardupilot,
+         self.gcs_timeout_s, self.bat_low, self.bat_crit, self.bat_emergency) = a
+        self.ardupilot = ardupilot != 0.0
 
     def power_w(self, speed: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``Propulsion.power_w`` on arrays, for ``rows``."""
@@ -96,94 +126,160 @@ class _Params:
         parasite = 0.5 * self.d0[rows] * self.rho[rows] * self.sol[rows] * self.area[rows] * v2 * np.abs(speed)
         return blade + induced + parasite
 
+    def failsafe_may_act(self, energy_j: np.ndarray, level: np.ndarray, silence_s: np.ndarray,
+                         datalink_lost: np.ndarray) -> np.ndarray:
+        """(N,) rows where ``failsafe.check`` may change the state or speak: the GCS silent past its timeout
+        (``silence_s`` NaN: none heard), the datalink marked lost, a PX4 battery past its recorded ``level``
+        (its arithmetic, so the gate and the check agree), and every ArduPilot row (its battery levels come
+        from the pack voltage and the charge; those rows ask the check itself)."""
+        left = 1.0 - energy_j / self.energy_j
+        px4_level = np.where(left < self.bat_emergency, 3, np.where(left < self.bat_crit, 2,
+                                                                     np.where(left < self.bat_low, 1, 0)))
+        return self.ardupilot | datalink_lost | (silence_s > self.gcs_timeout_s) | (px4_level > level)
+
 
 class FleetStep:
-    """Steps ``vehicles`` by ``dt_s``: those with an environment together, the others alone."""
+    """Steps ``vehicles`` by ``dt_s`` together; rows with an environment also step their air."""
 
     def __init__(self, vehicles: list["Vehicle"]) -> None:
-        self.alone = [v for v in vehicles if v.env is None]
-        self.vehicles = [v for v in vehicles if v.env is not None]
-        self.air = AirFleet([v.env for v in self.vehicles]) if self.vehicles else None
+        self.vehicles = list(vehicles)
+        self._weather = np.array([v.env is not None for v in self.vehicles], dtype=bool)
+        self._wrows = np.flatnonzero(self._weather)
+        self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
         self._params = _Params(self.vehicles)
+        self._sp_cache: dict[int, tuple] = {}  # id(setpoint) -> (setpoint, _sp_row); the stream renews it at 20 Hz
 
     def advance(self, dt_s: float) -> None:
-        for v in self.alone:
-            v.advance(dt_s)
-        if self.vehicles:
-            self._advance_air(dt_s)
-
-    def _advance_air(self, dt_s: float) -> None:
-        vehicles, air = self.vehicles, self.air
-        # ---- 1. per vehicle: mission, failsafes
-        before, notes = [], []
+        vehicles, air, n = self.vehicles, self.air, len(self.vehicles)
+        if not n:
+            return
+        if self._params.key != [id(v.inputs) for v in vehicles]:
+            self._params = _Params(vehicles)
+        P = self._params
+        # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
         for v in vehicles:
             services.mission_tick(v)
             services.mission_step(v)
-            silence = None if v.gcs_heard_s is None else v.state.t_s - v.gcs_heard_s
-            b, n = failsafe.check(v.state, v.inputs, silence)
-            before.append(b)
-            notes.append(n)
+        before = [v.state for v in vehicles]
+        g = np.array([(b.energy_used_j, b.battery_level, b.datalink_lost, _NAN if v.gcs_heard_s is None
+                       else b.t_s - v.gcs_heard_s) for v, b in zip(vehicles, before)]).reshape(n, 4)
+        notes: list = [()] * n
+        for k in np.flatnonzero(P.failsafe_may_act(g[:, 0], g[:, 1], g[:, 3], g[:, 2] != 0.0)).tolist():
+            v = vehicles[k]
+            silence = None if v.gcs_heard_s is None else before[k].t_s - v.gcs_heard_s
+            before[k], notes[k] = failsafe.check(before[k], v.inputs, silence)
+            v.state = before[k]
         x = np.array([(b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                       b.energy_used_j, b.charge_used_c, b.landed) for b in before]).reshape(len(before), 16)
+                       b.energy_used_j, b.charge_used_c, b.landed) for b in before]).reshape(n, 16)
         t, pos, vel, acc, integral = x[:, 0], x[:, 1:4], x[:, 4:7], x[:, 7:10], x[:, 10:13]
         energy, charge = x[:, 13], x[:, 14]
-        air.advance(t, pos, vel, energy, x[:, 15] == 0.0, dt_s)
-        # ---- 1b. per vehicle: mode logic, position failsafe, reference; the rest step alone
-        ok = air.position_ok.tolist()
-        rows, states, refs = [], [], []
+        wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        ok = [True] * n
+        if air is not None:
+            w = self._wrows
+            air.advance(t[w], pos[w], vel[w], energy[w], x[w, 15] == 0.0, dt_s)
+            wind[w], off[w], voff[w] = air.wind, air.offset, air.vel_offset
+            for k, good in zip(w.tolist(), air.position_ok.tolist()):
+                ok[k] = good
+        # ---- 1b. per vehicle: mode logic, position failsafe, the reference (offboard's below); the rest alone
+        rows, states, refs, sps = [], [], [], []
+        cache = self._sp_cache
         for k, (v, b) in enumerate(zip(vehicles, before)):
+            env = v.env
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
-                self._finish(v, b, model.step(b, v.inputs, dt_s, v.env.air), notes[k])
+                self._finish(v, b, model.step(b, v.inputs, dt_s, None if env is None else env.air), notes[k])
                 continue
             s = model._mode_logic(b, v.inputs)
-            s = aero.position_failsafe(s, v.inputs, _OK if ok[k] else _LOST, model._enter)
+            if env is not None:
+                s = aero.position_failsafe(s, v.inputs, _OK if ok[k] else _LOST, model._enter)
             if not s.armed:  # a failsafe stopped the motors
                 self._finish(v, b, model._integrate_free_fall(s, dt_s), notes[k])
                 continue
-            seen = aero.estimated(s, v.env.air) if s.mode in _ESTIMATED_ALTITUDE else s
-            refs.append(_ref_row(model._reference(seen, v.inputs)))
+            sp = s.setpoint
+            if (s.mode is Mode.OFFBOARD and not s.guided_takeoff and sp is not None
+                    and (s.setpoint_in_mode or not v.inputs.ardupilot)):
+                hit = cache.get(id(sp))
+                if hit is None or hit[0] is not sp:
+                    hit = cache[id(sp)] = (sp, _sp_row(sp))
+                sps.append(hit[1])
+                refs.append(None)
+            else:
+                seen = aero.estimated(s, env.air) if env is not None and s.mode in _ESTIMATED_ALTITUDE else s
+                refs.append(_ref_row(model._reference(seen, v.inputs)))
+                sps.append(None)
             rows.append(k)
             states.append(s)
+        if len(cache) > 4 * n:  # forget the setpoints no vehicle flies any more
+            live = {id(s.setpoint) for s in states}
+            self._sp_cache = {key: hit for key, hit in cache.items() if key in live}
         if not rows:
             return
         r = np.array(rows)
-        if self._params.key != [id(v.inputs) for v in vehicles]:
-            self._params = _Params(vehicles)
-        out = self._numeric(r, np.array(refs).reshape(len(rows), 15), t[r], pos[r], vel[r], acc[r], integral[r],
-                            energy[r], charge[r], dt_s)
+        ref = self._references(r, refs, sps, t[r])
+        out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
+                            wind[r], off[r], voff[r], dt_s)
         # ---- 3. per vehicle: the new state
         new_t = (t[r] + dt_s).tolist()
-        for j, (k, s, o, t2) in enumerate(zip(rows, states, out.tolist(), new_t)):
+        for k, s, o, t2 in zip(rows, states, out.tolist(), new_t):
             v = vehicles[k]
             landed = o[15] != 0.0
             yaw, yaw_rate = model.yaw_step(s, landed, dt_s)
-            new = replace(s, t_s=t2, pos_ned_m=(o[0], o[1], o[2]), vel_ned_m_s=(o[3], o[4], o[5]),
-                          acc_ned_m_s2=(o[6], o[7], o[8]), yaw_rad=yaw, yaw_rate_rad_s=yaw_rate, landed=landed,
-                          landed_since_s=t2 if landed else None, energy_used_j=o[12], charge_used_c=o[13],
-                          power_w=o[14], vel_integral_ned_m_s2=(o[9], o[10], o[11]) if not landed else (0.0, 0.0, 0.0))
+            f = list(_VALUES(s))
+            f[_T], f[_POS], f[_VEL], f[_ACC] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8])
+            f[_YAW], f[_YAW_RATE], f[_LANDED], f[_LANDED_SINCE] = yaw, yaw_rate, landed, t2 if landed else None
+            f[_ENERGY], f[_CHARGE], f[_POWER] = o[12], o[13], o[14]
+            f[_INTEGRAL] = (o[9], o[10], o[11]) if not landed else _ZERO3
+            new = VehicleState(*f)
             if landed:
                 new = model._auto_disarm(new, v.inputs)
             v.state = new
-            v.seen = Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]), (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
-            for severity, text in failsafe.announce(before[k], new, notes[k]):
-                v.statustext(severity, text)
+            v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
+                                                         (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
+            if notes[k] or before[k].failsafe_count != new.failsafe_count or before[k].mode is not new.mode \
+                    or before[k].position_failsafe != new.position_failsafe or before[k].armed != new.armed:
+                for severity, text in failsafe.announce(before[k], new, list(notes[k])):
+                    v.statustext(severity, text)
 
     @staticmethod
     def _finish(v: "Vehicle", before, after, notes) -> None:
         v.state = after
-        v.seen = aero.estimated(after, v.env.air)
-        for severity, text in failsafe.announce(before, after, notes):
+        v.seen = after if v.env is None else aero.estimated(after, v.env.air)
+        for severity, text in failsafe.announce(before, after, list(notes)):
             v.statustext(severity, text)
 
+    def _references(self, r: np.ndarray, refs: list, sps: list, t: np.ndarray) -> np.ndarray:
+        """(M, 15) references of rows ``r``: ``refs[j]`` where given, else the offboard setpoint ``sps[j]``
+        extrapolated as ``model._reference`` does (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
+        m = len(r)
+        out = np.empty((m, 15))
+        slow = [j for j, x in enumerate(refs) if x is not None]
+        if slow:
+            out[slow] = np.array([refs[j] for j in slow]).reshape(len(slow), 15)
+        fast = [j for j, x in enumerate(sps) if x is not None]
+        if fast:
+            P, rr = self._params, r[fast]
+            sp = np.array([sps[j] for j in fast]).reshape(len(fast), 10)
+            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
+            tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
+            has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
+            a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
+            block = np.empty((len(fast), 15))
+            block[:, 0:3] = p + v0 * tau + 0.5 * a0 * tau * tau  # NaN where the position is free, as _ref_row's
+            block[:, 3:6] = np.where(has_p | has_v, v0 + a0 * tau, 0.0)
+            block[:, 6:9] = a0
+            block[:, 9:12] = np.where(~has_p & ~has_v & has_a, 0.0, 1.0)  # acceleration only: open loop
+            block[:, 12], block[:, 13], block[:, 14] = P.xy_max[rr], P.z_up[rr], P.z_dn[rr]
+            out[fast] = block
+        return out
+
     def _numeric(self, r: np.ndarray, ref: np.ndarray, t: np.ndarray, pos: np.ndarray, vel: np.ndarray,
-                 acc: np.ndarray, integral: np.ndarray, energy: np.ndarray, charge: np.ndarray,
-                 dt_s: float) -> np.ndarray:
-        """The controller, the air physics and the battery of rows ``r`` (M,); ``ref`` (M, 15) from
-        :func:`_ref_row`, state arrays (M,) / (M, 3). Returns (M, 22): position, velocity, acceleration,
-        integral (3 each), energy, charge, power, landed (0/1), the estimate's position and velocity offsets
-        (3 each)."""
-        P, air = self._params, self.air
-        off, voff, wind = air.offset[r], air.vel_offset[r], air.wind[r]
+                 acc: np.ndarray, integral: np.ndarray, energy: np.ndarray, charge: np.ndarray, wind: np.ndarray,
+                 off: np.ndarray, voff: np.ndarray, dt_s: float) -> np.ndarray:
+        """The controller, the physics and the battery of rows ``r`` (M,); ``ref`` (M, 15) from
+        :meth:`_references`, state and air arrays (M,) / (M, 3). Returns (M, 22): position, velocity,
+        acceleration, integral (3 each), energy, charge, power, landed (0/1), the estimate's position and
+        velocity offsets (3 each)."""
+        P = self._params
         seen_pos, seen_vel = pos + off, vel + voff  # what the controller flies on
         n, e, d = seen_pos[:, 0], seen_pos[:, 1], seen_pos[:, 2]
         a_lim = P.acc_max[r]
@@ -193,13 +289,13 @@ class FleetStep:
         target = np.where(has, ref[:, 0:3], 0.0)
         # ---- horizontal velocity target: a joint shaper when both axes have a position, else per axis
         en, ee = target[:, 0] - n, target[:, 1] - e
-        err = np.hypot(en, ee)
+        err = _hypot(en, ee)
         big = err > 1e-9
         s = np.where(big, _shaper(err, kp, a_corr) / np.where(big, err, 1.0), 0.0)
         both = has[:, 0] & has[:, 1]
         vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
         vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
-        sp_h = np.hypot(vtn, vte)
+        sp_h = _hypot(vtn, vte)
         xy_limit = ref[:, 12]
         over = sp_h > xy_limit
         k = xy_limit / np.where(over, sp_h, 1.0)
@@ -216,36 +312,62 @@ class FleetStep:
         cmd = _clip(cmd, -lim, lim)
         dj = (P.jerk_max[r] * dt_s)[:, None]
         acc2 = acc + _clip(cmd - acc, -dj, dj)
-        # ---- aero.integrate: the integral, tilt-limited thrust, drag at airspeed
-        tilt = P.tilt_lim[r]
-        i = integral + (P.ki[r][:, None] * (vt - seen_vel)) * dt_s
-        i_h = np.hypot(i[:, 0], i[:, 1])
-        over = i_h > tilt
-        safe_ih = np.where(over, i_h, 1.0)
-        i_n = np.where(over, i[:, 0] * tilt / safe_ih, i[:, 0])
-        i_e = np.where(over, i[:, 1] * tilt / safe_ih, i[:, 1])
-        i_d = np.minimum(np.maximum(i[:, 2], -tilt), tilt)
-        c = P.drag[r]
-        thrust = acc2 + _drag(c, seen_vel) + np.stack([i_n, i_e, i_d], 1)
-        th = np.hypot(thrust[:, 0], thrust[:, 1])
-        over = th > tilt
-        safe_th = np.where(over, th, 1.0)
-        thrust[:, 0] = np.where(over, thrust[:, 0] * tilt / safe_th, thrust[:, 0])
-        thrust[:, 1] = np.where(over, thrust[:, 1] * tilt / safe_th, thrust[:, 1])
-        vel2 = vel + (thrust - _drag(c, vel - wind)) * dt_s
-        pos2 = pos + 0.5 * (vel + vel2) * dt_s
+        weather = self._weather[r]
+        pos2, vel2 = np.empty_like(pos), np.empty_like(vel)
+        integral2 = integral.copy()  # still air: the integral is not stepped
+        w = np.flatnonzero(weather)
+        if len(w):
+            pos2[w], vel2[w], integral2[w] = self._moving_air(r[w], acc2[w], vt[w] - seen_vel[w], seen_vel[w],
+                                                              pos[w], vel[w], wind[w], integral[w], dt_s)
+        c = np.flatnonzero(~weather)
+        if len(c):
+            pos2[c], vel2[c] = self._still_air(r[c], acc[c], acc2[c], pos[c], vel[c], dt_s)
         # ---- touchdown
         down = (pos2[:, 2] >= 0.0) & (vel2[:, 2] >= 0.0)
         pos2[:, 2] = np.where(down | (pos2[:, 2] > 0.0), 0.0, pos2[:, 2])
         vel2[down] = 0.0
         acc2[down] = 0.0
         # ---- battery, at airspeed
-        airspeed = np.hypot(vel2[:, 0] - wind[:, 0], vel2[:, 1] - wind[:, 1])
+        airspeed = _hypot(vel2[:, 0] - wind[:, 0], vel2[:, 1] - wind[:, 1])
         power = np.where(down, 0.0, P.power_w(airspeed, r))
         energy2 = energy + power * dt_s
         used = np.minimum(np.maximum(energy2 / P.energy_j[r], 0.0), 1.0)
         volt = P.cells[r] * (model._VOLT_FULL_CELL - model._VOLT_SAG_CELL * used)
         charge2 = charge + (power / volt) * dt_s
-        integral2 = np.stack([i_n, i_e, i_d], 1)
         return np.concatenate([pos2, vel2, acc2, integral2, energy2[:, None], charge2[:, None], power[:, None],
                                down[:, None].astype(float), off, voff], 1)
+
+    def _still_air(self, r, acc, acc2, pos, vel, dt_s):
+        """``model.step``'s ideal point mass: trapezoidal velocity, the speed limits, trapezoidal position."""
+        P = self._params
+        vel2 = vel + 0.5 * (acc + acc2) * dt_s
+        sp2 = _hypot(vel2[:, 0], vel2[:, 1])
+        xy_max = P.xy_max[r]
+        over = sp2 > xy_max
+        k = xy_max / np.where(over, sp2, 1.0)
+        vel2[:, 0] = np.where(over, vel2[:, 0] * k, vel2[:, 0])
+        vel2[:, 1] = np.where(over, vel2[:, 1] * k, vel2[:, 1])
+        vel2[:, 2] = _clip(vel2[:, 2], -P.z_up_abs[r], P.z_dn_abs[r])
+        return pos + 0.5 * (vel + vel2) * dt_s, vel2
+
+    def _moving_air(self, r, acc2, vel_error, seen_vel, pos, vel, wind, integral, dt_s):
+        """``aero.integrate``: the integral, tilt-limited thrust, drag at airspeed."""
+        P = self._params
+        tilt = P.tilt_lim[r]
+        i = integral + (P.ki[r][:, None] * vel_error) * dt_s
+        i_h = _hypot(i[:, 0], i[:, 1])
+        over = i_h > tilt
+        safe_ih = np.where(over, i_h, 1.0)
+        i_n = np.where(over, i[:, 0] * tilt / safe_ih, i[:, 0])
+        i_e = np.where(over, i[:, 1] * tilt / safe_ih, i[:, 1])
+        i_d = np.minimum(np.maximum(i[:, 2], -tilt), tilt)
+        c = P.drag[r]
+        integral2 = np.stack([i_n, i_e, i_d], 1)
+        thrust = acc2 + _drag(c, seen_vel) + integral2
+        th = _hypot(thrust[:, 0], thrust[:, 1])
+        over = th > tilt
+        safe_th = np.where(over, th, 1.0)
+        thrust[:, 0] = np.where(over, thrust[:, 0] * tilt / safe_th, thrust[:, 0])
+        thrust[:, 1] = np.where(over, thrust[:, 1] * tilt / safe_th, thrust[:, 1])
+        vel2 = vel + (thrust - _drag(c, vel - wind)) * dt_s
+        return pos + 0.5 * (vel + vel2) * dt_s, vel2, integral2
