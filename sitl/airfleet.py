@@ -35,6 +35,43 @@ from .weather import _SQRT3, MIN_AIRSPEED_M_S, _chain, _from_to_ned, dryden_para
 __all__ = ["AirFleet"]
 
 
+class _Table:
+    """Values of a cached scalar function of an integer key, looked up for many keys at once.
+
+    The Dryden parameters (per height) and the Jordan chains (per quantised rate) are scalar functions the
+    single vehicle calls through ``functools.lru_cache``; a fleet asks for hundreds of keys a step, mostly
+    the ones it asked for before, so the values are kept in a sorted array and found by ``searchsorted``,
+    and only a key never seen calls the function (the same function: the values agree to the bit)."""
+
+    _HEIGHT_BIAS = 1 << 31  # heights (m, rounded) may be negative below home
+
+    def __init__(self, width: int) -> None:
+        self.keys = np.empty(0, dtype=np.int64)
+        self.values = np.empty((0, width))
+
+    @classmethod
+    def keys_of(cls, groups: np.ndarray, heights: np.ndarray) -> np.ndarray:
+        return (groups << 32) + (heights.astype(np.int64) + cls._HEIGHT_BIAS)
+
+    @classmethod
+    def split(cls, key: int) -> tuple[int, float]:
+        return key >> 32, float((key & 0xFFFFFFFF) - cls._HEIGHT_BIAS)
+
+    def lookup(self, keys: np.ndarray, fn) -> np.ndarray:
+        """(len(keys), width): ``fn(key)`` per key."""
+        idx = np.searchsorted(self.keys, keys)
+        found = idx < len(self.keys)
+        found[found] = self.keys[idx[found]] == keys[found]
+        if not found.all():
+            new = np.unique(keys[~found])
+            rows = np.array([fn(k) for k in new.tolist()]).reshape(len(new), self.values.shape[1])
+            merged = np.concatenate([self.keys, new])
+            order = np.argsort(merged, kind="stable")
+            self.keys, self.values = merged[order], np.concatenate([self.values, rows])[order]
+            idx = np.searchsorted(self.keys, keys)
+        return self.values[idx]
+
+
 class AirFleet:
     """The environments of N vehicles, stepped together; ``envs[k]`` is row k's :class:`Environment`."""
 
@@ -92,7 +129,11 @@ class AirFleet:
         self._bias_tau_s = np.array([g.bias_tau_s for g in gpss])
         self._bias_dt = None  # (dt, phi (N,), scale (N,)): the bias step's coefficients for the fleet's step
         # the Dryden parameters per row at a height: rows grouped by (intensity, σ), looked up per distinct metre
-        self._dryden_key = [(w.turbulence, w.turbulence_sigma_m_s) for w in weathers]
+        keys = [(w.turbulence, w.turbulence_sigma_m_s) for w in weathers]
+        self._dryden_groups = sorted(set(keys), key=repr)
+        self._dryden_group = np.array([self._dryden_groups.index(k) for k in keys], dtype=np.int64)
+        self._dryden_table = _Table(6)
+        self._chain_table, self._chain_dt = _Table(6), None
 
     # ------------------------------------------------------------ noise
     def _draw(self, mask: np.ndarray, k: int) -> np.ndarray:
@@ -112,26 +153,22 @@ class AirFleet:
     def _dryden(self, alt_m: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(len(rows), 6): σ_u, σ_v, σ_w, L_u, L_v, L_w at each row's height rounded to the metre."""
         heights = np.round(alt_m[rows])
-        keys = self._dryden_key
-        out = np.empty((len(rows), 6))
-        cache: dict = {}
-        for j, (r, h) in enumerate(zip(rows.tolist(), heights.tolist())):
-            key = (keys[r], h)
-            p = cache.get(key)
-            if p is None:
-                d = dryden_params(float(h), *keys[r])
-                p = cache[key] = (d.sigma_u_m_s, d.sigma_v_m_s, d.sigma_w_m_s, d.length_u_m, d.length_v_m,
-                                  d.length_w_m)
-            out[j] = p
-        return out
+        groups = self._dryden_group[rows]
+        keys = self._dryden_table.keys_of(groups, heights)
 
-    @staticmethod
-    def _chains(a: np.ndarray, dt_s: float) -> np.ndarray:
-        """(M, 6) Jordan-chain coefficients of ``weather._chain`` at the quantised rates, once per distinct rate."""
-        grid = np.round(np.log(a) * 1000.0)
-        values, inverse = np.unique(grid, return_inverse=True)
-        table = np.array([_chain(math.exp(g / 1000.0), dt_s) for g in values.tolist()]).reshape(len(values), 6)
-        return table[inverse.reshape(-1)]
+        def params(key: int) -> tuple:
+            g, h = self._dryden_table.split(key)
+            d = dryden_params(h, *self._dryden_groups[g])
+            return d.sigma_u_m_s, d.sigma_v_m_s, d.sigma_w_m_s, d.length_u_m, d.length_v_m, d.length_w_m
+
+        return self._dryden_table.lookup(keys, params)
+
+    def _chains(self, a: np.ndarray, dt_s: float) -> np.ndarray:
+        """(M, 6) Jordan-chain coefficients of ``weather._chain`` at the quantised rates."""
+        if self._chain_dt != dt_s:
+            self._chain_table, self._chain_dt = _Table(6), dt_s
+        grid = np.round(np.log(a) * 1000.0).astype(np.int64)
+        return self._chain_table.lookup(grid, lambda g: _chain(math.exp(g / 1000.0), dt_s))
 
     def _turbulence_step(self, rows: np.ndarray, params: np.ndarray, airspeed: np.ndarray, dt_s: float,
                          noise: np.ndarray) -> np.ndarray:

@@ -27,15 +27,13 @@ The MAVLink side stays per vehicle: services, streams, failsafe announcements an
 from __future__ import annotations
 
 import math
-import operator
-from dataclasses import fields
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
-from .state import AirInputs, Estimate, Mode, VehicleState
+from .state import STATE_FIELDS, AirInputs, Estimate, Mode, state_from_values, state_values
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -45,10 +43,8 @@ __all__ = ["FleetStep"]
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
-_FIELDS = tuple(f.name for f in fields(VehicleState))
-_VALUES = operator.attrgetter(*_FIELDS)
 (_T, _POS, _VEL, _ACC, _YAW, _YAW_RATE, _LANDED, _LANDED_SINCE, _ENERGY, _CHARGE, _POWER, _INTEGRAL) = (
-    _FIELDS.index(n) for n in ("t_s", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
+    STATE_FIELDS.index(n) for n in ("t_s", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
                                "landed", "landed_since_s", "energy_used_j", "charge_used_c", "power_w",
                                "vel_integral_ned_m_s2"))
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -158,19 +154,24 @@ class FleetStep:
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
         for v in vehicles:
-            services.mission_tick(v)
-            services.mission_step(v)
+            if v.upload is not None:  # both return at once otherwise
+                services.mission_tick(v)
+            if v.run is not None or not v.fence.empty:
+                services.mission_step(v)
         before = [v.state for v in vehicles]
-        g = np.array([(b.energy_used_j, b.battery_level, b.datalink_lost, _NAN if v.gcs_heard_s is None
-                       else b.t_s - v.gcs_heard_s) for v, b in zip(vehicles, before)]).reshape(n, 4)
+        x = np.array([(b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                       b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost,
+                       _NAN if v.gcs_heard_s is None else b.t_s - v.gcs_heard_s)
+                      for v, b in zip(vehicles, before)]).reshape(n, 19)
         notes: list = [()] * n
-        for k in np.flatnonzero(P.failsafe_may_act(g[:, 0], g[:, 1], g[:, 3], g[:, 2] != 0.0)).tolist():
+        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 18], x[:, 17] != 0.0)).tolist()
+        for k in act:
             v = vehicles[k]
             silence = None if v.gcs_heard_s is None else before[k].t_s - v.gcs_heard_s
             before[k], notes[k] = failsafe.check(before[k], v.inputs, silence)
-            v.state = before[k]
-        x = np.array([(b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                       b.energy_used_j, b.charge_used_c, b.landed) for b in before]).reshape(n, 16)
+            v.state = b = before[k]
+            x[k, :16] = (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                         b.energy_used_j, b.charge_used_c, b.landed)
         t, pos, vel, acc, integral = x[:, 0], x[:, 1:4], x[:, 4:7], x[:, 7:10], x[:, 10:13]
         energy, charge = x[:, 13], x[:, 14]
         wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
@@ -224,12 +225,12 @@ class FleetStep:
             v = vehicles[k]
             landed = o[15] != 0.0
             yaw, yaw_rate = model.yaw_step(s, landed, dt_s)
-            f = list(_VALUES(s))
+            f = list(state_values(s))
             f[_T], f[_POS], f[_VEL], f[_ACC] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8])
             f[_YAW], f[_YAW_RATE], f[_LANDED], f[_LANDED_SINCE] = yaw, yaw_rate, landed, t2 if landed else None
             f[_ENERGY], f[_CHARGE], f[_POWER] = o[12], o[13], o[14]
             f[_INTEGRAL] = (o[9], o[10], o[11]) if not landed else _ZERO3
-            new = VehicleState(*f)
+            new = state_from_values(f)
             if landed:
                 new = model._auto_disarm(new, v.inputs)
             v.state = new

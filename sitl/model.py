@@ -42,8 +42,9 @@ from typing import Optional
 
 
 from . import aero
-from .state import (ACCEPTED, HOLD_LIKE, AirInputs, FlightParams, Mode, Outcome, Result, RtlPhase, Setpoint,
-                    StepInputs, Vec3, VehicleState)
+from .state import (ACCEPTED, HOLD_LIKE, STATE_FIELDS, AirInputs, FlightParams, Mode, Outcome, Result, RtlPhase,
+                    Setpoint, StepInputs, Vec3, VehicleState, state_from_values, state_values)
+from .state import OptVec3
 
 __all__ = [
     "Mode",
@@ -210,9 +211,27 @@ def set_mode(state: VehicleState, inputs: StepInputs, mode: Mode) -> tuple[Vehic
     return _enter(state, mode, inputs), ACCEPTED
 
 
+_SETPOINT, _SETPOINT_IN_MODE = STATE_FIELDS.index("setpoint"), STATE_FIELDS.index("setpoint_in_mode")
+
+
 def accept_setpoint(state: VehicleState, sp: Setpoint) -> VehicleState:
-    """Store an (already validated) offboard setpoint."""
-    return replace(state, setpoint=sp, setpoint_in_mode=state.setpoint_in_mode or state.mode is Mode.OFFBOARD)
+    """Store an (already validated) offboard setpoint (``replace`` by hand: this runs for every setpoint)."""
+    values = list(state_values(state))
+    values[_SETPOINT] = sp
+    values[_SETPOINT_IN_MODE] = state.setpoint_in_mode or state.mode is Mode.OFFBOARD
+    return state_from_values(values)
+
+
+def _pick(values: Vec3, type_mask: int, first_bit: int, bound: float) -> Optional[OptVec3]:
+    """The used fields of one vector (None where ignored), or None when a used one is not finite or beyond
+    ``bound`` (``abs(x) <= bound`` is False for NaN, so one comparison checks both)."""
+    x, y, z = values
+    out = (None if type_mask & first_bit else float(x), None if type_mask & (first_bit << 1) else float(y),
+           None if type_mask & (first_bit << 2) else float(z))
+    for c in out:
+        if c is not None and not abs(c) <= bound:
+            return None
+    return out
 
 
 def make_setpoint(
@@ -233,27 +252,15 @@ def make_setpoint(
     if type_mask & 512:
         return None, "force setpoints unsupported"
 
-    def pick(values: Vec3, first_bit: int, bound: float, what: str):
-        out = []
-        for k in range(3):
-            if type_mask & (first_bit << k):
-                out.append(None)
-                continue
-            v = values[k]
-            if not math.isfinite(v) or abs(v) > bound:
-                return None, f"{what} not finite or out of range"
-            out.append(float(v))
-        return tuple(out), ""
-
-    p, why = pick(pos, 1, 1.0e6, "position")
+    p = _pick(pos, type_mask, 1, 1.0e6)
     if p is None:
-        return None, why
-    v, why = pick(vel, 8, 500.0, "velocity")
+        return None, "position not finite or out of range"
+    v = _pick(vel, type_mask, 8, 500.0)
     if v is None:
-        return None, why
-    a, why = pick(acc, 64, 200.0, "acceleration")
+        return None, "velocity not finite or out of range"
+    a = _pick(acc, type_mask, 64, 200.0)
     if a is None:
-        return None, why
+        return None, "acceleration not finite or out of range"
     if all(x is None for x in p + v + a):
         return None, "setpoint ignores every axis"
     yaw = None

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+import operator
+from dataclasses import dataclass, fields
 from typing import Optional
 
 from .config import Propulsion
 
-__all__ = ["AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState"]
+__all__ = ["STATE_FIELDS", "AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState"]
 
 Vec3 = tuple[float, float, float]
 OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
@@ -226,6 +227,24 @@ class VehicleState:
     @property
     def in_air(self) -> bool:
         return not self.landed
+
+
+STATE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(VehicleState))
+state_values = operator.attrgetter(*STATE_FIELDS)  # state → its field values, in STATE_FIELDS order
+_SLOT_SETTERS = tuple(VehicleState.__dict__[name].__set__ for name in STATE_FIELDS)
+_new = object.__new__
+
+
+def state_from_values(values) -> VehicleState:
+    """The :class:`VehicleState` of field ``values`` in :data:`STATE_FIELDS` order, as ``VehicleState(*values)``.
+
+    Sets the slots directly: the frozen ``__init__`` calls ``object.__setattr__`` per field and cost more than
+    the fleet's whole numeric step (``sitl.fleetstep`` builds one state per vehicle and step, ``accept_setpoint``
+    one per setpoint). The state has no ``__post_init__``, so nothing is skipped."""
+    state = _new(VehicleState)
+    for put, value in zip(_SLOT_SETTERS, values):
+        put(state, value)
+    return state
 
 
 @dataclass(frozen=True, slots=True)
