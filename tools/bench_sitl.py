@@ -46,7 +46,8 @@ WEATHER = False  # --weather: the world of the wind-and-sensors target for every
 
 
 def bridge_main(groups: list[tuple[int, int]], speedup: float, duration_s: float) -> None:
-    """Listen where the vehicles send (PX4 ports), drain, and stream setpoints back.
+    """Listen where the vehicles send (PX4 ports), drain, and stream setpoints back, until a line on stdin
+    (the measuring process is done) or ``duration_s`` (a hard limit, should it die without saying so).
 
     ``groups``: (vehicles, port offset) per fleet. With more than 10
     instances, instance 10's API target is the GCS port 14550 (PX4 SITL's
@@ -82,7 +83,9 @@ def bridge_main(groups: list[tuple[int, int]], speedup: float, duration_s: float
         if now - t0 > duration_s:
             break
         timeout = max(0.0, min(next_send - now, 0.05))
-        readable, _, _ = select.select(socks, [], [], timeout)
+        readable, _, _ = select.select(socks + [sys.stdin], [], [], timeout)
+        if sys.stdin in readable:
+            break
         for s in readable:
             while True:
                 try:
@@ -111,7 +114,8 @@ def bridge_main(groups: list[tuple[int, int]], speedup: float, duration_s: float
             next_send += period
             if next_send < now:
                 next_send = now + period
-    print(json.dumps({"rx_datagrams": rx_datagrams, "rx_bytes": rx_bytes, "setpoints_sent": sent}), flush=True)
+    print(json.dumps({"rx_datagrams": rx_datagrams, "rx_bytes": rx_bytes, "setpoints_sent": sent,
+                      "wall_s": time.monotonic() - t0}), flush=True)
 
 
 # ------------------------------------------------------------------ one measured run
@@ -132,26 +136,33 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
                gps=GpsConfig(noise_m=0.5, bias_m=1.0, velocity_noise_m_s=0.1)) if WEATHER else {}
     fleets = [Fleet([VehicleConfig(instance=i, param_defaults={"COM_OF_LOSS_T": 5.0}, **air) for i in range(n)],
                     speedup=speedup, port_offset=off, physics_hz=PHYSICS_HZ) for n, off in groups]
-    cmd = [sys.executable, __file__, "--bridge", json.dumps(groups), str(speedup), str(warmup_s + window_s + 3.0)]
+    setup_s = setup_timeout_s(n_vehicles)
+    cmd = [sys.executable, __file__, "--bridge", json.dumps(groups), str(speedup),
+           str(setup_s + warmup_s + window_s + 60.0)]
     preexec = (lambda: os.sched_setaffinity(0, {bridge_cpu})) if bridge_cpu is not None else None
-    bridge = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, preexec_fn=preexec)
+    bridge = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, preexec_fn=preexec)
     vehicles = [v for f in fleets for v in f.vehicles]
+    loop = asyncio.get_running_loop()
     try:
-        assert bridge.stdout.readline().strip() == "ready"
+        ready = await asyncio.wait_for(loop.run_in_executor(None, bridge.stdout.readline), setup_s)
+        if ready.strip() != "ready":
+            raise SetupFailed(f"the bridge stand-in did not start (said {ready.strip()!r})")
         for fleet in fleets:
             await fleet.start()
         # start airborne in Hold at 20 m; OFFBOARD once the setpoint stream is there
         for v in vehicles:
             v.state = replace(v.state, armed=True, landed=False, pos_ned_m=(0.0, 0.0, -20.0),
                               hold_ned_m=(0.0, 0.0, -20.0), mode=Mode.HOLD)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + warmup_s + 5.0
+        deadline = loop.time() + setup_s
         while not all(v.state.mode is Mode.OFFBOARD for v in vehicles):
             for v in vehicles:
                 if v.state.mode is not Mode.OFFBOARD and v.state.setpoint is not None:
                     v.command(176, 1, 6, 0)
             if loop.time() > deadline:
-                raise RuntimeError("vehicles did not enter OFFBOARD (no setpoints?)")
+                fed = sum(v.state.setpoint is not None for v in vehicles)
+                offboard = sum(v.state.mode is Mode.OFFBOARD for v in vehicles)
+                raise SetupFailed(f"{offboard} of {n_vehicles} vehicles entered OFFBOARD within {setup_s:.0f} s "
+                                  f"({fed} had a setpoint)")
             await asyncio.sleep(0.05)
         await asyncio.sleep(warmup_s)
         frames0 = sum(link.frames_sent for v in vehicles for link in v.links)
@@ -168,7 +179,7 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
         track = max(math.hypot(v.state.pos_ned_m[0] + 200.0, v.state.pos_ned_m[1]) for v in vehicles)
         for fleet in fleets:
             await fleet.stop()
-        out, _ = bridge.communicate(timeout=30)
+        out, _ = bridge.communicate("stop\n", timeout=30)
     finally:
         for fleet in fleets:
             await fleet.stop()
@@ -187,7 +198,7 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
         "cpu_fraction": (cpu1 - cpu0) / wall,
         "frames_per_wall_s": (frames1 - frames0) / wall,
         "frames_ratio": (frames1 - frames0) / expected_frames if expected_frames else 0.0,
-        "setpoints_in_per_wall_s": bridge_stats["setpoints_sent"] / (warmup_s + window_s + 3.0),
+        "setpoints_in_per_wall_s": bridge_stats["setpoints_sent"] / bridge_stats["wall_s"],
         "fleets": len(fleets),
         "lag_end_s": lag_end,
         "catchup_capped": capped,
@@ -200,10 +211,31 @@ async def measure(n_vehicles: int, speedup: float, port_offset: int, warmup_s: f
     return result
 
 
+class SetupFailed(RuntimeError):
+    """The run could not start measuring: the bridge stand-in or the vehicles were not ready in time."""
+
+
+def setup_timeout_s(n_vehicles: int) -> float:
+    """How long the bridge and the vehicles' OFFBOARD entry may take: binding 2·N sockets, N setpoint streams
+    and, on a loaded machine, a fleet that falls behind take longer the more vehicles there are."""
+    return 10.0 + 0.1 * n_vehicles
+
+
 def run_one(n: int, k: float, offset: int, warmup: float, window: float, bridge_cpu, tries: int = 2) -> dict:
-    """One point; a point that falls behind is measured once more (the machine may be shared)."""
+    """One point; a point that falls behind or fails to start is measured once more (the machine may be
+    shared). A point that fails twice prints why and counts as falling behind."""
     for attempt in range(tries):
-        r = asyncio.run(measure(n, k, offset, warmup, window, bridge_cpu))
+        try:
+            r = asyncio.run(measure(n, k, offset, warmup, window, bridge_cpu))
+        except (SetupFailed, asyncio.TimeoutError, subprocess.TimeoutExpired, OSError) as exc:
+            why = str(exc) or type(exc).__name__
+            if isinstance(exc, asyncio.TimeoutError):
+                why = f"the bridge stand-in was not ready within {setup_timeout_s(n):.0f} s"
+            print(f"  {n:3d} vehicles x{k:<6g} FAILED to start: {why}", flush=True)
+            r = {"vehicles": n, "speedup": k, "keeps_up": False, "failed": why}
+            if attempt < tries - 1:
+                continue
+            return r
         if r["keeps_up"] or attempt == tries - 1:
             break
         print(f"  ({n} vehicles x{k:g} fell behind; measuring again)", flush=True)
