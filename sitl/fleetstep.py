@@ -13,8 +13,8 @@ splits each step in three:
    modes' references stay per vehicle), the position and velocity shapers, the acceleration and jerk limits,
    then either the still-air integration of ``model.step`` or the drag and tilt-limited thrust of
    :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle;
-3. per vehicle again: the new state (built positionally, not by ``dataclasses.replace``, which cost more than
-   the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+3. per vehicle again: the new state (``state.updated``, not ``dataclasses.replace``, which cost more than the
+   whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
 
 A vehicle on the ground or falling takes ``model.step`` with the air its row computed. A vehicle's flight
 equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
@@ -33,7 +33,7 @@ import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
-from .state import STATE_FIELDS, AirInputs, Estimate, Mode, state_from_values, state_values
+from .state import AirInputs, Estimate, Mode, updated
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -43,10 +43,6 @@ __all__ = ["FleetStep"]
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
-(_T, _POS, _VEL, _ACC, _YAW, _YAW_RATE, _LANDED, _LANDED_SINCE, _ENERGY, _CHARGE, _POWER, _INTEGRAL) = (
-    STATE_FIELDS.index(n) for n in ("t_s", "pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
-                               "landed", "landed_since_s", "energy_used_j", "charge_used_c", "power_w",
-                               "vel_integral_ned_m_s2"))
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -225,12 +221,11 @@ class FleetStep:
             v = vehicles[k]
             landed = o[15] != 0.0
             yaw, yaw_rate = model.yaw_step(s, landed, dt_s)
-            f = list(state_values(s))
-            f[_T], f[_POS], f[_VEL], f[_ACC] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8])
-            f[_YAW], f[_YAW_RATE], f[_LANDED], f[_LANDED_SINCE] = yaw, yaw_rate, landed, t2 if landed else None
-            f[_ENERGY], f[_CHARGE], f[_POWER] = o[12], o[13], o[14]
-            f[_INTEGRAL] = (o[9], o[10], o[11]) if not landed else _ZERO3
-            new = state_from_values(f)
+            new = updated(s, {"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
+                              "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
+                              "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
+                              "charge_used_c": o[13], "power_w": o[14],
+                              "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
             if landed:
                 new = model._auto_disarm(new, v.inputs)
             v.state = new

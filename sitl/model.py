@@ -42,9 +42,8 @@ from typing import Optional
 
 
 from . import aero
-from .state import (ACCEPTED, HOLD_LIKE, STATE_FIELDS, AirInputs, FlightParams, Mode, Outcome, Result, RtlPhase,
-                    Setpoint, StepInputs, Vec3, VehicleState, state_from_values, state_values)
-from .state import OptVec3
+from .state import (ACCEPTED, HOLD_LIKE, AirInputs, FlightParams, Mode, OptVec3, Outcome, Result, RtlPhase, Setpoint,
+                    StepInputs, Vec3, VehicleState, updated)
 
 __all__ = [
     "Mode",
@@ -211,15 +210,9 @@ def set_mode(state: VehicleState, inputs: StepInputs, mode: Mode) -> tuple[Vehic
     return _enter(state, mode, inputs), ACCEPTED
 
 
-_SETPOINT, _SETPOINT_IN_MODE = STATE_FIELDS.index("setpoint"), STATE_FIELDS.index("setpoint_in_mode")
-
-
 def accept_setpoint(state: VehicleState, sp: Setpoint) -> VehicleState:
-    """Store an (already validated) offboard setpoint (``replace`` by hand: this runs for every setpoint)."""
-    values = list(state_values(state))
-    values[_SETPOINT] = sp
-    values[_SETPOINT_IN_MODE] = state.setpoint_in_mode or state.mode is Mode.OFFBOARD
-    return state_from_values(values)
+    """Store an (already validated) offboard setpoint (``updated``, not ``replace``: this runs for every one)."""
+    return updated(state, {"setpoint": sp, "setpoint_in_mode": state.setpoint_in_mode or state.mode is Mode.OFFBOARD})
 
 
 def _pick(values: Vec3, type_mask: int, first_bit: int, bound: float) -> Optional[OptVec3]:

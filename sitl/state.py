@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import enum
 import math
-import operator
-from dataclasses import dataclass, fields
-from typing import Optional
+from dataclasses import dataclass
+from typing import NamedTuple, Optional
 
 from .config import Propulsion
 
-__all__ = ["STATE_FIELDS", "AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState"]
+__all__ = ["AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState", "updated"]
 
 Vec3 = tuple[float, float, float]
 OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
@@ -181,9 +180,13 @@ class StepInputs:
     """GCS-loss and battery failsafes (:func:`sitl.failsafe.check`; offboard loss is in ``params``)."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class VehicleState:
-    """Complete state of one simulated vehicle (local NED about home)."""
+    """Complete state of one simulated vehicle (local NED about home).
+
+    Not slotted: a ``__dict__`` lets :func:`updated` copy a state in one C call, where the slots' frozen
+    ``__init__`` sets its 30 fields one ``object.__setattr__`` at a time (``sitl.fleetstep`` makes a state per
+    vehicle and physics step, ``model.accept_setpoint`` one per setpoint)."""
 
     t_s: float = 0.0
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
@@ -229,22 +232,18 @@ class VehicleState:
         return not self.landed
 
 
-STATE_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(VehicleState))
-state_values = operator.attrgetter(*STATE_FIELDS)  # state → its field values, in STATE_FIELDS order
-_SLOT_SETTERS = tuple(VehicleState.__dict__[name].__set__ for name in STATE_FIELDS)
 _new = object.__new__
 
 
-def state_from_values(values) -> VehicleState:
-    """The :class:`VehicleState` of field ``values`` in :data:`STATE_FIELDS` order, as ``VehicleState(*values)``.
-
-    Sets the slots directly: the frozen ``__init__`` calls ``object.__setattr__`` per field and cost more than
-    the fleet's whole numeric step (``sitl.fleetstep`` builds one state per vehicle and step, ``accept_setpoint``
-    one per setpoint). The state has no ``__post_init__``, so nothing is skipped."""
-    state = _new(VehicleState)
-    for put, value in zip(_SLOT_SETTERS, values):
-        put(state, value)
-    return state
+def updated(state: VehicleState, changes: dict) -> VehicleState:
+    """``dataclasses.replace(state, **changes)`` without the frozen ``__init__``: a copy of the state's fields
+    with ``changes`` (field name → value; the names must be fields) over them. The state has no
+    ``__post_init__``, so nothing is skipped."""
+    new = _new(VehicleState)
+    fields_ = new.__dict__
+    fields_.update(state.__dict__)
+    fields_.update(changes)
+    return new
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,11 +260,10 @@ class AirInputs:
     position_ok: bool = True
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
+class Estimate(NamedTuple):
     """What a vehicle in weather reports as its position and velocity (``Vehicle.seen``; without weather the
     state itself): the truth plus the estimate's errors. ``sitl.fleetstep`` makes one per vehicle and step,
-    which is cheaper than a whole :class:`VehicleState`."""
+    which is cheaper than a whole :class:`VehicleState` (and a named tuple cheaper than a frozen dataclass)."""
 
     pos_ned_m: Vec3
     vel_ned_m_s: Vec3
