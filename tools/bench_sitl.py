@@ -39,6 +39,7 @@ from dataclasses import replace
 
 PHYSICS_HZ = 50.0
 SETPOINT_HZ_SIM = 20.0
+DRAIN_PER_ROUND = 64  # datagrams read per socket between two looks at the setpoint schedule
 WEATHER = False  # --weather: the world of the wind-and-sensors target for every vehicle
 
 
@@ -87,7 +88,10 @@ def bridge_main(groups: list[tuple[int, int]], speedup: float, duration_s: float
         if sys.stdin in readable:
             break
         for s in readable:
-            while True:
+            # a bounded drain per socket and round: on a loaded CPU the telemetry of a few hundred vehicles can
+            # arrive faster than this loop reads it, and draining until empty would then never send a setpoint
+            # (the vehicles' offboard failsafes fire); the kernel drops what is not read, the SITL counts it sent
+            for _ in range(DRAIN_PER_ROUND):
                 try:
                     data, addr = s.recvfrom(65536)
                 except BlockingIOError:

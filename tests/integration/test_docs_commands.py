@@ -330,6 +330,13 @@ RUNS: dict[str, Run | str] = {
     "python tools/bench_bridge.py --duration 10":
         Run("python tools/bench_bridge.py --duration 2 --vehicles 2 --port-offset $PORT "
             "--client-base $((14560 + PORT)) --json bench.json", checks=(_bridge_streams,)),
+    # docs/sitl.md, Benchmark (scaled: 3 vehicles, a short window; on a loaded machine a point may fall behind)
+    "python tools/bench_fleetstep.py":
+        Run("python tools/bench_fleetstep.py --vehicles 3 --seconds 0.2",
+            says=("3 vehicles still air", "3 vehicles weather", "us/vehicle-step", "% of one core")),
+    "python tools/bench_sitl.py --vehicles 200 --speedup 1 --weather":
+        Run("python tools/bench_sitl.py --vehicles 3 --speedup 1 --quick --weather --port-offset $PORT",
+            says=("weather and GPS errors on", "3 vehicles x1")),
     # docs/results.md (scaled: one seed; each sweep at one small value)
     "mecflight scenario init --paper paper.toml":
         Run("mecflight scenario init --paper paper.toml --force", says=("wrote the paper's exact scenario",),
