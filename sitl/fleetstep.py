@@ -16,7 +16,8 @@ splits each step in three:
 3. per vehicle again: the new state (``state.updated``, not ``dataclasses.replace``, which cost more than the
    whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
 
-A vehicle on the ground or falling takes ``model.step`` with the air its row computed. A vehicle's flight
+A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles in still
+air (:data:`STILL_AIR_MIN`) step alone, where the pass would cost more than it saves. A vehicle's flight
 equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
 hypotenuses are ``math.hypot``'s, since numpy's rounds differently in about 0.5 % of cases), in weather to
 floating-point tolerance (numpy's ``exp``/``log`` in the air's filters) — tests/unit/test_fleet_step.py.
@@ -130,11 +131,22 @@ class _Params:
         return self.ardupilot | datalink_lost | (silence_s > self.gcs_timeout_s) | (px4_level > level)
 
 
-class FleetStep:
-    """Steps ``vehicles`` by ``dt_s`` together; rows with an environment also step their air."""
+STILL_AIR_MIN = 24
+"""Fewer still-air vehicles than this, and none in weather, step alone (``Vehicle.advance``): the numpy pass
+costs about 0.6 ms a step whatever its size, which one vehicle's scalar step (about 30 µs) only repays from
+about 20 vehicles on (measured in-process), and a few vehicles at a high speed-up or in virtual time must stay
+fast. Either way the flight is the same to the bit."""
 
-    def __init__(self, vehicles: list["Vehicle"]) -> None:
-        self.vehicles = list(vehicles)
+
+class FleetStep:
+    """Steps ``vehicles`` by ``dt_s``: in one numpy pass (rows with an environment also step their air), or,
+    for a few vehicles in still air only (fewer than ``still_air_min``), each alone."""
+
+    def __init__(self, vehicles: list["Vehicle"], still_air_min: int = STILL_AIR_MIN) -> None:
+        vehicles = list(vehicles)
+        few = all(v.env is None for v in vehicles) and len(vehicles) < still_air_min
+        self.alone = vehicles if few else []
+        self.vehicles = [] if few else vehicles
         self._weather = np.array([v.env is not None for v in self.vehicles], dtype=bool)
         self._wrows = np.flatnonzero(self._weather)
         self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
@@ -142,6 +154,8 @@ class FleetStep:
         self._sp_cache: dict[int, tuple] = {}  # id(setpoint) -> (setpoint, _sp_row); the stream renews it at 20 Hz
 
     def advance(self, dt_s: float) -> None:
+        for v in self.alone:
+            v.advance(dt_s)
         vehicles, air, n = self.vehicles, self.air, len(self.vehicles)
         if not n:
             return

@@ -93,7 +93,8 @@ def _fly(vehicles: list[Vehicle], seconds: float, stepper) -> None:
 
 def test_still_air_fleet_step_is_the_single_step_to_the_bit():
     alone, fleet = _vehicles(), _vehicles()
-    stepper = FleetStep(list(reversed(fleet)))
+    stepper = FleetStep(list(reversed(fleet)), still_air_min=1)  # in the numpy pass, however few
+    assert not stepper.alone
     _fly(alone, 20.0, lambda: [v.advance(DT) for v in alone])
     _fly(fleet, 20.0, lambda: stepper.advance(DT))
     for (name, *_rest), a, f in zip(KINDS, alone, fleet):
@@ -111,3 +112,13 @@ def test_still_air_fleet_step_is_the_single_step_to_the_bit():
     assert by["GCS loss → RTL"].state.mode is Mode.RTL and by["GCS loss → RTL"].state.datalink_lost
     assert by["ardupilot battery → RTL"].state.mode is Mode.RTL
     assert by["circle"].state.mode is Mode.OFFBOARD and by["circle"].state.failsafe_count == 0
+
+
+def test_a_few_vehicles_in_still_air_step_alone_and_many_together():
+    """Below STILL_AIR_MIN still-air vehicles the pass costs more than it saves; the flight is the same."""
+    from sitl.fleetstep import STILL_AIR_MIN
+
+    few = _vehicles()[:3]
+    assert FleetStep(few).alone == few
+    many = [Vehicle(VehicleConfig(instance=i), lambda: 0.0) for i in range(STILL_AIR_MIN)]
+    assert not FleetStep(many).alone and FleetStep(many).vehicles == many
