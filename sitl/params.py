@@ -72,6 +72,8 @@ _KEY_SPECS: dict[str, tuple[int, float, float, float | None, str]] = {
     "BAT1_CAPACITY": (REAL32, 100.0, 1.0e6, 10000.0, "battery capacity, mAh"),
     "BAT1_N_CELLS": (INT32, 1, 14, 6, "battery cells in series"),
     "GF_ACTION": (INT32, 0, 5, 2, "geofence breach action: 0 None 1 Warning 2 Hold 3 Return 4 Terminate 5 Land"),
+    "FENCE_ACTION": (INT32, 0, 5, 1, "ArduCopter fence breach action: 0 Report only 1 RTL or Land 2 Always Land "
+                     "3 SmartRTL or RTL or Land 4 Brake or Land 5 SmartRTL or Land"),
     # PX4 failsafes (sitl.failsafe), as v1.14 ships them
     "NAV_DLL_ACT": (INT32, 0, 6, 0, "GCS connection loss action: 0 Disabled 1 Hold 2 Return 3 Land 5 Terminate 6 Disarm"),
     "COM_DL_LOSS_T": (INT32, 5, 300, 10, "GCS connection loss timeout (no GCS HEARTBEAT), s"),
@@ -124,8 +126,8 @@ def default_values(config: VehicleConfig) -> dict[str, float]:
 
 # Each personality's own failsafe parameters; the other one does not list them (sitl.failsafe reads the right set).
 _PX4_ONLY = frozenset({"NAV_DLL_ACT", "COM_DL_LOSS_T", "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR",
-                       "COM_LOW_BAT_ACT"})
-_ARDUPILOT_ONLY = frozenset({"FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "BATT_LOW_VOLT", "BATT_CRIT_VOLT", "BATT_LOW_MAH",
+                       "COM_LOW_BAT_ACT", "GF_ACTION"})
+_ARDUPILOT_ONLY = frozenset({"FENCE_ACTION", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "BATT_LOW_VOLT", "BATT_CRIT_VOLT", "BATT_LOW_MAH",
                              "BATT_CRIT_MAH", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT"})
 
 

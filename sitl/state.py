@@ -12,7 +12,7 @@ from typing import NamedTuple, Optional
 
 from .config import Propulsion
 
-__all__ = ["AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState", "updated"]
+__all__ = ["FENCE_ACTION_AS_GF", "AirInputs", "Estimate", "FailsafeParams", "FlightParams", "Mode", "Outcome", "Result", "RtlPhase", "Setpoint", "StepInputs", "VehicleState", "updated"]
 
 Vec3 = tuple[float, float, float]
 OptVec3 = tuple[Optional[float], Optional[float], Optional[float]]
@@ -49,6 +49,12 @@ class Result(enum.IntEnum):
     DENIED = 2
     UNSUPPORTED = 3
     FAILED = 4
+
+
+# ArduCopter's FENCE_ACTION as the PX4 GF_ACTION response the SITL flies (1 warning, 2 Hold, 3 Return, 5 Land):
+# report only -> warning; RTL or Land, SmartRTL or RTL or Land, SmartRTL or Land -> Return (RTL lands where
+# it cannot return); always Land -> Land; Brake or Land -> Hold (a stop in place).
+FENCE_ACTION_AS_GF = {0: 1, 1: 3, 2: 5, 3: 3, 4: 2, 5: 3}
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,8 +110,8 @@ class FlightParams:
     geofence_action: int = 2
 
     @classmethod
-    def from_values(cls, values: dict[str, float]) -> "FlightParams":
-        """From a key → value dict as held by ``sitl.params``."""
+    def from_values(cls, values: dict[str, float], ardupilot: bool = False) -> "FlightParams":
+        """From a key → value dict as held by ``sitl.params``; ``ardupilot``: the fence action is FENCE_ACTION's."""
         return cls(
             takeoff_alt_m=values["MIS_TAKEOFF_ALT"],
             rtl_alt_m=values["RTL_RETURN_ALT"],
@@ -125,7 +131,8 @@ class FlightParams:
             land_alt2_m=values["MPC_LAND_ALT2"],
             battery_capacity_mah=values["BAT1_CAPACITY"],
             battery_cells=int(values["BAT1_N_CELLS"]),
-            geofence_action=int(values["GF_ACTION"]),
+            geofence_action=(FENCE_ACTION_AS_GF[int(values["FENCE_ACTION"])] if ardupilot
+                             else int(values["GF_ACTION"])),
         )
 
     @property

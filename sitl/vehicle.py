@@ -188,7 +188,8 @@ class Vehicle:
 
     def _make_inputs(self) -> StepInputs:
         return StepInputs(
-            params=model.FlightParams.from_values(self.values), failsafe=failsafe.FailsafeParams.from_values(self.values),
+            params=model.FlightParams.from_values(self.values, self.personality is Personality.ARDUPILOT),
+            failsafe=failsafe.FailsafeParams.from_values(self.values),
             propulsion=self.config.propulsion,
             rally_ne_m=self.rally_ne_m,
             ardupilot=self.personality is Personality.ARDUPILOT,

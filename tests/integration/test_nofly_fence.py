@@ -103,13 +103,17 @@ def _latlon_e7(config, xy_area, home_area) -> tuple[int, int]:
     return int(round(lat * 1e7)), int(round(lon * 1e7))
 
 
-def _gf_action(action: int, ardupilot: bool) -> float:
-    """PARAM_SET's float for an INT32 parameter: PX4 sends the int's bytes, ArduPilot the value."""
-    return float(action) if ardupilot else float(np.frombuffer(np.int32(action).tobytes(), np.float32)[0])
+def _fence_param(action: int, ardupilot: bool) -> tuple[bytes, float]:
+    """The fence-action parameter and PARAM_SET's float for the response ``action`` (GF_ACTION's numbering):
+    PX4's GF_ACTION sends the int's bytes; ArduPilot's FENCE_ACTION, in its own numbering, the value."""
+    if ardupilot:
+        return b"FENCE_ACTION", float({3: 1, 5: 2, 2: 4}[action])  # RTL or Land, Always Land, Brake or Land
+    return b"GF_ACTION", float(np.frombuffer(np.int32(action).tobytes(), np.float32)[0])
 
 
 @pytest.mark.parametrize("personality,action,mode,zone", [
     ("px4", 2, Mode.HOLD, 0), ("px4", 3, Mode.RTL, 1), ("px4", 5, Mode.LAND, 0), ("ardupilot", 3, Mode.RTL, 0),
+    ("ardupilot", 5, Mode.LAND, 1),
 ])
 async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(plan, port_offset, mav_client,
                                                                              personality, action, mode, zone):
@@ -135,9 +139,9 @@ async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(pla
             wire = [home, *wire]
         assert await _upload(client, wire, MISSION) == mavlink.MAV_MISSION_ACCEPTED
         mark = client.mark()
-        client.send(client.mav.param_set_encode(1, 1, b"GF_ACTION", _gf_action(action, ardupilot),
-                                                mavlink.MAV_PARAM_TYPE_INT32))
-        await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == "GF_ACTION")
+        name, value = _fence_param(action, ardupilot)
+        client.send(client.mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_INT32))
+        await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == name.decode())
         assert v.inputs.params.geofence_action == action
         client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         client.command_long(mavlink.MAV_CMD_MISSION_START, 0, 0)

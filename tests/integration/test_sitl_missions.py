@@ -190,7 +190,8 @@ async def test_set_mode_to_mission_needs_a_mission(port_offset, mav_client):
 
 @pytest.mark.parametrize("personality,action,mode", [("px4", 3, Mode.RTL), ("ardupilot", 5, Mode.LAND)])
 async def test_fence_breach_triggers_gf_action(port_offset, mav_client, personality, action, mode):
-    """An exclusion circle across the first leg: entering it triggers GF_ACTION (set over PARAM_SET)."""
+    """An exclusion circle across the first leg: entering it triggers GF_ACTION, or ArduPilot's FENCE_ACTION
+    (2, Always Land), set over PARAM_SET."""
     client = await mav_client(14550 + port_offset)
     async with Fleet(default_configs(1, personality), speedup=10, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
@@ -199,10 +200,12 @@ async def test_fence_breach_triggers_gf_action(port_offset, mav_client, personal
         assert (await upload(client, hole, FENCE)).type == mavlink.MAV_MISSION_ACCEPTED
         assert (await upload(client, flight(v.config, personality == "ardupilot"))).type == 0
         mark = client.mark()
-        client.send(client.mav.param_set_encode(1, 1, b"GF_ACTION", float(action) if personality == "ardupilot"
+        ardupilot = personality == "ardupilot"
+        name = "FENCE_ACTION" if ardupilot else "GF_ACTION"
+        client.send(client.mav.param_set_encode(1, 1, name.encode(), 2.0 if ardupilot  # FENCE_ACTION 2: Always Land
                                                 else np.frombuffer(np.int32(action).tobytes(), np.float32)[0],
                                                 mavlink.MAV_PARAM_TYPE_INT32))
-        assert (await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == "GF_ACTION")) is not None
+        assert (await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == name)) is not None
         assert v.inputs.params.geofence_action == action
         client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         client.command_long(mavlink.MAV_CMD_MISSION_START, 0, 0)
