@@ -34,7 +34,9 @@ from typing import Callable
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+# spread: each command is long and the shared template (one plan) is cheap, so the commands run on every xdist
+# worker (tests/conftest.py would keep a module with module-scoped fixtures on one)
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.spread]
 
 REPO = Path(__file__).resolve().parents[2]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
@@ -450,8 +452,15 @@ def _bin_dir() -> str:
     return str(Path(sys.executable).parent)
 
 
+def _param(command: str, run: Run):
+    # A viewer served on rerun's default port would change what `view` does: those commands share one xdist worker
+    # with the other tests that serve or look there.
+    viewer = command.startswith("mecflight view plan.json") and "save:" not in command
+    return pytest.param(command, marks=[pytest.mark.xdist_group("rerun_default_port")] if viewer else [])
+
+
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("command", [c for c, r in RUNS.items() if isinstance(r, Run)])
+@pytest.mark.parametrize("command", [_param(c, r) for c, r in RUNS.items() if isinstance(r, Run)])
 def test_documented_command_runs(template, tmp_path, command, port_offset):
     run = RUNS[command]
     assert isinstance(run, Run)

@@ -135,6 +135,7 @@ def test_a_second_signal_skips_the_landing_wait_and_still_writes_the_report(tmp_
     assert (out / "jobs.csv").stat().st_size > 0
 
 
+@pytest.mark.xdist_group("rerun_default_port")  # serve takes rerun's default port when free
 def test_sigkill_of_view_serve_leaves_no_process(tmp_path):
     from planner.plan import write_plan
     from mecflight.planning import make_plan

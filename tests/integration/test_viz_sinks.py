@@ -21,7 +21,8 @@ from mecflight.viz import make_recorder
 from tests.support.rrd import read_rrd
 from tests.support.processes import stop_process
 
-pytestmark = pytest.mark.integration
+# serve takes rerun's default port when free and spawn looks for a viewer there: one xdist worker runs them all
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("rerun_default_port")]
 
 
 @pytest.fixture(scope="module")

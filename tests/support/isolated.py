@@ -13,7 +13,10 @@ threads (Dask, MAVSDK's own), and a forked copy of a threaded process can deadlo
 * The child runs under the test's own ``timeout``; the parent gives it that plus
   ``_START_MARGIN_S`` for interpreter start and collection, then kills it.
 * Ports: the parent draws the test's ``port_offset`` from its own counter and passes
-  it down (``MECFLIGHT_PORT_OFFSET``), so children never reuse each other's ports.
+  it down (``MECFLIGHT_PORT_OFFSET``); the child goes on in its parent's xdist lane (its
+  environment is the worker's), so children never reuse each other's ports, nor another
+  worker's.
+* Under pytest-xdist the child runs with ``-n 0``: it is one test, already on a worker.
 * Items that use the ``mavsdk_autopilot`` fixture are marked automatically.
 
 Loaded from ``tests/conftest.py``.
@@ -106,6 +109,8 @@ def run_in_child(item: pytest.Item) -> list[TestReport]:
         env = dict(os.environ, **{ENV_REPORTS: str(reports_path), ports.ENV: str(ports.next_offset())})
         cmd = [sys.executable, "-X", "faulthandler", "-m", "pytest", item.nodeid, "-q", "-p", "no:cacheprovider",
                "--rootdir", str(config.rootpath), f"--timeout={timeout_s:g}"]
+        if config.pluginmanager.hasplugin("xdist"):
+            cmd += ["-n", "0"]  # the child is one test, already on a worker: no workers of its own
         if config.inipath is not None:
             cmd += ["-c", str(config.inipath)]
         start = time.time()

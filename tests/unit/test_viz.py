@@ -63,6 +63,7 @@ def test_parse_sink_rejects_bad_specs_with_one_line(spec, problem):
     assert str(err.value).startswith("rerun: ")  # the parameter; `--rerun` on the command line (mecflight.cli)
 
 
+@pytest.mark.xdist_group("rerun_default_port")  # a serving test elsewhere would hold the port it looks at
 def test_spawn_without_a_display_is_a_clear_input_error(monkeypatch):
     from mecflight import viz
 
