@@ -332,7 +332,8 @@ RUNS: dict[str, Run | str] = {
     "python tools/bench_bridge.py --duration 10":
         Run("python tools/bench_bridge.py --duration 2 --vehicles 2 --port-offset $PORT "
             "--client-base $((14560 + PORT)) --json bench.json", checks=(_bridge_streams,)),
-    # docs/results.md (scaled: one seed; each sweep at one small value)
+    # docs/results.md (scaled: one seed; each sweep at one small value; --workers 1, serial in the command's process:
+    # a pool per command adds interpreter starts, and tests/unit/test_experiments.py checks the pool's CSV)
     "mecflight scenario init --paper paper.toml":
         Run("mecflight scenario init --paper paper.toml --force", says=("wrote the paper's exact scenario",),
             writes=("paper.toml",), checks=(_paper,)),
@@ -341,13 +342,13 @@ RUNS: dict[str, Run | str] = {
             checks=(_rows("results/compare.csv", 8, seed="0"), _methods("results/compare.csv"))),
     "for s in uavs cpu intensity task-size users; do mecflight sweep $s paper.toml --seeds 10 --out results; done":
         Run(_SMALL_SWEEPS + "for s in uavs cpu intensity task-size users; do "
-            "mecflight sweep $s scenario.toml --seeds 1 --values $(small $s) --out results || exit 1; done",
+            "mecflight sweep $s scenario.toml --seeds 1 --values $(small $s) --workers 1 --out results || exit 1; done",
             says=tuple(f"wrote results/{s}.csv, results/{s}.png, results/{s}.svg" for s in _SWEEP_VALUES),
             checks=tuple(_rows(f"results/{s}.csv", 8, value=v) for s, v in _SWEEP_VALUES.items())
             + (_images(*(f"results/{s}.{e}" for s in _SWEEP_VALUES for e in ("png", "svg"))),), timeout_s=400.0),
     "cp results/*.png docs/figures/":
-        Run("mkdir -p results && mecflight compare scenario.toml --seeds 1 --out results >/dev/null && "
-            "mecflight sweep users scenario.toml --seeds 1 --values 4 --out results >/dev/null && "
+        Run("mkdir -p results && mecflight compare scenario.toml --seeds 1 --workers 1 --out results >/dev/null && "
+            "mecflight sweep users scenario.toml --seeds 1 --values 4 --workers 1 --out results >/dev/null && "
             "cp results/*.png docs/figures/", checks=(_images("docs/figures/users.png"),
                                                       _same_files("results/users.png", "docs/figures/users.png"))),
     # docs/results.md, "Pareto fronts" (scaled: a 20-slot scenario, 3 points over two objectives)
@@ -519,22 +520,26 @@ def _run_until(run: Run, cwd: Path, env: dict) -> tuple[int, str]:
             proc.wait(10)
 
 
-def test_every_subcommand_help_shows_its_own_options():
-    """`mecflight <cmd> --help` exits 0 and lists that subcommand's flags (not the top-level help)."""
-    from mecflight.cli import build_parser
+def test_every_subcommand_help_shows_its_own_options(capsys, monkeypatch):
+    """`mecflight <cmd> --help` exits 0 and lists that subcommand's flags (not the top-level help): through
+    ``mecflight.cli.main``, the console script's function, in this process (an interpreter start per subcommand
+    would add nothing), and once as a command."""
+    from mecflight.cli import build_parser, main
 
-    parser = build_parser()
+    monkeypatch.setenv("COLUMNS", "200")
     checked = []
-    for path, sub in _subparsers(parser, []):
+    for path, sub in _subparsers(build_parser(), []):
         flags = [s for a in sub._actions for s in a.option_strings if s.startswith("--") and s != "--help"]
-        proc = subprocess.run([sys.executable, "-m", "mecflight", *path, "--help"], capture_output=True, text=True,
-                              timeout=120, env={**os.environ, "COLUMNS": "200"})
-        assert proc.returncode == 0, (path, proc.stderr)
-        assert proc.stdout.startswith(f"usage: mecflight {' '.join(path)}"), (path, proc.stdout[:200])
+        assert main([*path, "--help"]) == 0, path
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: mecflight {' '.join(path)}"), (path, out[:200])
         for flag in flags:
-            assert flag in proc.stdout, (path, flag)
+            assert flag in out, (path, flag)
         checked.append(" ".join(path))
     assert {"sitl", "fly", "plan", "evaluate", "view", "compare", "sweep", "scenario init"} <= set(checked)
+    proc = subprocess.run([sys.executable, "-m", "mecflight", "fly", "--help"], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "COLUMNS": "200"})
+    assert proc.returncode == 0 and proc.stdout.startswith("usage: mecflight fly"), proc.stdout[:200] + proc.stderr
 
 
 def _subparsers(parser, prefix):

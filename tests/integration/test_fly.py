@@ -114,9 +114,9 @@ def test_default_scenario_on_builtin_sitl(tmp_path, personality, port_offset):
     _check_flight(report.data, tmp_path, "pymavlink", rms_m=0.5)
 
 
+# One wall-clock flight per backend: the personality changes no timing (ArduPilot flies in virtual time above).
 @pytest.mark.parametrize("personality, backend, speedup", [
     ("px4", "pymavlink", SPEEDUP),
-    ("ardupilot", "pymavlink", SPEEDUP),
     # MAVSDK's calls go through a thread pool and its own threads share the GIL with the in-process SITL, whose
     # physics then lags in bursts on a loaded machine.
     pytest.param("px4", "mavsdk", MAVSDK_SPEEDUP, marks=pytest.mark.isolated),  # MAVSDK's native core in-process
