@@ -30,6 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from mecflight.bridge.common import PositionVelocityNed, columns
 from mecflight.tracking import boot_to_clock, json_number as _num
 
 __all__ = ["MissionComparison", "MissionReport", "MissionUav", "check_comparable", "mission_record", "passing_times"]
@@ -139,14 +140,14 @@ def _uav(run, result) -> tuple[MissionUav, np.ndarray]:
     late = np.full(n_slot, np.nan)
     reached_late = np.full(n_slot, np.nan)
     zero = None if (t0 is None or sp is None) else t0 + sp.mission_start_s
-    local = np.asarray(run.telemetry.local, dtype=float).reshape(-1, 8)
-    if zero is not None and run.frame is not None and len(local) >= 2 and mr.start_s is not None:
+    local = columns(run.telemetry.local, PositionVelocityNed)
+    if zero is not None and run.frame is not None and len(local.t_s) >= 2 and mr.start_s is not None:
         fit = boot_to_clock(local)
-        t = fit[0] * local[:, 1] + fit[1]
+        t = fit[0] * local.boot_s + fit[1]
         order = np.argsort(t, kind="stable")
-        t, local = t[order], local[order]
+        t, ned = t[order], local.ned_m[order]
         keep = t >= mr.start_s - 0.5
-        xy = run.frame.to_area(local[keep][:, 2:5])[:, :2]
+        xy = run.frame.to_area(ned[keep])[:, :2]
         path = np.asarray(fm.path_m, dtype=float)  # the corners are the path's, boundaries every legs_per_slot
         before = np.vstack([np.asarray(fm.runup_m, dtype=float)[None, :], path[:-1]])
         after = np.vstack([path[1:], 2 * path[-1:] - path[-2:-1]]) if len(path) > 1 else path + np.array([[1.0, 0.0]])

@@ -164,7 +164,7 @@ class MissionObserver(FlightObserver):
         local = run.telemetry.local
         if not local or run.frame is None:
             return None
-        return run.frame.to_area(np.asarray(local[-1][2:5], dtype=float))
+        return run.frame.to_area(local[-1].ned_m)
 
     def flown_position(self, uav: int, t_s: float) -> np.ndarray | None:
         """The latest flown (x, y) of ``uav`` — the dispatcher asks at the task's release, live."""

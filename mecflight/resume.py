@@ -36,7 +36,7 @@ from planner.errors import InputError
 from planner.plan import Plan, read_plan, write_plan
 
 from mecflight.atomic import write_text
-from mecflight.bridge.common import FlightError, Telemetry, mode_name
+from mecflight.bridge.common import FlightError, LandedState, PositionVelocityNed, Telemetry, columns, mode_name
 from mecflight.bridge.flight import Flight, VehicleRun
 from mecflight.bridge.tlog import read_tlog
 from mecflight.journal import Journal, JournalState, read_journal
@@ -54,10 +54,10 @@ _RECENT_ROWS = 60  # telemetry rows the clock offset is taken from (3 s at 20 Hz
 def boot_minus_clock_s(tel: Telemetry) -> float:
     """time_boot − mission clock (s) for one vehicle: the largest over recent LOCAL_POSITION_NED rows, since a
     message's delay only makes its arrival later (the least-delayed row is nearest the truth)."""
-    rows = np.asarray(tel.local[-_RECENT_ROWS:], dtype=float).reshape(-1, 8)
-    if len(rows) == 0:
+    rows = columns(tel.local[-_RECENT_ROWS:], PositionVelocityNed)
+    if len(rows.t_s) == 0:
         return math.nan
-    return float(np.max(rows[:, 1] - rows[:, 0]))
+    return float(np.max(rows.boot_s - rows.t_s))
 
 
 @dataclass(frozen=True)
@@ -271,10 +271,10 @@ class ResumedFlight(Flight):
         tel = run.telemetry
         mode = mode_name(run.info.autopilot if run.info else None, tel.custom_mode)
         local = tel.local[-1] if tel.local else None
-        xyz = run.frame.to_area(np.asarray(local[2:5], dtype=float)) if local is not None else None
-        battery = tel.battery[-1][1] if tel.battery else math.nan
+        xyz = run.frame.to_area(local.ned_m) if local is not None else None
+        battery = tel.battery[-1].energy_consumed_j if tel.battery else math.nan
         sp = self.result.setpoints
-        found = {"armed": tel.armed, "mode": mode, "landed_state": tel.landed_state,
+        found = {"armed": tel.armed, "mode": mode, "landed_state": int(tel.landed_state),
                  "area_m": None if xyz is None else [round(float(x), 2) for x in xyz],
                  "energy_used_j": None if not math.isfinite(battery) else round(float(battery), 1),
                  "mission_s": round(self.clock.now() - self.result.t0_s - sp.mission_start_s, 3)}
@@ -316,7 +316,7 @@ class ResumedFlight(Flight):
             home = await self.connect_resumed(run)
             sp = await self._home_gate.arrive(run.index, run.frame)
             found = self._find(run)
-            airborne = found["armed"] and found["landed_state"] != 1
+            airborne = found["armed"] and found["landed_state"] != LandedState.ON_GROUND
             self._event(run, "found", f"{'armed' if found['armed'] else 'disarmed'}, {found['mode']}, "
                         f"at mission t = {found['mission_s']:.1f} s")
             if airborne:
@@ -430,10 +430,9 @@ def merge_history(ctx: ResumeContext, runs: list[VehicleRun], t0_s: float) -> No
         if started and mr.start_s is not None:
             mr.start_s = min(mr.start_s, started[-1])
         tel = run.telemetry
-        first = tel.local[0][0] if tel.local else math.inf
-        tel.local[:0] = [r for r in old.local if r[0] < first]
-        tel.glob[:0] = [r for r in old.glob if r[0] < (tel.glob[0][0] if tel.glob else math.inf)]
-        tel.battery[:0] = [r for r in old.battery if r[0] < (tel.battery[0][0] if tel.battery else math.inf)]
+        for rows, earlier in ((tel.local, old.local), (tel.glob, old.glob), (tel.battery, old.battery)):
+            first = rows[0].t_s if rows else math.inf
+            rows[:0] = [r for r in earlier if r.t_s < first]
 
 
 def gap_record(ctx: ResumeContext, flight: ResumedFlight, resumed_at_s: float | None) -> dict[str, Any]:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 from planner.errors import InputError
 
-from mecflight.bridge.common import Autopilot, FlightError
+from mecflight.bridge.common import Autopilot, FlightError, LandedState
 from mecflight.bridge.mission_client import MISSION_TYPES, same_items, wire_items
 from mecflight.bridge.mission_mode import MissionRun, follow_mission, vehicle_limits, wait_at_runup
 from mecflight.export import DO_CHANGE_SPEED, NAV_WAYPOINT, FlightMission, flight_missions
@@ -82,7 +82,7 @@ async def resume_mission_vehicle(flight: "ResumedFlight", run: "VehicleRun") -> 
         found = flight._find(run)
         current = b.progress.current
         found["mission_item"] = current
-        airborne = found["armed"] and found["landed_state"] != 1
+        airborne = found["armed"] and found["landed_state"] != LandedState.ON_GROUND
         flight._event(run, "found", f"{'armed' if found['armed'] else 'disarmed'}, {found['mode']}, mission item "
                       f"{current}, at mission t = {found['mission_s']:.1f} s")
         last = mr.seq(len(fm.mission.mission) - 1)

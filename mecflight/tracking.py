@@ -16,6 +16,7 @@ import numpy as np
 
 from planner.model import airspeed_m_s, propulsion_power_w
 
+from mecflight.bridge.common import BatteryReading, PositionVelocityNed, columns
 from mecflight.bridge.flight import FlightResult, VehicleRun
 
 __all__ = ["air_record", "air_track", "boot_to_clock", "energy", "hermite", "json_number", "tracking"]
@@ -28,11 +29,12 @@ def json_number(x: float | None, digits: int = 6) -> float | None:
     return round(float(x), digits)
 
 
-def boot_to_clock(local: np.ndarray) -> tuple[float, float] | None:
-    """(slope, intercept) mapping vehicle boot seconds to mission-clock seconds: arrival-time fit, latency floor."""
-    if len(local) < 2:
+def boot_to_clock(local: PositionVelocityNed) -> tuple[float, float] | None:
+    """(slope, intercept) mapping vehicle boot seconds to mission-clock seconds: arrival-time fit, latency floor.
+    ``local``: LOCAL_POSITION_NED rows as :func:`~mecflight.bridge.common.columns`."""
+    if len(local.t_s) < 2:
         return None
-    recv, boot = local[:, 0], local[:, 1]
+    recv, boot = local.t_s, local.boot_s
     slope, intercept = np.polyfit(boot, recv, 1)
     resid = recv - (slope * boot + intercept)
     return float(slope), float(intercept + np.percentile(resid, 5))
@@ -51,20 +53,20 @@ def hermite(t: np.ndarray, p: np.ndarray, v: np.ndarray, tq: np.ndarray) -> np.n
 def tracking(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
     sp, plan = result.setpoints, result.plan
     out: dict[str, Any] = {"tracking_rms_m": None, "tracking_max_m": None, "slots_tracked": 0}
-    local = np.asarray(run.telemetry.local, dtype=float).reshape(-1, 8)
-    if sp is None or result.t0_s is None or run.frame is None or len(local) < 2:
+    local = columns(run.telemetry.local, PositionVelocityNed)
+    if sp is None or result.t0_s is None or run.frame is None or len(local.t_s) < 2:
         return out
     fit = boot_to_clock(local)
-    t_flown = fit[0] * local[:, 1] + fit[1] - result.t0_s  # timeline seconds
+    t_flown = fit[0] * local.boot_s + fit[1] - result.t0_s  # timeline seconds
     order = np.argsort(t_flown, kind="stable")
-    t_flown, local = t_flown[order], local[order]
+    t_flown, pos, vel = t_flown[order], local.ned_m[order], local.vel_ned_m_s[order]
     keep = np.concatenate([[True], np.diff(t_flown) > 0])
-    t_flown, local = t_flown[keep], local[keep]
+    t_flown, pos, vel = t_flown[keep], pos[keep], vel[keep]
     t_slots = sp.slot_times_s()
     covered = (t_slots >= t_flown[0]) & (t_slots <= t_flown[-1])
     if not covered.any() or len(t_flown) < 2:
         return out
-    ned = hermite(t_flown, local[:, 2:5], local[:, 5:8], t_slots[covered])
+    ned = hermite(t_flown, pos, vel, t_slots[covered])
     flown = run.frame.to_area(ned)[:, :2]
     planned = plan.decisions.pos_m[run.index][covered]
     err = np.linalg.norm(flown - planned, axis=1)
@@ -79,14 +81,15 @@ def energy(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
     speed = airspeed_m_s(plan.decisions.vel_m_s[run.index], s)  # in the plan's forecast wind
     planned = float(propulsion_power_w(speed, s.propulsion).sum() * s.time.slot_s)
     out: dict[str, Any] = {"planned_energy_j": json_number(planned, 3), "flown_energy_j": None, "flown_energy_total_j": None}
-    bat = np.asarray(run.telemetry.battery, dtype=float).reshape(-1, 4)
-    bat = bat[np.isfinite(bat[:, 1])] if len(bat) else bat
-    if len(bat) == 0:
+    bat = columns(run.telemetry.battery, BatteryReading)
+    reported = np.isfinite(bat.energy_consumed_j)
+    t_s, energy_j = bat.t_s[reported], bat.energy_consumed_j[reported]
+    if len(t_s) == 0:
         return out
-    out["flown_energy_total_j"] = json_number(float(bat[-1, 1]), 3)
+    out["flown_energy_total_j"] = json_number(float(energy_j[-1]), 3)
     if sp is None or result.t0_s is None:
         return out
-    t, e = _counter_ticks(bat[:, 0] - result.t0_s, bat[:, 1])
+    t, e = _counter_ticks(t_s - result.t0_s, energy_j)
     start, end = sp.mission_start_s, sp.mission_start_s + s.time.horizon_s
     if t[0] <= start and t[-1] >= end:
         e0, e1 = np.interp([start, end], t, e)
@@ -161,8 +164,8 @@ def _truth_on_timeline(run: VehicleRun, result: FlightResult, log: Sequence[tupl
                        ) -> tuple[np.ndarray, np.ndarray] | None:
     """(timeline s (K,), the log's rows (K, 8)): sim seconds through the telemetry's boot-to-clock fit, as the
     reported positions are timed. None without a log, telemetry, a timeline or a frame."""
-    local = np.asarray(run.telemetry.local, dtype=float).reshape(-1, 8)
-    if len(log) < 2 or len(local) < 2 or result.t0_s is None or result.setpoints is None or run.frame is None:
+    local = columns(run.telemetry.local, PositionVelocityNed)
+    if len(log) < 2 or len(local.t_s) < 2 or result.t0_s is None or result.setpoints is None or run.frame is None:
         return None
     fit = boot_to_clock(local)
     truth = np.asarray(log, dtype=float)

@@ -20,7 +20,7 @@ import abc
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Awaitable, Callable, Protocol
+from typing import Awaitable, Callable, NamedTuple, Protocol, Sequence, TypeVar
 
 import numpy as np
 
@@ -31,6 +31,11 @@ from mecflight.frames import Geodetic
 
 __all__ = [
     "Autopilot",
+    "BatteryReading",
+    "GlobalPosition",
+    "LandedState",
+    "PositionVelocityNed",
+    "columns",
     "ConnectionFactory",
     "Datagrams",
     "FlightError",
@@ -116,14 +121,78 @@ def _finite(x: float) -> float:
     return float(x) if x is not None and math.isfinite(x) else math.nan
 
 
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE (EXTENDED_SYS_STATE), named as MAVSDK's ``telemetry.LandedState``."""
+
+    UNKNOWN = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKING_OFF = 3
+    LANDING = 4
+
+
+class PositionVelocityNed(NamedTuple):
+    """One LOCAL_POSITION_NED as received: mission time ``t_s`` of arrival, the vehicle's ``boot_s``, its
+    local NED position (m) and velocity (m/s)."""
+
+    t_s: float
+    boot_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+
+    @property
+    def ned_m(self) -> np.ndarray:
+        """(3,) the position; (K, 3) for the :func:`columns` of K rows."""
+        return np.stack((self.north_m, self.east_m, self.down_m), axis=-1)
+
+    @property
+    def vel_ned_m_s(self) -> np.ndarray:
+        """(3,) the velocity; (K, 3) for the :func:`columns` of K rows."""
+        return np.stack((self.north_m_s, self.east_m_s, self.down_m_s), axis=-1)
+
+
+class GlobalPosition(NamedTuple):
+    """One GLOBAL_POSITION_INT as received (mission time ``t_s``, the vehicle's ``boot_s``)."""
+
+    t_s: float
+    boot_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    relative_alt_m: float
+
+
+class BatteryReading(NamedTuple):
+    """One BATTERY_STATUS as received; NaN where the vehicle does not report the field."""
+
+    t_s: float
+    energy_consumed_j: float
+    current_a: float
+    voltage_v: float
+
+
+_Row = TypeVar("_Row", PositionVelocityNed, GlobalPosition, BatteryReading)
+
+
+def columns(rows: Sequence[_Row], row_type: type[_Row]) -> _Row:
+    """The rows as one float array per field, (K,) each, under the row type's own names
+    (``columns(tel.local, PositionVelocityNed).north_m``)."""
+    table = np.asarray(rows, dtype=float).reshape(-1, len(row_type._fields))
+    return row_type(*table.T)
+
+
 @dataclass
 class Telemetry:
     """What one vehicle said, stamped with the mission clock on arrival.
 
     Rows (all times in mission seconds, ``boot_s`` the vehicle's time_boot_ms / 1000):
-      local:   (t, boot_s, x, y, z, vx, vy, vz)  LOCAL_POSITION_NED
-      glob:    (t, boot_s, lat_deg, lon_deg, alt_m, relative_alt_m)  GLOBAL_POSITION_INT
-      battery: (t, energy_consumed_j (nan if unknown), current_a, voltage_v)  BATTERY_STATUS
+      local:   :class:`PositionVelocityNed`  LOCAL_POSITION_NED
+      glob:    :class:`GlobalPosition`  GLOBAL_POSITION_INT
+      battery: :class:`BatteryReading`  BATTERY_STATUS (energy_consumed_j NaN if unknown)
       clock:   (wall_s, boot_s)  perf_counter on arrival vs time_boot_ms, any stamped message
       setpoints: (wall_s, t, index)  each setpoint sent; index −1 for the pre-OFFBOARD prime
       silences: (start_t, end_t)  the vehicle said nothing for longer than ``SILENCE_S`` between these arrivals
@@ -131,9 +200,9 @@ class Telemetry:
 
     SILENCE_S = 0.5  # mission seconds without any message that count as a silence
 
-    local: list[tuple[float, ...]] = field(default_factory=list)
-    glob: list[tuple[float, ...]] = field(default_factory=list)
-    battery: list[tuple[float, ...]] = field(default_factory=list)
+    local: list[PositionVelocityNed] = field(default_factory=list)
+    glob: list[GlobalPosition] = field(default_factory=list)
+    battery: list[BatteryReading] = field(default_factory=list)
     clock: list[tuple[float, float]] = field(default_factory=list)
     setpoints: list[tuple[float, float, int]] = field(default_factory=list)
     statustext: list[tuple[float, int, str]] = field(default_factory=list)
@@ -145,7 +214,7 @@ class Telemetry:
     custom_mode: int = 0
     system_status: int = 0
     autopilot: int | None = None
-    landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 taking off, 4 landing
+    landed_state: LandedState = LandedState.UNKNOWN
     home: tuple[float, ...] | None = None  # (lat_deg, lon_deg, alt_m, x, y, z) HOME_POSITION
     heartbeats: int = 0
 
@@ -169,11 +238,12 @@ class Telemetry:
             self.base_mode, self.custom_mode, self.system_status = msg.base_mode, msg.custom_mode, msg.system_status
         elif kind == "LOCAL_POSITION_NED":
             boot = msg.time_boot_ms / 1000.0
-            self.local.append((t, boot, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+            self.local.append(PositionVelocityNed(t, boot, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
             self.clock.append((wall_s, boot))
         elif kind == "GLOBAL_POSITION_INT":
             boot = msg.time_boot_ms / 1000.0
-            self.glob.append((t, boot, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, msg.relative_alt * 1e-3))
+            self.glob.append(GlobalPosition(t, boot, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                            msg.relative_alt * 1e-3))
             self.clock.append((wall_s, boot))
         elif kind == "ATTITUDE":
             self.clock.append((wall_s, msg.time_boot_ms / 1000.0))
@@ -181,9 +251,12 @@ class Telemetry:
             energy = msg.energy_consumed * 100.0 if msg.energy_consumed >= 0 else math.nan  # hJ → J
             current = msg.current_battery / 100.0 if msg.current_battery >= 0 else math.nan
             volt = msg.voltages[0] / 1000.0 if msg.voltages and msg.voltages[0] != 65535 else math.nan
-            self.battery.append((t, energy, current, volt))
+            self.battery.append(BatteryReading(t, energy, current, volt))
         elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = msg.landed_state
+            try:
+                self.landed_state = LandedState(msg.landed_state)
+            except ValueError:  # a value MAV_LANDED_STATE does not define
+                self.landed_state = LandedState.UNKNOWN
         elif kind == "HOME_POSITION":
             self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3,
                          _finite(msg.x), _finite(msg.y), _finite(msg.z))
@@ -278,7 +351,7 @@ class VehicleBackend(abc.ABC):
         deadline = clock.now() + timeout_s
         tel = self.telemetry
         while clock.now() < deadline:
-            if (tel.landed_state == 1 and tel.heartbeats) or (not tel.armed and tel.heartbeats):
+            if (tel.landed_state is LandedState.ON_GROUND and tel.heartbeats) or (not tel.armed and tel.heartbeats):
                 return
             await clock.sleep(min(0.2, timeout_s))
         raise FlightError(self.name, "land", f"still airborne after {timeout_s:g} s (landed_state {tel.landed_state}, "

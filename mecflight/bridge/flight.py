@@ -541,7 +541,7 @@ class Flight:
                         ph = f"slot {int((tk - result.setpoints.mission_start_s) // result.setpoints.slot_s)}"
                     err = ""
                     if run.telemetry.local:
-                        flown = np.array(run.telemetry.local[-1][2:5])
+                        flown = run.telemetry.local[-1].ned_m
                         err = f", {np.linalg.norm(flown[:2] - run.ned[0][k, :2]):.1f} m off"
                     detail = f"{ph}{err}"
                 parts.append(f"{run.name} {detail}")

@@ -167,7 +167,7 @@ class MavsdkBackend(VehicleBackend):
         await self._call("takeoff", self._action.set_takeoff_altitude(float(altitude_m)), timeout_s)
         await self._call("takeoff", self._action.takeoff(), timeout_s)
         tol = max(0.5, 0.05 * altitude_m)
-        await self._wait_state(lambda: bool(self.telemetry.glob) and self.telemetry.glob[-1][5] >= altitude_m - tol,
+        await self._wait_state(lambda: bool(self.telemetry.glob) and self.telemetry.glob[-1].relative_alt_m >= altitude_m - tol,
                                timeout_s, "takeoff", f"take-off altitude {altitude_m:g} m")
 
     async def send_setpoint(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:

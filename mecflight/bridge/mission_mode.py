@@ -35,7 +35,7 @@ import numpy as np
 from planner.errors import InputError
 from sitl import mission as sitl_mission
 
-from mecflight.bridge.common import Autopilot, FlightError, mode_name
+from mecflight.bridge.common import Autopilot, FlightError, LandedState, mode_name
 from mecflight.bridge.follow import LinkGap
 from mecflight.bridge.mission_client import MISSION_TYPES, UploadStatus, wire_items
 from mecflight.export import FlightMission, flight_missions
@@ -215,7 +215,7 @@ def predict_runup_s(distance_m: float, direction: Sequence[float], after: Sequen
 
 def _distance_to_start(run: "VehicleRun", fm: FlightMission) -> float:
     """Metres from where the vehicle is to slot boundary 0's waypoint."""
-    here_m = run.frame.to_area(np.asarray(run.telemetry.local[-1][2:5], dtype=float))[:2] if run.telemetry.local \
+    here_m = run.frame.to_area(run.telemetry.local[-1].ned_m)[:2] if run.telemetry.local \
         else np.asarray(fm.runup_m, dtype=float)
     return float(np.linalg.norm(np.asarray(fm.path_m[0], dtype=float) - here_m))
 
@@ -224,7 +224,7 @@ def _runup_from_here(run: "VehicleRun", fm: FlightMission, plan) -> tuple[float,
     """(run-up time, distance) from where the vehicle waits (a loiter settles within metres of its point)."""
     tel = run.telemetry
     path = np.asarray(fm.path_m, dtype=float)
-    here_m = run.frame.to_area(np.asarray(tel.local[-1][2:5], dtype=float))[:2] if tel.local \
+    here_m = run.frame.to_area(tel.local[-1].ned_m)[:2] if tel.local \
         else np.asarray(fm.runup_m, dtype=float)
     d = float(np.linalg.norm(path[0] - here_m))
     u = (path[0] - here_m) / max(d, 1e-9)
@@ -246,15 +246,15 @@ async def wait_at_runup(flight: "Flight", run: "VehicleRun", mr: MissionRun) -> 
     fm, tel = mr.mission, run.telemetry
     target = _local_xy(run, np.asarray(fm.runup_m))
     alt = flight.plan.scenario.uav.altitude_m
-    here = np.array(tel.local[-1][2:4]) if tel.local else np.zeros(2)
+    here = tel.local[-1].ned_m[:2] if tel.local else np.zeros(2)
     timeout = flight.plan.scenario.flight.takeoff_timeout_s + alt / 2.0 + float(np.linalg.norm(target - here)) / 5.0
 
     def there() -> bool:
         if not tel.local or run.backend.progress.current != mr.seq(fm.loiter_index):
             return False
         row = tel.local[-1]
-        return (math.hypot(row[2] - target[0], row[3] - target[1]) < RUNUP_REACHED_M
-                and math.hypot(row[5], row[6]) < RUNUP_STILL_M_S)
+        return (math.hypot(row.north_m - target[0], row.east_m - target[1]) < RUNUP_REACHED_M
+                and math.hypot(row.north_m_s, row.east_m_s) < RUNUP_STILL_M_S)
 
     await run.backend._wait_state(there, timeout, "run-up", "the run-up point (loitering)")
 
@@ -270,7 +270,7 @@ async def follow_mission(flight: "Flight", run: "VehicleRun", mr: MissionRun, sl
     own_end = {"AUTO.LAND", "AUTO.RTL", "LAND", "RTL", "AUTO.MISSION", "AUTO"}
     while True:
         now = clock.now()
-        if (tel.landed_state == 1 or not tel.armed) and tel.heartbeats and now > mr.start_s + 1.0:
+        if (tel.landed_state is LandedState.ON_GROUND or not tel.armed) and tel.heartbeats and now > mr.start_s + 1.0:
             return
         if now > deadline:
             raise FlightError(run.name, "mission", f"still airborne {deadline - slot0:.0f} s after slot 0 "

@@ -262,7 +262,7 @@ class PymavlinkBackend(VehicleBackend):
             params = (0.0, 0.0, 0.0, nan, 0.0, 0.0, altitude_m)  # ArduPilot: param7 above home
         await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, params, "takeoff", min(timeout_s, 10.0))
         tol = max(0.5, 0.05 * altitude_m)
-        await self._wait_state(lambda: bool(self.telemetry.glob) and self.telemetry.glob[-1][5] >= altitude_m - tol,
+        await self._wait_state(lambda: bool(self.telemetry.glob) and self.telemetry.glob[-1].relative_alt_m >= altitude_m - tol,
                                timeout_s, "takeoff", f"take-off altitude {altitude_m:g} m")
 
     async def send_setpoint(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:
@@ -365,4 +365,4 @@ def home_from_position(name: str, tel: Telemetry) -> tuple[Geodetic, np.ndarray]
     if tel.armed:
         raise FlightError(name, "home", "no HOME_POSITION, and the vehicle is already armed (cannot take home from its position)")
     g, loc = tel.glob[-1], tel.local[-1]
-    return Geodetic(g[2], g[3], g[4]), np.array(loc[2:5], dtype=float)
+    return Geodetic(g.lat_deg, g.lon_deg, g.alt_m), loc.ned_m
