@@ -304,13 +304,13 @@ def run_bcd(
         # no gain at the full trust region from here (a new call would repeat that solve) or from a
         # point it left by less than the tolerance (a new call would start by predicting about none).
         if blocks.optimise_trajectory and not (settled is not None and _same(best.d, settled)):
-            sca = optimise_trajectory(scenario, instance, best.d)
+            sca = optimise_trajectory(scenario, instance, best.d, evaluation=best.ev)
             solver_s += sca.solver_s
             sca_total += sca.iterations
             sca_status.extend(st.value for st in sca.statuses)
             settled = sca.decisions if sca.settled else None
             if sca.objective < best.rho:
-                best.offer(sca.decisions, evaluate(scenario, instance, sca.decisions), given=True)
+                best.offer(sca.decisions, sca.evaluation, given=True)
         history.append(best.rho)
         if progress is not None:
             progress(outer, best.rho)

@@ -49,8 +49,8 @@ from planner.conic import Conic, add_cones3, add_difference_cones, affine
 from planner.constraints import check_constraints
 from planner.instance import Instance
 from planner.keepout import keepout_rows
-from planner.model import (Decisions, airspeed_m_s, dbm_to_w, evaluate, los_probability, objective_weights,
-                           pathloss_linear, propulsion_power_w)
+from planner.model import (Decisions, Evaluation, airspeed_m_s, dbm_to_w, evaluate, los_probability,
+                           objective_weights, pathloss_linear, propulsion_power_w)
 from planner.scenario import Scenario
 from planner.separation import SeparationRows, separation_candidates, separation_rows, violated_rows
 from planner.solvers import MODEL_BACKEND, SolveStatus, conic_backend, solve_conic
@@ -120,6 +120,7 @@ class ScaResult:
     # The stop rule ended the call at the initial trust region: the last solve predicted no gain from
     # `decisions` (then a call on them repeats it and stops) or from a point it left by less than tol.
     settled: bool = False
+    evaluation: Evaluation | None = None  # evaluate() of `decisions`, so the caller need not repeat it
 
 
 StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
@@ -500,9 +501,12 @@ def optimise_trajectory(
     backend: str | None = None,
     tol: float = 1e-5,
     stop_on_prediction: bool = True,
+    evaluation: Evaluation | None = None,
 ) -> ScaResult:
     """SCA on Q with A and F fixed; the true objective never increases. ``stop_on_prediction``: the
-    stop rule of the module text (off: only an accepted step's true gain or the region ends it)."""
+    stop rule of the module text (off: only an accepted step's true gain or the region ends it).
+    ``evaluation``: ``evaluate(scenario, instance, d)`` if the caller has it (run_bcd's incumbent), so the
+    start is not evaluated twice; the result carries the evaluation of its own decisions."""
     iterations = iterations or scenario.solver.sca_iterations_max
     trust = trust_m or scenario.solver.trust_region_m
     backend = backend or scenario.solver.backend
@@ -515,7 +519,8 @@ def optimise_trajectory(
     else:
         solve = solve_step
     current = d
-    rho = evaluate(scenario, instance, current).metrics.objective
+    current_ev = evaluation if evaluation is not None else evaluate(scenario, instance, current)
+    rho = current_ev.metrics.objective
     history = [rho]
     solver_s = 0.0
     solves = accepted = 0
@@ -535,12 +540,13 @@ def optimise_trajectory(
                 break
             continue
         candidate = step.decisions
-        rho_new = evaluate(scenario, instance, candidate).metrics.objective
+        candidate_ev = evaluate(scenario, instance, candidate)
+        rho_new = candidate_ev.metrics.objective
         predicted = _predicted_gain(scenario, instance, current, step, w) if stop_on_prediction else np.inf
         futile = predicted < tol * max(abs(rho), 1e-12)
         if rho_new < rho and _acceptable(scenario, instance, candidate):
             improvement = (rho - rho_new) / max(abs(rho), 1e-12)
-            current, rho = candidate, rho_new
+            current, current_ev, rho = candidate, candidate_ev, rho_new
             history.append(rho)
             accepted += 1
             if improvement < tol or futile:
@@ -553,5 +559,5 @@ def optimise_trajectory(
             trust *= 0.5
             if trust < 1.0:
                 break
-    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses), settled)
+    return ScaResult(current, rho, solves, accepted, solver_s, tuple(history), tuple(statuses), settled, current_ev)
 
