@@ -12,6 +12,7 @@ samples it (Nakagami-w power and log-normal shadowing) — see :func:`channel_ga
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "airspeed_m_s",
     "Decisions",
     "Evaluation",
+    "ListQueue",
     "Metrics",
     "Weights",
     "channel_gain",
@@ -260,7 +262,8 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
     the default weights, where each task holds f_max) is serial: admit then starts a task at the later
     of its ready time and the previous finish. Such processors are booked with that one ``max`` on
     floats instead of admit's state tuples — the same floats (tested against :func:`queued_finish_reference`),
-    ten times faster; the others go through admit. With a backlog every booking goes through admit.
+    ten times faster; the others through :class:`ListQueue` (admit's floats on mutable lists). With a
+    backlog every booking goes through admit.
     """
     if backlog is not None:
         return queued_finish_reference(scenario, work_cycles, offload, cpu_hz, trans_s, backlog)
@@ -279,7 +282,7 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
     # A Python loop: each booking depends on the ones before it on the same processor.
     busy_dev = [-np.inf] * n_user
     busy_srv = [-np.inf] * n_uav
-    servers = [QueueState()] * n_uav
+    servers = [ListQueue(f_max) for _ in range(n_uav)]
     out = np.empty(len(n_idx))
     work = work_cycles[n_idx, u_idx]
     for i, (u, m, r, w_c, s) in enumerate(zip(u_idx.tolist(), uav_of.tolist(), ready.tolist(), work.tolist(),
@@ -291,7 +294,7 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
             t = busy_srv[m] if busy_srv[m] > r else r
             busy_srv[m] = out[i] = t + w_c / s
         else:
-            _, out[i], servers[m] = admit(servers[m], f_max, r, cpu_hz[n_idx[i], u, m], w_c)
+            out[i] = servers[m].admit(r, s, w_c)  # s: the share clipped as admit clips it
     finish[n_idx, u_idx] = out
     return finish
 
@@ -331,6 +334,61 @@ def queued_finish_reference(scenario: Scenario, work_cycles: np.ndarray, offload
             _, finish[n, u], servers[m] = admit(servers[m], f_max, n * dt + trans_s[n, u, m], cpu_hz[n, u, m],
                                                 work_cycles[n, u])
     return finish
+
+
+class ListQueue:
+    """One processor's bookings as :func:`planner.queueing.admit` makes them, on a mutable list: the same
+    floats in the same order (tested against admit), without a new immutable state per booking. The
+    planner's walks book hundreds of tasks per call, where admit's states cost more than its arithmetic.
+
+    ``jobs``: the running tasks as (finish_s, share_hz), by finish; ``last_start_s``: the last start."""
+
+    __slots__ = ("capacity_hz", "limit_hz", "last_start_s", "jobs")
+
+    def __init__(self, capacity_hz: float, state: QueueState | None = None) -> None:
+        self.capacity_hz = capacity_hz
+        self.limit_hz = capacity_hz * (1.0 + CAPACITY_RTOL)
+        self.last_start_s = -np.inf if state is None else state.last_start_s
+        self.jobs = [] if state is None else list(state.running)
+
+    def admit(self, ready_s: float, share_hz: float, work_cycles: float) -> float:
+        """Book one task as admit does; returns its finish (its start is ``last_start_s`` after the call)."""
+        capacity = self.capacity_hz
+        share = capacity if capacity < share_hz else share_hz  # min(share_hz, capacity), as admit takes it
+        if not share > 0.0:
+            raise ValueError(f"a task needs a positive CPU share (got {share_hz!r} Hz)")
+        last = self.last_start_s
+        t = last if last > ready_s else ready_s  # max(ready_s, last start)
+        jobs = [j for j in self.jobs if j[0] > t]
+        limit = self.limit_hz
+        if jobs and share + min([s for _, s in jobs]) > limit:
+            t, jobs = jobs[-1][0], []  # fits beside none of them: admit's one step to the last finish
+        while jobs and sum([s for _, s in jobs]) + share > limit:
+            t = jobs[0][0]
+            jobs = [j for j in jobs if j[0] > t]
+        finish = t + work_cycles / share
+        bisect.insort(jobs, (finish, share))
+        self.last_start_s, self.jobs = t, jobs
+        return finish
+
+    def room_s(self, share_hz: float) -> float:
+        """The earliest time from which a task of ``share_hz`` (≤ capacity) fits beside the running tasks
+        that admit would still see (−inf: from the start): the finish before the first finish-value group
+        whose suffix of shares, summed as admit sums them, leaves room. A task ready at t then starts at
+        max(t, last start, room_s) — admit's start without its waiting loop."""
+        jobs = self.jobs
+        if not jobs:
+            return -np.inf
+        limit = self.limit_hz
+        shares = [s for _, s in jobs]
+        if share_hz + min(shares) > limit:  # fits beside none: every suffix is full
+            return jobs[-1][0]
+        before = -np.inf
+        for p, (finish, _) in enumerate(jobs):
+            if (p == 0 or finish > before) and sum(shares[p:]) + share_hz <= limit:  # before: the previous finish
+                return before
+            before = finish
+        return before  # after every job: a share ≤ capacity always has room
 
 
 def evaluate(scenario: Scenario, instance: Instance, decisions: Decisions, *, rate_bps_override: np.ndarray | None = None) -> Evaluation:

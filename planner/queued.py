@@ -42,7 +42,7 @@ import numpy as np
 
 from planner.allocation import deadline_floor_hz
 from planner.instance import Instance
-from planner.model import Weights
+from planner.model import ListQueue, Weights
 from planner.queueing import CAPACITY_RTOL, QueueState, admit
 from planner.scenario import Scenario
 
@@ -156,7 +156,13 @@ _SCALAR_UP_TO = 12  # levels × servers priced one float at a time: numpy's per-
 def _walk_scalar(has_task, work, local_s, own_ok, ready_s, share, service_s, raised, energy_cost, bits_gain, tau,
                  w, dt, cap, servers, offload, busy0) -> None:
     """The walk of :func:`queued_offloading_levels` on Python floats, for few levels × servers: the same
-    operations in the same order (the first of equal costs wins), writing ``offload`` (N, U, K, M)."""
+    operations in the same order (the first of equal costs wins), writing ``offload`` (N, U, K, M).
+
+    ``max(a, b)`` is spelt ``b if b > a else a``, which is what it returns, without the call. A level on
+    which no two shares fit side by side (the default f_max each) is serial, as in
+    :func:`planner.model.queued_finish_s`: its start is max(ready, last start, last finish) and its room
+    the last finish, whatever the share, so it books on floats without its queues (idle ones only:
+    a backlog goes through them)."""
     n_slot, n_user, n_level, n_uav = share.shape
     work, local, ok, ready, serv = work.tolist(), local_s.tolist(), own_ok.tolist(), ready_s.tolist(), service_s.tolist()
     shares, high, energy = share.tolist(), raised.tolist(), energy_cost.tolist()
@@ -164,82 +170,91 @@ def _walk_scalar(has_task, work, local_s, own_ok, ready_s, share, service_s, rai
     device_busy = [[b] * n_level for b in busy0]
     room = [q.room.tolist() for q in servers]
     last_start = [q.last_start.tolist() for q in servers]
+    idle = all(not q.jobs for level in servers for q in level.queues)
+    serial = [idle and bool(np.all(share[:, :, k, :] + share[:, :, k, :] > servers[k].limit_hz)) for k in range(n_level)]
     w_delay, w_miss = w.delay_per_s, w.miss_per_task
+    inf = float("inf")
+    levels, uavs = range(n_level), range(n_uav)
     for n in range(n_slot):
         release = n * dt
-        used = [[0] * n_uav for _ in range(n_level)]
+        used = [[0] * n_uav for _ in levels]
+        ok_n, ready_n, local_n, serv_n, shares_n, high_n, energy_n, gain_n = \
+            ok[n], ready[n], local[n], serv[n], shares[n], high[n], energy[n], gain[n]
         for u in np.nonzero(has_task[n])[0].tolist():
-            ok_u, ready_u, tau_u = ok[n][u], ready[n][u], tau[u]
-            for k in range(n_level):
-                busy = device_busy[u][k]
-                finish = max(busy, release) + local[n][u]
+            ok_u, ready_u, tau_u, local_u, gain_u, busy_u = ok_n[u], ready_n[u], tau[u], local_n[u], gain_n[u], device_busy[u]
+            for k in levels:
+                busy = busy_u[k]
+                finish = (release if release > busy else busy) + local_u
                 delay = finish - release
                 best = w_delay * delay
                 if w_miss:
                     best = best + (w_miss if delay > tau_u else 0.0)
-                pick, pick_cost = -1, np.inf
-                for m in range(n_uav):
-                    if not ok_u[m] or used[k][m] >= cap:
+                pick, pick_cost = -1, inf
+                used_k, room_k, start_k = used[k], room[k], last_start[k]
+                serv_k, energy_k, high_k = serv_n[u][k], energy_n[u][k], high_n[u][k]
+                for m in uavs:
+                    if not ok_u[m] or used_k[m] >= cap:
                         continue
-                    r = servers[k].room_s(m, shares[n][u][k][m]) if high[n][u][k][m] else room[k][m]
-                    d = max(max(ready_u[m], last_start[k][m]), r) + serv[n][u][k][m] - release
+                    r = servers[k].room_s(m, shares_n[u][k][m]) if high_k[m] and not serial[k] else room_k[m]
+                    t = ready_u[m]
+                    if start_k[m] > t:
+                        t = start_k[m]
+                    d = (r if r > t else t) + serv_k[m] - release
                     cost = w_delay * d
                     if w_miss:
                         cost = cost + (w_miss if d > tau_u else 0.0)
-                    cost = cost + energy[n][u][k][m] - gain[n][u]
+                    cost = cost + energy_k[m] - gain_u
                     if cost < pick_cost:
                         pick, pick_cost = m, cost
                 if pick >= 0 and pick_cost < best:
-                    last_start[k][pick], room[k][pick] = servers[k].book(pick, ready_u[pick], shares[n][u][k][pick],
-                                                                           work[n][u])
-                    used[k][pick] += 1
+                    if serial[k]:
+                        t = ready_u[pick]
+                        if start_k[pick] > t:
+                            t = start_k[pick]
+                        if room_k[pick] > t:
+                            t = room_k[pick]
+                        start_k[pick], room_k[pick] = t, t + serv_k[pick]
+                    else:
+                        start_k[pick], room_k[pick] = servers[k].book(pick, ready_u[pick], shares_n[u][k][pick],
+                                                                      work[n][u])
+                    used_k[pick] += 1
                     offload[n, u, k, pick] = True
                 else:
-                    device_busy[u][k] = finish
+                    busy_u[k] = finish
 
 
 class _ServerQueues:
-    """One level's servers, each a :class:`planner.queueing.QueueState`, priced float for float as
+    """One level's servers, each a :class:`planner.model.ListQueue`, priced float for float as
     :func:`planner.queueing.admit`.
 
     admit starts at t0 = max(ready, last start) and, while the still-running jobs' shares (summed in
     finish order) leave no room, waits for the next finish. The running jobs are sorted by finish, and
     their suffix sums (admit's own sums, left to right) fall along the list, so "room" holds from some
     finish-value group p₀ on, whatever t0 is: the start is max(t0, R(s)) with R(s) the finish before
-    p₀ (−inf if the first group has room). R depends on the server's state and the task's share s only,
-    so ``room`` keeps it at the step's base share (the share of every task whose deadline floor is
-    below it) and is recomputed for a server only when it books; a raised share is priced on its own.
+    p₀ (−inf if the first group has room), :meth:`planner.model.ListQueue.room_s`. R depends on the
+    server's state and the task's share s only, so ``room`` keeps it at the step's base share (the share
+    of every task whose deadline floor is below it) and is recomputed for a server only when it books; a
+    raised share is priced on its own.
     """
 
     def __init__(self, n_uav: int, capacity_hz: float, base_share_hz: float,
                  states: Sequence[QueueState] | None = None) -> None:
-        self.capacity_hz = capacity_hz
-        self.limit_hz = capacity_hz * (1.0 + CAPACITY_RTOL)
         self.base_hz = min(base_share_hz, capacity_hz)
-        self.states = [QueueState()] * n_uav if states is None else list(states)  # a replan's measured queues
-        self.last_start = np.array([q.last_start_s for q in self.states], dtype=float)
-        self.room = np.array([self.room_s(m, self.base_hz) for m in range(n_uav)])  # R(base share) per server
+        self.limit_hz = capacity_hz * (1.0 + CAPACITY_RTOL)
+        # a replan's measured queues, else idle ones
+        self.queues = [ListQueue(capacity_hz, None if states is None else states[m]) for m in range(n_uav)]
+        self.last_start = np.array([q.last_start_s for q in self.queues], dtype=float)
+        self.room = np.array([q.room_s(self.base_hz) for q in self.queues])  # R(base share) per server
 
     def room_s(self, m: int, share_hz: float) -> float:
-        """R(share) of server m: the finish before the first finish-value group whose suffix of shares
-        leaves room for ``share_hz`` (≤ capacity), −inf if the first does."""
-        running = self.states[m].running
-        if not running:
-            return -np.inf
-        if share_hz + min(s for _, s in running) > self.limit_hz:  # fits beside none: every suffix is full
-            return running[-1][0]
-        before = -np.inf
-        for p, (finish, _) in enumerate(running):
-            if (p == 0 or finish > running[p - 1][0]) and \
-                    sum(s for _, s in running[p:]) + share_hz <= self.limit_hz:
-                return before
-            before = finish
-        return before  # after every job: a share ≤ capacity always has room
+        """R(share) of server m (share ≤ capacity)."""
+        return self.queues[m].room_s(share_hz)
 
     def book(self, m: int, ready_s: float, share_hz: float, work_cycles: float) -> tuple[float, float]:
         """Book one task on server m; its new (last start, R(base share))."""
-        self.states[m] = state = admit(self.states[m], self.capacity_hz, ready_s, share_hz, work_cycles)[2]
-        return state.last_start_s, self.room_s(m, self.base_hz)
+        queue = self.queues[m]
+        queue.admit(ready_s, share_hz, work_cycles)
+        return queue.last_start_s, queue.room_s(self.base_hz)
 
 
 @dataclass(frozen=True, eq=False)
