@@ -283,18 +283,18 @@ def queued_finish_s(scenario: Scenario, work_cycles: np.ndarray, offload: np.nda
     busy_dev = [-np.inf] * n_user
     busy_srv = [-np.inf] * n_uav
     servers = [ListQueue(f_max) for _ in range(n_uav)]
-    out = np.empty(len(n_idx))
+    out = []
     work = work_cycles[n_idx, u_idx]
-    for i, (u, m, r, w_c, s) in enumerate(zip(u_idx.tolist(), uav_of.tolist(), ready.tolist(), work.tolist(),
-                                              share.tolist())):
+    for u, m, r, w_c, s in zip(u_idx.tolist(), uav_of.tolist(), ready.tolist(), work.tolist(), share.tolist()):
         if m < 0:
-            t = busy_dev[u] if busy_dev[u] > r else r
-            busy_dev[u] = out[i] = t + w_c / s
+            t = busy_dev[u]
+            busy_dev[u] = f = (t if t > r else r) + w_c / s
         elif serial[m]:
-            t = busy_srv[m] if busy_srv[m] > r else r
-            busy_srv[m] = out[i] = t + w_c / s
+            t = busy_srv[m]
+            busy_srv[m] = f = (t if t > r else r) + w_c / s
         else:
-            out[i] = servers[m].admit(r, s, w_c)  # s: the share clipped as admit clips it
+            f = servers[m].admit(r, s, w_c)  # s: the share clipped as admit clips it
+        out.append(f)
     finish[n_idx, u_idx] = out
     return finish
 
