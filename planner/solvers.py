@@ -104,8 +104,12 @@ def solve_model(problem, solver: str = "CLARABEL", **settings) -> ModelSolution:
 
 
 def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *, n_zero: int, n_nonneg: int,
-                soc_dims=(), backend: str = "clarabel") -> Solution:
-    """min ½xᵀPx + qᵀx s.t. b − Ax in (zero^n_zero × R+^n_nonneg × SOC(d)…), rows in that order."""
+                soc_dims=(), backend: str = "clarabel", refine: bool = True) -> Solution:
+    """min ½xᵀPx + qᵀx s.t. b − Ax in (zero^n_zero × R+^n_nonneg × SOC(d)…), rows in that order.
+
+    ``refine``: Clarabel's iterative refinement of each KKT solve (SCS ignores it). Off is for data the
+    caller has scaled itself (the SCA step, :mod:`planner.trajectory`), where the refinement changes the
+    answer by round-off and costs a third of the solve."""
     if backend == "clarabel":
         import clarabel
 
@@ -114,6 +118,7 @@ def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *,
         settings = clarabel.DefaultSettings()
         settings.verbose = False
         settings.max_iter = 200
+        settings.iterative_refinement_enable = refine
         sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, sp.csc_matrix(A), b, cones, settings).solve()
         text = str(sol.status).removeprefix("SolverStatus.")
         status = _CLARABEL.get(text, SolveStatus.FAILED)

@@ -127,8 +127,13 @@ StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solv
 
 
 def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend):
-    """Returns (x or None, solve time in s, StepStatus, the solver's own status text)."""
-    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, backend=backend)
+    """Returns (x or None, solve time in s, StepStatus, the solver's own status text).
+
+    Without Clarabel's iterative refinement: the step's data is scaled to ~1 (module text), every step
+    from the default scenario to M39 ends Solved without it, the plans' ρ move by round-off (< 1e-13
+    on the default scenario, docs/results.md) and each solve takes a third less."""
+    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, backend=backend,
+                      refine=False)
     return sol.x, sol.solve_s, sol.status, sol.text
 
 
