@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["BACKENDS", "CONIC_BACKENDS", "LP_BACKENDS", "MODEL_BACKEND", "ModelSolution", "Solution", "SolveStatus",
-           "conic_backend", "solve_conic", "solve_lp", "solve_model"]
+__all__ = ["BACKENDS", "CONIC_BACKENDS", "LP_BACKENDS", "MODEL_BACKEND", "ConicSession", "ModelSolution", "Solution",
+           "SolveStatus", "conic_backend", "solve_conic", "solve_lp", "solve_model"]
 
 LP_BACKENDS = ("clarabel", "osqp", "scs")
 CONIC_BACKENDS = ("clarabel", "scs")
@@ -110,31 +110,64 @@ def solve_conic(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *,
     ``refine``: Clarabel's iterative refinement of each KKT solve (SCS ignores it). Off is for data the
     caller has scaled itself (the SCA step, :mod:`planner.trajectory`), where the refinement changes the
     answer by round-off and costs a third of the solve."""
-    if backend == "clarabel":
+    return ConicSession(backend, refine).solve(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims)
+
+
+class ConicSession:
+    """Successive conic solves (:func:`solve_conic`'s problem) that share one Clarabel solver where they can.
+
+    A problem with the sparsity pattern and the cones of the one before it goes to that solver as new
+    data (Clarabel's ``update``): the KKT system's ordering and symbolic factorisation are kept (a fifth
+    of a default-size SCA solve). So is the first problem's equilibration, so such a solve ends within
+    the solver's tolerance of a fresh one, not to the bit. SCS solves afresh every time."""
+
+    def __init__(self, backend: str = "clarabel", refine: bool = True) -> None:
+        if backend not in CONIC_BACKENDS:
+            raise ValueError(f"unknown conic backend {backend!r} (known: {', '.join(CONIC_BACKENDS)})")
+        self.backend, self.refine = backend, refine
+        self.reused = 0  # solves that went to the solver before them as new data
+        self._key: tuple | None = None
+        self._solver = None
+
+    def solve(self, P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, b: np.ndarray, *, n_zero: int, n_nonneg: int,
+              soc_dims=()) -> Solution:
+        if self.backend == "scs":
+            return _solve_scs(P, q, A, b, n_zero, n_nonneg, soc_dims)
         import clarabel
 
-        cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
-        cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
-        settings = clarabel.DefaultSettings()
-        settings.verbose = False
-        settings.max_iter = 200
-        settings.iterative_refinement_enable = refine
-        sol = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, sp.csc_matrix(A), b, cones, settings).solve()
+        P, A = sp.triu(P, format="csc"), sp.csc_matrix(A)
+        key = (int(n_zero), int(n_nonneg), tuple(int(d) for d in soc_dims), A.shape, A.indptr.tobytes(),
+               A.indices.tobytes(), P.indptr.tobytes(), P.indices.tobytes())
+        if key == self._key and self._solver.is_data_update_allowed():
+            self._solver.update(P=P.data, q=q, A=A.data, b=b)
+            self.reused += 1
+        else:
+            cones = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
+            cones += [clarabel.SecondOrderConeT(int(d)) for d in soc_dims]
+            settings = clarabel.DefaultSettings()
+            settings.verbose = False
+            settings.max_iter = 200
+            settings.iterative_refinement_enable = self.refine
+            self._solver, self._key = clarabel.DefaultSolver(P, q, A, b, cones, settings), key
+        sol = self._solver.solve()
         text = str(sol.status).removeprefix("SolverStatus.")
         status = _CLARABEL.get(text, SolveStatus.FAILED)
+        if status is SolveStatus.FAILED:
+            self._key = None  # a failed solve's state is no start for the next problem
         x = np.asarray(sol.x) if status is not SolveStatus.FAILED else None
-        return Solution(x, status, float(sol.solve_time), backend, text)
-    if backend == "scs":
-        import scs
+        return Solution(x, status, float(sol.solve_time), self.backend, text)
 
-        data = {"P": sp.triu(P, format="csc"), "A": sp.csc_matrix(A), "b": b, "c": q}
-        cone = {"z": int(n_zero), "l": int(n_nonneg), "q": [int(d) for d in soc_dims]}
-        sol = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000).solve()
-        text = sol["info"]["status"]
-        status = _SCS.get(text, SolveStatus.FAILED)
-        x = np.asarray(sol["x"]) if status is not SolveStatus.FAILED else None
-        return Solution(x, status, float(sol["info"]["solve_time"]) / 1000.0, backend, text)
-    raise ValueError(f"unknown conic backend {backend!r} (known: {', '.join(CONIC_BACKENDS)})")
+
+def _solve_scs(P, q, A, b, n_zero, n_nonneg, soc_dims) -> Solution:
+    import scs
+
+    data = {"P": sp.triu(P, format="csc"), "A": sp.csc_matrix(A), "b": b, "c": q}
+    cone = {"z": int(n_zero), "l": int(n_nonneg), "q": [int(d) for d in soc_dims]}
+    sol = scs.SCS(data, cone, verbose=False, eps_abs=1e-7, eps_rel=1e-7, max_iters=20000).solve()
+    text = sol["info"]["status"]
+    status = _SCS.get(text, SolveStatus.FAILED)
+    x = np.asarray(sol["x"]) if status is not SolveStatus.FAILED else None
+    return Solution(x, status, float(sol["info"]["solve_time"]) / 1000.0, "scs", text)
 
 
 def solve_lp(c: np.ndarray, G: sp.spmatrix, h: np.ndarray, upper: np.ndarray, backend: str = "clarabel") -> Solution:

@@ -53,7 +53,7 @@ from planner.model import (Decisions, Evaluation, airspeed_m_s, dbm_to_w, evalua
                            objective_weights, pathloss_linear, propulsion_power_w)
 from planner.scenario import Scenario
 from planner.separation import SeparationRows, separation_candidates, separation_rows, violated_rows
-from planner.solvers import MODEL_BACKEND, SolveStatus, conic_backend, solve_conic
+from planner.solvers import MODEL_BACKEND, ConicSession, SolveStatus, conic_backend
 
 __all__ = ["ACCEL_MARGIN", "RateTangent", "ScaResult", "StepSolution", "StepStatus", "induced_bound", "induced_y",
            "interior_speed_floor", "objective_scale", "optimise_trajectory", "planned_accel_max_m_s2", "rate_tangent",
@@ -126,14 +126,17 @@ class ScaResult:
 StepStatus = SolveStatus  # how each SCA step's convex solve ended (planner.solvers)
 
 
-def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend):
+def _solve_conic(P, q, A, b, n_zero, n_nonneg, soc_dims, backend, session: ConicSession | None = None):
     """Returns (x or None, solve time in s, StepStatus, the solver's own status text).
 
     Without Clarabel's iterative refinement: the step's data is scaled to ~1 (module text), every step
     from the default scenario to M39 ends Solved without it, the plans' ρ move by round-off (< 1e-13
-    on the default scenario, docs/results.md) and each solve takes a third less."""
-    sol = solve_conic(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims, backend=backend,
-                      refine=False)
+    on the default scenario, docs/results.md) and each solve takes a third less. ``session``: the
+    solver of the steps before (one :func:`optimise_trajectory` call), which a step with their
+    sparsity pattern reuses."""
+    if session is None or session.backend != backend:
+        session = ConicSession(backend, refine=False)
+    sol = session.solve(P, q, A, b, n_zero=n_zero, n_nonneg=n_nonneg, soc_dims=soc_dims)
     return sol.x, sol.solve_s, sol.status, sol.text
 
 
@@ -432,17 +435,18 @@ class StepSolution:
 
 def solve_step(scenario: Scenario, instance: Instance, d: Decisions, trust_m: float,
                backend: str = "clarabel", watch: np.ndarray | None = None,
-               all_pairs: bool = False) -> StepSolution:
+               all_pairs: bool = False, session: ConicSession | None = None) -> StepSolution:
     """Assemble and solve one SCA step at the point d (the fast path, conic data built directly).
 
     Separation rows are stated only where they can bind (planner.separation): the rows the trust
     region does not imply, added round by round where the solution violates them, starting from
     those in ``watch`` (keys from an earlier step). The result is the optimum of the step with every
     row; ``all_pairs`` states every row at once instead (the reference the tests compare with).
+    ``session``: a solver to reuse where the sparsity pattern allows (:class:`planner.solvers.ConicSession`).
     """
     w = objective_weights(scenario, instance)
     if all_pairs or scenario.uav.count < 2:
-        return _solve_rows(scenario, instance, d, trust_m, w, backend, None)
+        return _solve_rows(scenario, instance, d, trust_m, w, backend, None, session)
     separation_hm = scenario.uav.separation_min_m / _L
     candidates = separation_candidates(d.pos_m / _L, trust_m / _L, separation_hm)
     active = violated_rows(candidates, d.pos_m / _L)[0]  # pairs already about to bind
@@ -454,7 +458,7 @@ def solve_step(scenario: Scenario, instance: Instance, d: Decisions, trust_m: fl
         complete = rounds > _SEPARATION_ROUNDS  # then every candidate row, in one last solve
         if complete:
             active[:] = True
-        step = _solve_rows(scenario, instance, d, trust_m, w, backend, candidates.subset(active))
+        step = _solve_rows(scenario, instance, d, trust_m, w, backend, candidates.subset(active), session)
         solve_s += step.solve_s
         if step.decisions is None:
             break
@@ -469,9 +473,9 @@ def solve_step(scenario: Scenario, instance: Instance, d: Decisions, trust_m: fl
 _SEPARATION_ROUNDS = 6  # rounds of added rows before the step states every candidate row
 
 
-def _solve_rows(scenario, instance, d, trust_m, w, backend, separation) -> StepSolution:
+def _solve_rows(scenario, instance, d, trust_m, w, backend, separation, session=None) -> StepSolution:
     data, idx = step_problem(scenario, instance, d, trust_m, w, separation)
-    x, solve_s, status, text = _solve_conic(*data, backend)
+    x, solve_s, status, text = _solve_conic(*data, backend, session)
     if x is None:
         return StepSolution(None, float("nan"), status, text, solve_s)
     P, q = data[0], data[1]
@@ -522,7 +526,12 @@ def optimise_trajectory(
         def solve(s, i, point, region, _backend, _watch):
             return step_cvxpy(s, i, point, region)
     else:
-        solve = solve_step
+        # One solver for the call's steps: a step with the last one's sparsity pattern (the same rows:
+        # at the default size every step) keeps its KKT ordering and factorisation structure.
+        session = ConicSession(backend, refine=False)
+
+        def solve(s, i, point, region, step_backend, step_watch):
+            return solve_step(s, i, point, region, step_backend, step_watch, session=session)
     current = d
     current_ev = evaluation if evaluation is not None else evaluate(scenario, instance, current)
     rho = current_ev.metrics.objective

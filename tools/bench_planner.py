@@ -234,7 +234,7 @@ def phases(name: str) -> None:
                                 (jt, "solve_offloading", "P1.1"), (jt, "offload_costs", "P1.1"),
                                 (jt, "marginal_offload_costs", "P1.1"), (jt, "current_cost", "P1.1"),
                                 (jt, "local_search", "P1.1"), (jt, "kkt_problem", "P1.1"),
-                                (tr, "solve_conic", "SCA conic solves"), (tr, "step_problem", "SCA assembly"),
+                                (tr.ConicSession, "solve", "SCA conic solves"), (tr, "step_problem", "SCA assembly"),
                                 (tr, "check_constraints", "SCA checks"), (tr, "step_objective_at", "SCA checks"),
                                 (jt, "evaluate", "evaluate"), (tr, "evaluate", "evaluate")]:
         timed(module, attr, label)
