@@ -360,12 +360,14 @@ class ListQueue:
         last = self.last_start_s
         t = last if last > ready_s else ready_s  # max(ready_s, last start)
         jobs = [j for j in self.jobs if j[0] > t]
-        limit = self.limit_hz
-        if jobs and share + min([s for _, s in jobs]) > limit:
-            t, jobs = jobs[-1][0], []  # fits beside none of them: admit's one step to the last finish
-        while jobs and sum([s for _, s in jobs]) + share > limit:
-            t = jobs[0][0]
-            jobs = [j for j in jobs if j[0] > t]
+        if jobs:
+            limit = self.limit_hz
+            if share + min([s for _, s in jobs]) > limit:
+                t, jobs = jobs[-1][0], []  # fits beside none of them: admit's one step to the last finish
+            else:
+                while jobs and sum([s for _, s in jobs]) + share > limit:
+                    t = jobs[0][0]
+                    jobs = [j for j in jobs if j[0] > t]
         finish = t + work_cycles / share
         bisect.insort(jobs, (finish, share))
         self.last_start_s, self.jobs = t, jobs

@@ -252,7 +252,7 @@ def phases(name: str) -> None:
 def fleet(names: list[str], reps: int | None) -> bool:
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"{'size':>7} {'M':>3} {'U':>4} {'N':>4} {'p':>4} {'reps':>4} {'wall_s':>8} {'cpu_s':>8} {'solver_s':>8} "
-          f"{'sca':>4} {'solved':>7} {'rho':>12} {'check':>5} {'maxrss_MiB':>10}  target")
+          f"{'sca':>4} {'solved':>7} {'rho':>15} {'check':>5} {'maxrss_MiB':>10}  target")
     ok = True
     for name in names:
         n_reps = reps or FLEET[name][2]
@@ -263,9 +263,9 @@ def fleet(names: list[str], reps: int | None) -> bool:
         target = FLEET_TARGET.get(name)
         met = f["ok"] and solved == len(f["status"]) and (target is None or f["wall_s"] <= target)
         ok &= met
-        print(f"{name:>7} {f['M']:>3} {f['U']:>4} {f['N']:>4} {f['p']:>4} {f['reps']:>4} {f['wall_s']:>8.2f} "
-              f"{f['cpu_s']:>8.2f} {f['solver_s']:>8.2f} {f['sca']:>4} {solved:>3}/{len(f['status']):<3} "
-              f"{f['rho']:>12.6f} {'ok' if f['ok'] else 'FAIL':>5} {f['maxrss_mib']:>10.0f}  "
+        print(f"{name:>7} {f['M']:>3} {f['U']:>4} {f['N']:>4} {f['p']:>4} {f['reps']:>4} {f['wall_s']:>8.3f} "
+              f"{f['cpu_s']:>8.3f} {f['solver_s']:>8.3f} {f['sca']:>4} {solved:>3}/{len(f['status']):<3} "
+              f"{f['rho']:>15.12f} {'ok' if f['ok'] else 'FAIL':>5} {f['maxrss_mib']:>10.0f}  "
               f"{'' if target is None else f'<= {target} s: ' + ('yes' if met else 'NO')}")
         print(f"        steps: {' '.join(f['status'])}")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
