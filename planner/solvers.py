@@ -148,6 +148,7 @@ class ConicSession:
             settings.verbose = False
             settings.max_iter = 200
             settings.iterative_refinement_enable = self.refine
+            self._solver = None  # freed before the next is built: one solver's memory at a time
             self._solver, self._key = clarabel.DefaultSolver(P, q, A, b, cones, settings), key
         sol = self._solver.solve()
         text = str(sol.status).removeprefix("SolverStatus.")
