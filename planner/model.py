@@ -341,15 +341,32 @@ class ListQueue:
     floats in the same order (tested against admit), without a new immutable state per booking. The
     planner's walks book hundreds of tasks per call, where admit's states cost more than its arithmetic.
 
-    ``jobs``: the running tasks as (finish_s, share_hz), by finish; ``last_start_s``: the last start."""
+    ``jobs``: the running tasks as (finish_s, share_hz), by finish; ``last_start_s``: the last start.
+    While every running task holds the same share u (the planner's k tasks at f_max/k each), admit's
+    sums of running shares depend only on how many run: a task of share u fits beside j of them iff
+    j ≤ c(u), the largest j with Σⱼ u + u ≤ the capacity (summed by ``sum`` as admit sums, so the same
+    comparison), and the start and the room come from the job list by index instead of by its sums."""
 
-    __slots__ = ("capacity_hz", "limit_hz", "last_start_s", "jobs")
+    __slots__ = ("capacity_hz", "limit_hz", "last_start_s", "jobs", "uniform_hz", "_fits")
 
     def __init__(self, capacity_hz: float, state: QueueState | None = None) -> None:
         self.capacity_hz = capacity_hz
         self.limit_hz = capacity_hz * (1.0 + CAPACITY_RTOL)
         self.last_start_s = -np.inf if state is None else state.last_start_s
         self.jobs = [] if state is None else list(state.running)
+        shares = {s for _, s in self.jobs}
+        self.uniform_hz = shares.pop() if len(shares) == 1 else None  # the running tasks' one share, if one
+        self._fits: dict[float, int] = {}
+
+    def _fits_beside(self, share: float) -> int:
+        """c(share): how many running tasks of this share one more of it fits beside (admit's sums)."""
+        c = self._fits.get(share)
+        if c is None:
+            c = 0
+            while sum([share] * (c + 1)) + share <= self.limit_hz:
+                c += 1
+            self._fits[share] = c
+        return c
 
     def admit(self, ready_s: float, share_hz: float, work_cycles: float) -> float:
         """Book one task as admit does; returns its finish (its start is ``last_start_s`` after the call)."""
@@ -360,15 +377,23 @@ class ListQueue:
         last = self.last_start_s
         t = last if last > ready_s else ready_s  # max(ready_s, last start)
         jobs = [j for j in self.jobs if j[0] > t]
+        uniform = self.uniform_hz == share
         if jobs:
-            limit = self.limit_hz
-            if share + min([s for _, s in jobs]) > limit:
-                t, jobs = jobs[-1][0], []  # fits beside none of them: admit's one step to the last finish
-            else:
-                while jobs and sum([s for _, s in jobs]) + share > limit:
-                    t = jobs[0][0]
+            if uniform:  # admit waits for one finish group after another until at most c run
+                c = self._fits_beside(share)
+                if len(jobs) > c:
+                    t = jobs[len(jobs) - c - 1][0]
                     jobs = [j for j in jobs if j[0] > t]
+            else:
+                limit = self.limit_hz
+                if share + min([s for _, s in jobs]) > limit:
+                    t, jobs = jobs[-1][0], []  # fits beside none of them: admit's one step to the last finish
+                else:
+                    while jobs and sum([s for _, s in jobs]) + share > limit:
+                        t = jobs[0][0]
+                        jobs = [j for j in jobs if j[0] > t]
         finish = t + work_cycles / share
+        self.uniform_hz = share if uniform or not jobs else None
         bisect.insort(jobs, (finish, share))
         self.last_start_s, self.jobs = t, jobs
         return finish
@@ -381,6 +406,9 @@ class ListQueue:
         jobs = self.jobs
         if not jobs:
             return -np.inf
+        if self.uniform_hz == share_hz:  # the first group start p ≥ n − c, so the finish of job n − c − 1
+            n, c = len(jobs), self._fits_beside(share_hz)
+            return -np.inf if n <= c else jobs[n - c - 1][0]
         limit = self.limit_hz
         shares = [s for _, s in jobs]
         if share_hz + min(shares) > limit:  # fits beside none: every suffix is full

@@ -10,7 +10,8 @@ _CAPACITY = 1.2e9
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("shares", [[1.2e9], [0.6e9], [1.2e9, 0.6e9, 0.4e9, 0.9e9], [0.3e9, 0.4e9, 2.0e9]])
+@pytest.mark.parametrize("shares", [[1.2e9], [0.6e9], [0.4e9], [0.3e9], [0.7e9 / 3], [1.2e9, 0.6e9, 0.4e9, 0.9e9],
+                                    [0.3e9, 0.4e9, 2.0e9], [0.4e9] * 9 + [0.5e9]])
 def test_list_queue_books_as_admit(seed, shares):
     rng = np.random.default_rng(seed)
     state, queue = QueueState(), ListQueue(_CAPACITY)
@@ -29,6 +30,16 @@ def test_room_is_admits_start_without_waiting(seed):
     rng = np.random.default_rng(seed)
     shares = [1.2e9, 0.6e9, 0.4e9, 0.3e9, 0.9e9]
     state = QueueState()
+    for share in shares:  # one share at a time first (the list's counting rule), then mixed
+        uniform = QueueState()
+        for _ in range(30):
+            uniform = admit(uniform, _CAPACITY, float(rng.uniform(0, 30)), share, float(rng.uniform(1e9, 6e9)))[2]
+            queue = ListQueue(_CAPACITY, uniform)
+            assert queue.uniform_hz == share
+            for ready in rng.uniform(0, 40, 3).tolist():
+                for other in shares:
+                    t = max(max(ready, uniform.last_start_s), queue.room_s(other))
+                    assert admit(uniform, _CAPACITY, ready, other, 1e9)[0] == t
     for _ in range(60):
         state = admit(state, _CAPACITY, float(rng.uniform(0, 30)), float(rng.choice(shares)),
                       float(rng.uniform(1e9, 6e9)))[2]
