@@ -179,8 +179,9 @@ def _cpu_s(p: psutil.Process) -> float:
         return 0.0
 
 
-# Two cells of 150 users: ≈ 15 s of planning each on an idle core, so both are mid-cell when the signal comes.
-SWEEP = ["sweep", "users", "--values", "150", "--seeds", "2", "--methods", "jtoratc", "--workers", "2", "--fresh"]
+# Two cells of 1500 users: ≈ 7 s of planning each on an idle core (150 users took 15 s before the planner's
+# speed-ups, 0.6 s after), so both are mid-cell when the signal comes.
+SWEEP = ["sweep", "users", "--values", "1500", "--seeds", "2", "--methods", "jtoratc", "--workers", "2", "--fresh"]
 PARETO = ["pareto", "--points", "8", "--workers", "2", "--fresh"]
 
 
