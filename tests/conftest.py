@@ -26,6 +26,7 @@ _WALL_CLOCK = frozenset(f"tests/integration/{name}.py" for name in (
     "test_sitl_failsafes", "test_sitl_fuzz", "test_sitl_mavproxy", "test_sitl_mavsdk", "test_sitl_mavsdk_fuzz",
     "test_sitl_mission_clients", "test_sitl_missions", "test_sitl_protocol", "test_signals", "test_sitl_cli",
     "test_fly_cli_faults"))
+_WALL_CLOCK_APART = False  # trial: with 2 workers at most two tests run at once, wall-clock or not
 
 
 def _module_id(item: pytest.Item) -> str:
@@ -44,7 +45,7 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if _module_id(item) in _WALL_CLOCK and item.get_closest_marker("xdist_group") is None:
+        if _WALL_CLOCK_APART and _module_id(item) in _WALL_CLOCK and item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group("wall_clock"))
         elif item.get_closest_marker("xdist_group") is None and item.get_closest_marker("spread") is None \
                 and _shares_a_module_fixture(item):
