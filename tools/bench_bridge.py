@@ -130,9 +130,9 @@ async def _mavsdk_own_stream(url: str, duration_s: float, altitude_m: float) -> 
     from mavsdk.asyncio.plugins.offboard import AccelerationNed, OffboardAsync, PositionNedYaw, VelocityNedYaw
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from mecflight.bridge.mavsdk_backend import _route_mavsdk_logs
+    from mecflight.bridge.mavsdk_backend import route_mavsdk_logs
 
-    _route_mavsdk_logs()
+    route_mavsdk_logs()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         await sdk.add_any_connection(url)
@@ -164,13 +164,13 @@ async def _mavsdk_own_stream(url: str, duration_s: float, altitude_m: float) -> 
 
 
 def _plan(n_uav: int, duration_s: float, rate_hz: float, altitude_m: float):
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
     from planner.scenario import Scenario
 
     n_slots = max(6, int(round(duration_s / 2.0)))
     s = Scenario().replace(uav={"count": n_uav, "altitude_m": altitude_m, "speed_min_m_s": 5.0},
                            time={"horizon_s": 2.0 * n_slots, "n_slots": n_slots}, flight={"setpoint_rate_hz": rate_hz})
-    return make_plan(s, "local", 0)
+    return plan_mission(s, "local", 0)
 
 
 def _wall_window(result) -> tuple[float, float]:

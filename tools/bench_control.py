@@ -33,7 +33,7 @@ from planner.queueing import QueueState
 from planner.scenario import Scenario
 
 from mecflight.control import SlotStep, plan_concurrency
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.replan import carried_backlog, replan_remaining
 
 SIZES = {"default": {}, "large": {"uav": {"count": 6}, "users": {"count": 40}, "time": {"n_slots": 100, "horizon_s": 200.0}}}
@@ -51,7 +51,7 @@ def _p(values, q) -> float:
 def bench(name: str, reps: int) -> None:
     s = Scenario().replace(**SIZES[name]) if SIZES[name] else Scenario()
     t0 = time.perf_counter()
-    plan = make_plan(s, "jtoratc", 0)
+    plan = plan_mission(s, "jtoratc", 0)
     plan_s = time.perf_counter() - t0
     step = SlotStep.for_plan(plan)
     inst, d = plan.instance, plan.decisions

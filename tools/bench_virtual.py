@@ -64,12 +64,12 @@ def _flight(plan, speedup, port_offset: int = 0) -> dict:
 
 
 def _plan(n_uav: int | None):
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
     from planner.scenario import Scenario
 
     if n_uav is None:
-        return make_plan(None, "local", 0)
-    return make_plan(Scenario().replace(uav={"count": n_uav, "separation_min_m": 0.0}), "local", 0)
+        return plan_mission(None, "local", 0)
+    return plan_mission(Scenario().replace(uav={"count": n_uav, "separation_min_m": 0.0}), "local", 0)
 
 
 FLEET_TARGETS = {39: 20.0, 100: 5.0}  # × real time (issue 23)
@@ -88,9 +88,9 @@ def fleet_scenario(n_uav: int):
 def fleet_flight(n_uav: int) -> dict:
     """One fleet-scale flight in this process: the figures of item 3 of the module docstring."""
     from mecflight.flying import fly
-    from mecflight.planning import make_plan
+    from mecflight.planning import plan as plan_mission
 
-    plan = make_plan(fleet_scenario(n_uav), "local", 0)
+    plan = plan_mission(fleet_scenario(n_uav), "local", 0)
     with tempfile.TemporaryDirectory() as out:
         wall0, cpu0 = time.perf_counter(), time.process_time()
         report = fly(plan, speedup="max", out_dir=out, say=_quiet)

@@ -35,7 +35,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from planner.scenario import Scenario
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.viz import NullRecorder, make_recorder
 
 __all__ = ["CallStats", "RateComparison", "compare_setpoint_rates", "measure_call_overhead", "main"]
@@ -109,7 +109,7 @@ class _NaiveRecorder:
 
 def _bench_plan(n_uav: int):
     sc = Scenario().replace(uav={"count": n_uav}, users={"count": max(8, 2 * n_uav)})
-    return make_plan(sc, "local", 0)
+    return plan_mission(sc, "local", 0)
 
 
 def measure_call_overhead(variant: str, n_uav: int, *, rate_hz: float = 20.0, seconds: float = 120.0,

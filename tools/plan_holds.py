@@ -24,7 +24,7 @@ from pathlib import Path
 from planner.methods import METHODS
 from planner.scenario import Scenario
 
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.flying import fly
 
 COLUMNS = ["model", "method", "seed", "planned_objective", "realized_objective", "planned_delay_s", "realized_delay_s",
@@ -41,7 +41,7 @@ def run(models: list[str], methods: list[str], seeds: int, speedup: float | str,
         scenario = Scenario() if model == "queued" else Scenario.paper()
         for method in methods:
             for seed in range(seeds):
-                plan = make_plan(scenario, method, seed)
+                plan = plan_mission(scenario, method, seed)
                 t0 = time.perf_counter()
                 with tempfile.TemporaryDirectory() as out:
                     report = fly(plan, speedup=speedup, out_dir=out, sitl_port_offset=port_offset)

@@ -23,7 +23,7 @@ from pathlib import Path
 from planner.scenario import Scenario
 
 from mecflight.flying import fly
-from mecflight.planning import make_plan
+from mecflight.planning import plan as plan_mission
 from mecflight.world import world_from_dict
 
 WIND = {"speed_m_s": 8.0, "from_deg": 270.0}
@@ -43,7 +43,7 @@ def _quiet(line: str) -> None:
 def tracking_row(seed: int, out: Path) -> dict:
     world = world_from_dict({"wind": WIND, "turbulence": {"intensity": "moderate", "seed": seed},
                              "gps": {"noise_m": 0.5, "seed": seed}}, source="breeze")
-    plan = make_plan(Scenario.default(), "jtoratc", seed)
+    plan = plan_mission(Scenario.default(), "jtoratc", seed)
     t0 = time.perf_counter()
     report = fly(plan, speedup="max", out_dir=out / f"track{seed}", world=world, say=_quiet)
     data = report.data
@@ -58,8 +58,8 @@ def tracking_row(seed: int, out: Path) -> dict:
 
 def energy_row(seed: int, out: Path) -> dict:
     world = world_from_dict({"wind": WIND}, source="steady")
-    still = make_plan(Scenario.default(), "jtoratc", seed)
-    aware = make_plan(Scenario.default().replace(wind=WIND), "jtoratc", seed)
+    still = plan_mission(Scenario.default(), "jtoratc", seed)
+    aware = plan_mission(Scenario.default().replace(wind=WIND), "jtoratc", seed)
     row: dict = {"seed": seed}
     for name, plan in (("still", still), ("aware", aware)):
         report = fly(plan, speedup="max", out_dir=out / f"{name}{seed}", world=world, say=_quiet)

@@ -47,7 +47,7 @@ from mecflight.bridge.tap import MavlinkTap
 from mecflight.bridge.tlog import TlogWriter
 from mecflight.frames import Geodetic
 
-__all__ = ["MavsdkBackend", "MavsdkSession"]
+__all__ = ["MavsdkBackend", "MavsdkSession", "route_mavsdk_logs"]
 
 log = logging.getLogger("mecflight.mavsdk")
 
@@ -108,7 +108,7 @@ class MavsdkBackend(VehicleBackend):
 
         self._types = {"action": ActionAsync, "offboard": OffboardAsync, "telemetry": TelemetryAsync,
                        "pos": PositionNedYaw, "vel": VelocityNedYaw, "acc": AccelerationNed}
-        _route_mavsdk_logs()
+        route_mavsdk_logs()
         port = await self.tap.open()
         await self.session.open(f"udpout://127.0.0.1:{port}")
 
@@ -338,7 +338,7 @@ def _retire(pending: set) -> Callable[[asyncio.Future], None]:
 _LOGS_ROUTED = False
 
 
-def _route_mavsdk_logs() -> None:
+def route_mavsdk_logs() -> None:
     """MAVSDK's C++ log lines go to the ``mecflight.mavsdk`` logger instead of stdout.
 
     Once per process: mavsdk's ``log_subscribe`` drops its reference to the previous
