@@ -348,22 +348,9 @@ class ResumedFlight(Flight):
             self._event(run, "resumed", f"the timeline goes on at sample {k} (t = {clock.now() - self.result.t0_s:.1f} s)")
             run.step = "follow"
             await self._follow(run, sp, self.result.t0_s, k0=k)
-            if run.lost:
-                await self._end_safely(run)
-                return
-            self._event(run, config.end_action)
-            await b.end(config.end_action, timeouts.command_s * 2)
-            await b.wait_landed(self._land_timeout(run), clock)
-            run.landed = True
-            self._event(run, "landed")
+            await self.end_timeline(run, sp, self.result.t0_s)
         except BaseException as exc:
-            if isinstance(exc, FlightError):
-                run.error = str(exc)
-            if run.armed_once and not run.landed:
-                import asyncio
-
-                wait = self._land_on_cancel and isinstance(exc, asyncio.CancelledError)
-                await asyncio.shield(self._end_safely(run, wait_landed=wait))
+            await self.land_on_abort(run, exc)
             raise
 
     async def _rejoin(self, run: VehicleRun, sp) -> None:

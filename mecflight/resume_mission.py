@@ -20,13 +20,12 @@ The report's ``mission.uavs[i].started_s`` of a resumed segment is this controll
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import TYPE_CHECKING
 
 from planner.errors import InputError
 
-from mecflight.bridge.common import Autopilot, FlightError, LandedState
+from mecflight.bridge.common import Autopilot, LandedState
 from mecflight.bridge.mission_client import MISSION_TYPES, same_items, wire_items
 from mecflight.bridge.mission_mode import MissionRun, follow_mission, vehicle_limits, wait_at_runup
 from mecflight.export import DO_CHANGE_SPEED, NAV_WAYPOINT, FlightMission, flight_missions
@@ -128,9 +127,5 @@ async def resume_mission_vehicle(flight: "ResumedFlight", run: "VehicleRun") -> 
         run.landed = True
         flight._event(run, "landed")
     except BaseException as exc:
-        if isinstance(exc, FlightError):
-            run.error = str(exc)
-        if run.armed_once and not run.landed:
-            wait = flight._land_on_cancel and isinstance(exc, asyncio.CancelledError)
-            await asyncio.shield(flight._end_safely(run, wait_landed=wait))
+        await flight.land_on_abort(run, exc)
         raise

@@ -372,21 +372,32 @@ class Flight:
                 primer.cancel()
             run.step = "follow"
             await self._follow(run, sp, t0)
-            if run.lost:
-                await self._end_when_heard(run, until_s=t0 + sp.t_s[-1])
-                return
-            event(run, config.end_action)
-            await b.end(config.end_action, timeouts.command_s * 2)
-            await b.wait_landed(self._land_timeout(run), clock)
-            run.landed = True
-            event(run, "landed")
+            await self.end_timeline(run, sp, t0)
         except BaseException as exc:
-            if isinstance(exc, FlightError):
-                run.error = str(exc)
-            if run.armed_once and not run.landed:
-                wait = self._land_on_cancel and isinstance(exc, asyncio.CancelledError)
-                await asyncio.shield(self._end_safely(run, wait_landed=wait))
+            await self.land_on_abort(run, exc)
             raise
+
+    async def end_timeline(self, run: VehicleRun, sp: Setpoints, t0: float) -> None:
+        """After following the timeline: the end action and the wait until the vehicle is down; a vehicle given
+        up on the way is commanded until the timeline's end instead (:meth:`_end_when_heard`)."""
+        if run.lost:
+            await self._end_when_heard(run, until_s=t0 + sp.t_s[-1])
+            return
+        action, command_s = self.config.end_action, self.config.timeouts.command_s
+        self._event(run, action)
+        await run.backend.end(action, command_s * 2)
+        await run.backend.wait_landed(self._land_timeout(run), self.clock)
+        run.landed = True
+        self._event(run, "landed")
+
+    async def land_on_abort(self, run: VehicleRun, exc: BaseException) -> None:
+        """What leaving a vehicle's sequence by ``exc`` does (the caller re-raises): a failed step is recorded,
+        and a vehicle that was armed gets the end action, waited for on an interrupt (:meth:`_end_safely`)."""
+        if isinstance(exc, FlightError):
+            run.error = str(exc)
+        if run.armed_once and not run.landed:
+            wait = self._land_on_cancel and isinstance(exc, asyncio.CancelledError)
+            await asyncio.shield(self._end_safely(run, wait_landed=wait))
 
     async def _prime(self, run: VehicleRun, sp: Setpoints, started: asyncio.Future) -> None:
         """Stream the first setpoint until the timeline starts; ``started`` gets the first send's time."""

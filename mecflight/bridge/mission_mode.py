@@ -25,7 +25,6 @@ point (docs/flying.md, "Missions").
 
 from __future__ import annotations
 
-import asyncio
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Sequence
@@ -119,11 +118,7 @@ async def fly_mission_vehicle(flight: "Flight", run: "VehicleRun") -> None:
         run.landed = True
         event(run, "landed")
     except BaseException as exc:
-        if isinstance(exc, FlightError):
-            run.error = str(exc)
-        if run.armed_once and not run.landed:
-            wait = flight._land_on_cancel and isinstance(exc, asyncio.CancelledError)
-            await asyncio.shield(flight._end_safely(run, wait_landed=wait))
+        await flight.land_on_abort(run, exc)
         raise
 
 
