@@ -22,7 +22,7 @@ from planner.errors import InputError
 from planner.instance import Instance
 from planner.model import Decisions, Metrics, load_factor
 from planner.result import PlanResult, Status
-from planner.scenario import Scenario, scenario_from_dict
+from planner.scenario import Scenario, read_text, scenario_from_dict
 
 __all__ = ["SCHEMA", "Plan", "plan_from_dict", "read_plan", "write_plan"]
 
@@ -215,12 +215,7 @@ def plan_from_dict(data: Any, source: str = "<plan>") -> Plan:
 
 def read_plan(path: str | Path) -> Plan:
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(source, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(source, "", f"cannot read: {exc}") from None
+    text = read_text(path)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -25,6 +25,7 @@ __all__ = [
     "Wind",
     "NoFlyZone",
     "read_table",
+    "read_text",
     "read_toml",
     "Area",
     "Channel",
@@ -411,15 +412,20 @@ def read_table(cls: type, raw: Any, source: str, where: str,
     return kwargs
 
 
+def read_text(path: str | Path) -> str:
+    """A file's UTF-8 text; InputError ``PATH: what is wrong`` for a missing or unreadable file."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(str(path), "", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(str(path), "", f"cannot read: {exc}") from None
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file's tables; InputError ``PATH: what is wrong`` for a missing, unreadable or invalid file."""
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(source, "", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(source, "", f"cannot read: {exc}") from None
+    text = read_text(path)
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
