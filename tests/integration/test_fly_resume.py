@@ -9,58 +9,21 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import queue
 import random
-import re
 import signal
 import subprocess
-import sys
-import threading
 import time
 
 import pytest
 
 from planner.scenario import Scenario
-from tests.support.processes import stop_process
+from tests.support.processes import StderrLines, kill_all, mecflight_process, stop_process
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 SPEEDUP = 10.0
 KILLS = 5
 TERMINAL = {"done_local", "done_uav", "missed_deadline"}
-
-
-class Lines(threading.Thread):
-    """A child's stderr, line by line, into a queue: every wait for a line is bounded."""
-
-    def __init__(self, proc: subprocess.Popen) -> None:
-        super().__init__(daemon=True)
-        self.proc, self.lines, self.seen = proc, queue.Queue(), []
-        self.start()
-
-    def run(self) -> None:
-        for line in self.proc.stderr:
-            self.lines.put(line)
-        self.lines.put(None)
-
-    def until(self, pattern: str, count: int, timeout_s: float) -> None:
-        deadline, hits = time.monotonic() + timeout_s, 0
-        while hits < count:
-            try:
-                line = self.lines.get(timeout=max(0.01, deadline - time.monotonic()))
-            except queue.Empty:
-                raise AssertionError(f"no {pattern!r} within {timeout_s} s: {''.join(self.seen[-30:])}") from None
-            if line is None:
-                self.proc.wait(10)
-                raise AssertionError(f"exited ({self.proc.returncode}) before {pattern!r}: {''.join(self.seen[-30:])}")
-            self.seen.append(line)
-            hits += bool(re.search(pattern, line))
-
-
-def _mecflight(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "mecflight", *args], text=True,
-                            env={**os.environ, "COLUMNS": "200"}, **kwargs)
 
 
 def test_five_sigkills_each_resumed_complete_the_mission(tmp_path, port_offset):
@@ -71,25 +34,25 @@ def test_five_sigkills_each_resumed_complete_the_mission(tmp_path, port_offset):
     out = tmp_path / "f"
     rng = random.Random(25)
     waits_s = [rng.uniform(0.3, 1.5) for _ in range(KILLS)]  # wall s after the controller follows: 3-15 mission s
-    sitl = _mecflight("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset",
+    sitl = mecflight_process("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset",
                       str(port_offset), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    Lines(sitl)
+    StderrLines(sitl)
     urls = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in (0, 1)]
     procs, killed_at = [], []
     t_start = time.monotonic()
     try:
-        fly = _mecflight("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
+        fly = mecflight_process("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
                          "--connect", *urls, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(fly)
-        Lines(fly).until(r"uav\d: mission — slot 0", 2, 120)
+        StderrLines(fly).until(r"uav\d: mission — slot 0", 2, 120)
         for k in range(KILLS):
             time.sleep(waits_s[k])
             fly.kill()
             fly.wait(10)
             killed_at.append(time.monotonic())
-            fly = _mecflight("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+            fly = mecflight_process("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             procs.append(fly)
-            lines = Lines(fly)
+            lines = StderrLines(fly)
             if k < KILLS - 1:
                 lines.until(r"uav\d: (resumed — the timeline goes on|landed)", 2, 60)
         stdout, _ = fly.communicate(timeout=120)
@@ -97,10 +60,7 @@ def test_five_sigkills_each_resumed_complete_the_mission(tmp_path, port_offset):
         log = "".join(lines.seen)
         assert fly.returncode == 0, log[-3000:] + stdout[-2000:]
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
+        kill_all(procs)
         stop_process(sitl, signal.SIGINT, wait_s=15)
     wall_s = time.monotonic() - t_start
     data = json.loads((out / "report.json").read_text())

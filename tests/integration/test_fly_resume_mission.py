@@ -18,8 +18,10 @@ import time
 import pytest
 
 from planner.scenario import Scenario
-from tests.integration.test_fly_resume import TERMINAL, Lines, _mecflight
-from tests.support.processes import stop_process
+from mecflight.dispatch import JobState
+from tests.support.processes import StderrLines, kill_all, mecflight_process, stop_process
+
+TERMINAL = {s.value for s in JobState}
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -37,31 +39,28 @@ def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_pa
     key.write_text("5a" * 32 + "\n")
     out = tmp_path / "f"
     wait_s = random.Random(26).uniform(1.0, 3.0)  # wall s after both missions started: 5-15 mission s
-    sitl = _mecflight("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
+    sitl = mecflight_process("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
                       "--signing-key-file", str(key), "--param", "NAV_DLL_ACT=1", "--param", "COM_DL_LOSS_T=5",
                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    Lines(sitl)
+    StderrLines(sitl)
     urls = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in (0, 1)]
     procs = []
     try:
-        fly = _mecflight("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
+        fly = mecflight_process("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
                          "--mode", "mission", "--signing-key-file", str(key), "--connect", *urls,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(fly)
-        Lines(fly).until(r"uav\d: mission — started from item", 2, 120)
+        StderrLines(fly).until(r"uav\d: mission — started from item", 2, 120)
         time.sleep(wait_s)
         fly.kill()
         fly.wait(10)
         killed = time.monotonic()
-        fly = _mecflight("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        fly = mecflight_process("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(fly)
         stdout, log = fly.communicate(timeout=150)
         assert fly.returncode == 0, log[-3000:] + stdout[-2000:]
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
+        kill_all(procs)
         stop_process(sitl, signal.SIGINT, wait_s=15)
     assert "MAVLink 2 signed" in log and "mission item" in log, log[-3000:]
     data = json.loads((out / "report.json").read_text())

@@ -18,8 +18,10 @@ import time
 import pytest
 
 from planner.scenario import Scenario
-from tests.integration.test_fly_resume import TERMINAL, Lines, _mecflight
-from tests.support.processes import stop_process
+from mecflight.dispatch import JobState
+from tests.support.processes import StderrLines, kill_all, mecflight_process, stop_process
+
+TERMINAL = {s.value for s in JobState}
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -34,28 +36,25 @@ def test_a_vehicle_that_landed_in_the_gap(tmp_path, port_offset, relaunch):
                                            users={"task_probability": 0.3}).to_toml())
     out = tmp_path / "f"
     wait_s = random.Random(27).uniform(0.3, 1.0)  # wall s after slot 0: 3-10 mission s
-    sitl = _mecflight("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
+    sitl = mecflight_process("sitl", "--scenario", str(scenario), "--speedup", str(SPEEDUP), "--port-offset", str(port_offset),
                       "--param", "COM_OBL_RC_ACT=4", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    Lines(sitl)
+    StderrLines(sitl)
     urls = [f"udpin://127.0.0.1:{14540 + i + port_offset}" for i in (0, 1)]
     procs = []
     try:
-        fly = _mecflight("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
+        fly = mecflight_process("fly", str(scenario), "--method", "local", "--speedup", str(SPEEDUP), "--out", str(out),
                          "--connect", *urls, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(fly)
-        Lines(fly).until(r"uav\d: mission — slot 0", 2, 120)
+        StderrLines(fly).until(r"uav\d: mission — slot 0", 2, 120)
         time.sleep(wait_s)
         fly.kill()
         fly.wait(10)
-        fly = _mecflight("fly", "--resume", str(out), *(["--relaunch"] if relaunch else []), stdout=subprocess.PIPE,
+        fly = mecflight_process("fly", "--resume", str(out), *(["--relaunch"] if relaunch else []), stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE)
         procs.append(fly)
         stdout, log = fly.communicate(timeout=150)
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(10)
+        kill_all(procs)
         stop_process(sitl, signal.SIGINT, wait_s=15)
     data = json.loads((out / "report.json").read_text())
     resume = data["resume"]
