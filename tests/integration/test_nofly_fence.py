@@ -4,7 +4,6 @@ built-in SITL when a vehicle is sent into one."""
 
 from __future__ import annotations
 
-import asyncio
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from mecflight.flying import fly
 from mecflight.planning import plan as plan_mission
 from mecflight.setpoints import generate_setpoints, keepout_shortfall
 from mecflight.vehicles import vehicle_configs
+from tests.support.mission_gcs import upload, wire_rows
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -69,29 +69,6 @@ def test_the_zoned_plan_flies_as_a_mission_inside_the_fence_of_its_zones(plan, t
             assert point_clearance_m(z, _flown_xy(tmp_path / "mis", u)).min() > z.margin_m - 5.0
 
 
-async def _upload(client, items, kind, timeout_s=10.0) -> int:
-    """The GCS side of an upload (MISSION_COUNT, then each requested ITEM_INT); the final MISSION_ACK's type."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout_s
-    k = client.mark()
-    client.send(client.mav.mission_count_encode(1, 1, len(items), kind))
-    while loop.time() < deadline:
-        if k >= len(client.messages):
-            await asyncio.sleep(0.002)
-            continue
-        msg = client.messages[k][1]
-        k += 1
-        if getattr(msg, "mission_type", None) != kind:
-            continue
-        if msg.get_type() == "MISSION_ACK":
-            return msg.type
-        if msg.get_type() == "MISSION_REQUEST_INT":
-            it = items[msg.seq]
-            client.send(client.mav.mission_item_int_encode(1, 1, msg.seq, it.frame, it.command, 0, 1, *it.params,
-                                                           it.x, it.y, it.z, kind))
-    raise TimeoutError("upload did not end within the timeout")
-
-
 def _into(zone) -> tuple[float, float]:
     """A point deep inside the zone (area frame): a circle's centre, a polygon's vertex mean."""
     return tuple(zone.center_m) if zone.center_m is not None else tuple(np.mean(zone.polygon_m, axis=0))
@@ -127,8 +104,8 @@ async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(pla
     async with Fleet([config], speedup=10, port_offset=port_offset) as fleet:
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT", timeout=10)
-        assert await _upload(client, wire_items(fm.fence), FENCE) == mavlink.MAV_MISSION_ACCEPTED
-        assert await _upload(client, wire_items(fm.rally), RALLY) == mavlink.MAV_MISSION_ACCEPTED
+        assert (await upload(client, wire_rows(wire_items(fm.fence)), FENCE)).type == mavlink.MAV_MISSION_ACCEPTED
+        assert (await upload(client, wire_rows(wire_items(fm.rally)), RALLY)).type == mavlink.MAV_MISSION_ACCEPTED
         assert v.fence.exclusion_circles and v.fence.exclusion_polygons  # the scenario's zones, resolved
         target = _into(plan.scenario.no_fly[zone])
         rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -137,7 +114,7 @@ async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(pla
         if ardupilot:  # home first, as ArduPilot numbers its missions
             home = wire_items(fm.mission[:1], home=fm.home)[0]
             wire = [home, *wire]
-        assert await _upload(client, wire, MISSION) == mavlink.MAV_MISSION_ACCEPTED
+        assert (await upload(client, wire_rows(wire), MISSION)).type == mavlink.MAV_MISSION_ACCEPTED
         mark = client.mark()
         name, value = _fence_param(action, ardupilot)
         client.send(client.mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_INT32))

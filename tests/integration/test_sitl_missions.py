@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 
 import numpy as np
 import pymap3d
@@ -10,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl import Fleet, Mode, default_configs
+from tests.support.mission_gcs import upload
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
 
@@ -41,26 +41,6 @@ def flight(config, ardupilot=False):
 def f32(it):
     """An item as it comes back over the wire: its floats rounded to float32."""
     return tuple(float(np.float32(v)) if isinstance(v, float) else v for v in it)
-
-
-async def upload(client, items, kind=MISSION, answer=None, timeout=10.0):
-    """The GCS side of an upload: MISSION_COUNT, then each requested item (those ``answer(seq)``
-    allows); returns the vehicle's final MISSION_ACK."""
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + timeout
-    k = client.mark()
-    client.send(client.mav.mission_count_encode(1, 1, len(items), kind))
-    while loop.time() < deadline:
-        if k >= len(client.messages):
-            await asyncio.sleep(0.002)
-            continue
-        _t, msg = client.messages[k]
-        k += 1
-        if msg.get_type() == "MISSION_ACK" and msg.mission_type == kind:
-            return msg
-        if msg.get_type() == "MISSION_REQUEST_INT" and msg.mission_type == kind and (answer is None or answer(msg.seq)):
-            client.send(client.mav.mission_item_int_encode(1, 1, *items[msg.seq][:12], kind))
-    raise TimeoutError("upload did not end within the timeout")
 
 
 async def download(client, kind=MISSION):
