@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mecflight.cli import main as cli_main
 from planner.constraints import check_constraints
 from planner.cvx_reference import sca_step_cvxpy
 from planner.errors import InputError
@@ -198,16 +199,27 @@ def test_scenario_zones_round_trip_and_hash():
     ("centre_m = [100.0, 100.0]", "[[no_fly]] #1 centre_m: unknown key"),
     ("center_m = [100.0, 100.0]\nradius_m = \"big\"", "[[no_fly]] #1 radius_m: expected a number"),
 ])
-def test_bad_zones_are_one_line_errors(tmp_path, table, words):
+def test_bad_zones_are_one_line_errors(tmp_path, capsys, table, words):
     path = tmp_path / "bad.toml"
     path.write_text(f"[[no_fly]]\n{table}\n")
     with pytest.raises(InputError) as err:
         load_scenario(path)
     assert str(err.value).startswith(f"{path}: ") and words in str(err.value)
+    assert cli_main(["plan", str(path), "--method", "local", "-o", str(tmp_path / "p.json")]) == 2
+    printed = capsys.readouterr()
+    assert printed.out == "" and len(printed.err.strip().splitlines()) == 1 and words in printed.err
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_a_bad_zone_from_the_console_script_is_one_line(tmp_path):
+    """The in-process calls above run main(); once as a user runs it, in its own interpreter."""
+    path = tmp_path / "bad.toml"
+    path.write_text("[[no_fly]]\ncenter_m = [9000.0, 100.0]\nradius_m = 10.0\n")
     p = subprocess.run([sys.executable, "-m", "mecflight", "plan", str(path), "--method", "local", "-o",
                         str(tmp_path / "p.json")], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1 and words in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{path}: [[no_fly]] #1: lies outside the area"), p.stderr
     assert not (tmp_path / "p.json").exists()
 
 

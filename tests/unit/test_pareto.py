@@ -23,6 +23,7 @@ from planner.front import dominated_mask, hypervolume, objective_matrix, parse_o
 from planner.plan import read_plan
 from planner.scenario import Scenario
 
+from mecflight.cli import main as cli_main
 from mecflight.planning import check_plan
 from mecflight.fronts import COLUMNS, compare_fronts, epsilon_bounds, pareto, read_points
 
@@ -185,11 +186,13 @@ def _cli(*args, cwd=None):
     (["--workers", "0"], "--workers"),
     (["missing.toml"], "missing.toml"),
 ])
-def test_bad_input_is_one_line_and_exit_2(tmp_path, args, needle):
-    proc = _cli(*args, "--out", str(tmp_path / "o"))
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, monkeypatch, args, needle):
+    monkeypatch.chdir(tmp_path)  # missing.toml is relative
+    assert cli_main(["pareto", *args, "--out", str(tmp_path / "o")]) == 2
+    printed = capsys.readouterr()
+    lines = printed.err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and printed.out == ""
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_broken_points_csv_is_one_line(tmp_path):
