@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import replace
+import importlib
+from collections.abc import Iterator, Mapping
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from planner.baselines import plan_erjotc, plan_joract, plan_jorapt, plan_mojratc, plan_nojratc, plan_rojratc
 from planner.errors import InputError
 from planner.instance import Instance
-from planner.jtoratc import plan_jtoratc
-from planner.local import plan_local
 from planner.model import evaluate, infeasible_tasks
 from planner.result import PlanResult
 from planner.scenario import Scenario
@@ -32,16 +31,34 @@ class Method(Protocol):
 
 
 # The paper's method first, then its six baselines (§V-A), then the all-local reference.
-METHODS: dict[str, Method] = {
-    "jtoratc": plan_jtoratc,
-    "rojratc": plan_rojratc,
-    "nojratc": plan_nojratc,
-    "mojratc": plan_mojratc,
-    "erjotc": plan_erjotc,
-    "joract": plan_joract,
-    "jorapt": plan_jorapt,
-    "local": plan_local,
-}
+class _Registry(Mapping[str, Method]):
+    """Method name -> the method, its module imported on first use: a front end that only lists or checks
+    names (the CLI's parser) does not load every method's solvers."""
+
+    def __init__(self, where: dict[str, tuple[str, str]]) -> None:
+        self._where = where
+
+    def __getitem__(self, name: str) -> Method:
+        module, attribute = self._where[name]
+        return getattr(importlib.import_module(module), attribute)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._where)
+
+    def __len__(self) -> int:
+        return len(self._where)
+
+
+METHODS: Mapping[str, Method] = _Registry({
+    "jtoratc": ("planner.jtoratc", "plan_jtoratc"),
+    "rojratc": ("planner.baselines", "plan_rojratc"),
+    "nojratc": ("planner.baselines", "plan_nojratc"),
+    "mojratc": ("planner.baselines", "plan_mojratc"),
+    "erjotc": ("planner.baselines", "plan_erjotc"),
+    "joract": ("planner.baselines", "plan_joract"),
+    "jorapt": ("planner.baselines", "plan_jorapt"),
+    "local": ("planner.local", "plan_local"),
+})
 
 DEFAULT_METHOD = "jtoratc"  # what `plan`, `fly` and `pareto` use when no method is named
 
