@@ -19,7 +19,7 @@ from mecflight import __version__
 from mecflight.cli.console import err, error_line
 from mecflight.signals import exit_code, raise_on_signals
 
-__all__ = ["Parser", "build_parser", "main"]
+__all__ = ["COMMANDS", "Parser", "build_parser", "main"]
 
 
 class Parser(argparse.ArgumentParser):
@@ -66,19 +66,35 @@ class Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser; or, given a ``command`` of :data:`COMMANDS`, one with only its group's subcommands.
+
+    ``main`` builds the one a command line names, so ``mecflight plan bad.toml`` imports the plan
+    commands and their jobs, not the flight stack, the SITL and the sweeps too; a command line it
+    cannot place (``--help``, ``--version``, a misspelt command) gets the whole parser and its messages."""
     parser = Parser(prog="mecflight", description="Plan, compare and fly multi-UAV MEC missions (JTORATC).")
     parser.add_argument("--version", action="version", version=f"mecflight {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    for module_name in _COMMAND_MODULES:
-        importlib.import_module(module_name).add_parsers(sub)
+    groups = _COMMAND_GROUPS if command is None else (COMMANDS[command],)
+    for group in groups:
+        importlib.import_module(f"mecflight.cli.{group}").add_parsers(sub)
     return parser
 
 
-# Modules that each register their own subcommands via add_parsers(subparsers).
-_COMMAND_MODULES: tuple[str, ...] = tuple(f"mecflight.cli.{name}" for name in (
-    "plan", "view", "experiments", "fly", "sitl", "pareto", "export", "trial"))
+# Modules of this package that each register their own subcommands via add_parsers(subparsers), in help order.
+_COMMAND_GROUPS: tuple[str, ...] = ("plan", "view", "experiments", "fly", "sitl", "pareto", "export", "trial")
+
+# Each command -> the module that registers it (tests/unit/test_cli.py checks it against the whole parser).
+COMMANDS: dict[str, str] = {"scenario": "plan", "plan": "plan", "evaluate": "plan", "view": "view",
+                            "compare": "experiments", "sweep": "experiments", "fly": "fly", "sitl": "sitl",
+                            "pareto": "pareto", "export": "export", "trial": "trial"}
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The command a command line names, when its first word is one (the top parser's only options are
+    ``--help`` and ``--version``, so a command comes first or not at all)."""
+    return argv[0] if argv and argv[0] in COMMANDS else None
 
 
 # Library errors name the parameter (``offloading``); the command line names its flag.
@@ -96,7 +112,8 @@ def _as_flag(exc: InputError) -> InputError:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a usage error (its line is printed), --help or --version: a status, as from a job

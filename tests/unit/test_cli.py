@@ -4,7 +4,12 @@ import json
 import subprocess
 import sys
 
-from mecflight.cli import main
+from mecflight.cli import build_parser, main
+from mecflight.cli.app import COMMANDS
+
+
+def _commands(parser) -> set[str]:
+    return {name for action in parser._subparsers._group_actions for name in action.choices}  # noqa: SLF001
 
 
 def test_init_plan_evaluate(tmp_path, capsys):
@@ -56,3 +61,21 @@ def test_plan_with_rerun_save_writes_a_recording(tmp_path):
     assert main(["plan", "--method", "local", "-o", str(tmp_path / "p.json"), "--rerun", f"save:{rrd}"]) == 0
     entities = read_rrd(rrd)
     assert any(path.startswith("/world/uav/0/plan") or path.startswith("world/uav/0/plan") for path in entities)
+
+
+def test_each_command_gets_its_own_groups_parser_and_the_same_options():
+    """main builds only the group a command line names; the map must cover every command of the whole parser."""
+    whole = build_parser()
+    assert _commands(whole) == set(COMMANDS)
+    for command, group in COMMANDS.items():
+        one = build_parser(command)
+        assert command in _commands(one) and _commands(one) == {c for c, g in COMMANDS.items() if g == group}
+        assert one.format_help() != whole.format_help()
+    for argv in (["fly", "p.json", "--speedup", "max"], ["sweep", "cpu", "--seeds", "2"], ["scenario", "init", "x.toml"]):
+        assert vars(build_parser(argv[0]).parse_args(argv)).keys() == vars(whole.parse_args(argv)).keys()
+
+
+def test_a_misspelt_command_is_refused_by_the_whole_parser(capsys):
+    assert main(["plann", "x.toml"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "invalid choice: 'plann'" in err and "'fly'" in err
