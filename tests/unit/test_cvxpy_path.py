@@ -13,15 +13,18 @@ from planner.solvers import BACKENDS, SolveStatus
 
 
 def test_a_cvxpy_plan_equals_the_fast_paths_plan():
-    """Per-slot compute (the paper's model), so P1.2 runs through the KKT problem, not the queued shares."""
-    s = Scenario.paper().replace(uav={"count": 2}, users={"count": 5}, time={"n_slots": 16, "horizon_s": 32.0})
+    """Per-slot compute (the paper's model), so P1.2 runs through the KKT problem, not the queued shares. Three
+    outer iterations of three SCA steps each: nine cvxpy solves, each of whose results the next iteration
+    builds on, prove the path as well as a converged run (whose cvxpy compiles took 20-40 s)."""
+    s = Scenario.paper().replace(uav={"count": 2}, users={"count": 5}, time={"n_slots": 16, "horizon_s": 32.0},
+                                 solver={"outer_iterations_max": 3, "sca_iterations_max": 3})
     fast = plan(s, "jtoratc", 0)
     model = plan(s, "jtoratc", 0, solver="cvxpy")
     assert model.scenario.solver.backend == "cvxpy"
     assert model.history["details"]["solvers"] == {"trajectory": "cvxpy", "allocation": "cvxpy"}
     assert fast.history["details"]["solvers"] == {"trajectory": "clarabel"}
     statuses = model.history["sca_status"]
-    assert statuses and all(st == SolveStatus.SOLVED.value for st in statuses)
+    assert len(statuses) > 3 and all(st == SolveStatus.SOLVED.value for st in statuses)
     assert model.metrics.objective == pytest.approx(fast.metrics.objective, rel=1e-6)
     assert np.array_equal(model.decisions.offload, fast.decisions.offload)
     # The trajectory agrees to the solvers' accuracy (the objective is flat along some directions).
