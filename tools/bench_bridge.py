@@ -189,7 +189,8 @@ async def _run(args) -> dict:
     n, rate, k = args.vehicles, args.rate, args.speedup
     base = args.client_base
     clock = MissionClock(k)
-    config = FlightConfig(speedup=k, timeouts=Timeouts(land_s=120), progress_interval_s=1e9)
+    # the first heartbeat waits 10 wall s at any speed-up: the SITL process may start slowly on a loaded machine
+    config = FlightConfig(speedup=k, timeouts=Timeouts(heartbeat_s=10.0 * max(1.0, k), land_s=120), progress_interval_s=1e9)
     bridge_plan = _plan(n, args.duration, rate, args.altitude)
     mavsdk_plan = _plan(1, args.duration, rate, args.altitude)
     bridge = Flight(bridge_plan, [PymavlinkBackend(f"uav{i}", f"udpin://127.0.0.1:{base + i}", clock) for i in range(n)],

@@ -200,6 +200,7 @@ def _bridge_streams(work: Path, output: str) -> None:
                                                       "MAVSDK own 20 Hz resend"]
     for r in data["streams"]:
         assert r["n"] > 0 and r["rate_hz"] > 0 and r["jitter_p99_ms"] is not None, r
+    assert data["speedup"] == 4.0 and data["streams"][0]["rate_hz"] > 100  # 50 Hz of mission time at x4: 200 Hz
     assert "bridge worst p99" in output
 
 
@@ -389,11 +390,10 @@ RUNS: dict[str, Run | str] = {
     "mecflight fly --resume f --relaunch":
         "run by tests/integration/test_fly_resume_relaunch.py::test_a_vehicle_that_landed_in_the_gap",
     "python tools/bench_bridge.py": "the same program as the --duration line (a 60 s benchmark)",
-    # scaled: 2 s, 2 vehicles, the allocator's ports (the clients on 4 ports of the offset's 40 the SITL leaves
-    # free; at speed-up 1: the bridge waits for the SITL's first heartbeat
-    # 10 mission s, 1 wall s at x10, less than the SITL process takes to start on a loaded machine)
+    # scaled: 2 s, 2 vehicles at 5 m and x4 (the bench waits 10 wall s for the first heartbeat at any speed-up),
+    # the allocator's ports (the clients on 4 ports of the offset's 40 the SITL leaves free)
     "python tools/bench_bridge.py --duration 10":
-        Run("python tools/bench_bridge.py --duration 2 --vehicles 2 --port-offset $PORT "
+        Run("python tools/bench_bridge.py --duration 2 --vehicles 2 --speedup 4 --altitude 5 --port-offset $PORT "
             "--client-base $((14560 + PORT)) --json bench.json", checks=(_bridge_streams,)),
     # docs/sitl.md, Benchmark (scaled: 3 vehicles, a short window; on a loaded machine a point may fall behind)
     "python tools/bench_fleetstep.py":
