@@ -5,7 +5,9 @@
 * SIGKILL of ``view --rerun serve``, ``sweep --workers 2`` and ``pareto --workers 2``: none of their child
   processes is left 5 s later; SIGTERM ends a busy ``sweep --workers 2`` without waiting for its cells.
 
-The flights run in real time at x10 (at ``--speedup max`` the mission is over before a signal can land in it).
+The flights run on the wall clock (at ``--speedup max`` the mission is over before a signal can land in it): at x20
+where only the landing after the signal is checked, at x10 where the second signal must come before the landing
+ends.
 Every wait is bounded; the bounds hold on a loaded 2-core machine.
 """
 
@@ -83,12 +85,12 @@ def _gone_within(pids, timeout_s: float) -> list[int]:
 @pytest.mark.parametrize("sig, ignore_sigint, code", FLY_SIGNALS)
 def test_signal_mid_mission_lands_both_and_writes_the_report(tmp_path, port_offset, sig, ignore_sigint, code):
     out = tmp_path / "flight"
-    proc = _mecflight(["fly", "--method", "local", "--speedup", "10", "--out", str(out),
+    proc = _mecflight(["fly", "--method", "local", "--speedup", "20", "--out", str(out),
                        "--sitl-port-offset", str(port_offset)], ignore_sigint,
                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        # status lines every 5 mission s name the slot being flown (2 s slots): signal at slot 9 or just after
-        seen = _read_until(proc, proc.stderr, r"status — uav0 slot (9|1\d)\b", 180)
+        # status lines every 5 mission s name the slot being flown (2 s slots): signal at slot 4 or just after
+        seen = _read_until(proc, proc.stderr, r"status — uav0 slot ([4-9]|1\d)\b", 180)
         proc.send_signal(sig)
         _, rest = proc.communicate(timeout=120)
     finally:
