@@ -67,7 +67,10 @@ def test_native_abort_fails_only_its_test(tmp_path):
     for name in ("isolated.py", "ports.py"):
         (support / name).write_text((ROOT / "tests" / "support" / name).read_text())
     offsets = tmp_path / "offsets.txt"
-    env = dict(os.environ, OFFSETS_FILE=str(offsets), PYTHONPATH=str(suite))
+    # The inner runs need pytest-timeout only: without the other installed plugins each of the six pytest starts
+    # (this one and a child per isolated test) takes a fraction of the time.
+    env = dict(os.environ, OFFSETS_FILE=str(offsets), PYTHONPATH=str(suite), PYTEST_DISABLE_PLUGIN_AUTOLOAD="1",
+               PYTEST_PLUGINS="pytest_timeout")
     env.pop("MECFLIGHT_ISOLATED_REPORTS", None)
     env.pop("MECFLIGHT_PORT_OFFSET", None)
     proc = subprocess.run([sys.executable, "-m", "pytest", "-rA", "tests"], cwd=suite, env=env, capture_output=True,
