@@ -30,6 +30,7 @@ class MissionClock:
         self._timer = timer
         self._epoch = timer()
         self._unix_epoch = time.time()
+        self._unix_epoch_us = int(self._unix_epoch * 1e6)
 
     def now(self) -> float:
         """Mission seconds since the clock was made."""
@@ -46,7 +47,7 @@ class MissionClock:
     def unix_us(self, mission_s: float | None = None) -> int:
         """Unix microseconds for a mission time: logs replay in mission time."""
         t = self.now() if mission_s is None else mission_s
-        return int(self._unix_epoch * 1e6) + int(round(t * 1e6))  # epoch + mission µs: same mission stamps, any epoch
+        return self._unix_epoch_us + int(round(t * 1e6))  # epoch + mission µs: same mission stamps, any epoch
 
     async def sleep_until(self, mission_s: float) -> None:
         delay = (mission_s - self.now()) / self.speedup

@@ -11,7 +11,9 @@ dispatcher and the recorder in one asyncio loop whose clock is *virtual*:
   caught up. Every ``asyncio.sleep``, ``wait_for`` timeout and ``call_later``
   therefore runs on mission time, and a flight takes as long as its CPU work.
 * :class:`VirtualNetwork` — datagram endpoints addressed like UDP sockets
-  (``(host, port)``), delivered by ``loop.call_soon`` in send order. Frames are
+  (``(host, port)``), delivered in send order, in batches: one ``loop.call_soon``
+  carries every datagram sent before it runs (a SITL tick's 39 telemetry
+  datagrams are one ready callback, not 39). Frames are
   the same encoded MAVLink 2 bytes a socket would carry; ``in_transit`` counts
   those sent and not yet delivered, and while it is non-zero the loop has a
   ready callback, so the clock cannot move past a frame in flight. Delivery
@@ -125,6 +127,34 @@ class VirtualMissionClock(MissionClock):
         super().__init__(1.0, timer=self._loop.time)
         if unix_epoch_s is not None:
             self._unix_epoch = float(unix_epoch_s)
+            self._unix_epoch_us = int(self._unix_epoch * 1e6)
+        self._wakes: dict[float, list[asyncio.Future]] = {}  # loop time -> the sleepers it wakes, in arrival order
+
+    async def sleep_until(self, mission_s: float) -> None:
+        if mission_s > self._timer() - self._epoch:
+            await self._wake_at(mission_s + self._epoch)
+
+    async def sleep(self, mission_s: float) -> None:
+        if mission_s > 0:
+            await self._wake_at(self._timer() + mission_s)
+
+    def _wake_at(self, when: float) -> asyncio.Future:
+        """A future done at loop time ``when``. Sleepers until the same time share one timer: a fleet's setpoint
+        streams all wait for the same timeline sample, one timer (and heap entry) per sample instead of one per
+        vehicle; each sleeper has a future of its own, so cancelling one leaves the others asleep."""
+        loop = self._loop
+        waiters = self._wakes.get(when)
+        if waiters is None:
+            waiters = self._wakes[when] = []
+            loop.call_at(when, self._wake, when)
+        fut = loop.create_future()
+        waiters.append(fut)
+        return fut
+
+    def _wake(self, when: float) -> None:
+        for fut in self._wakes.pop(when):
+            if not fut.done():
+                fut.set_result(None)
 
 
 class LoopTimer:
@@ -222,6 +252,7 @@ class VirtualNetwork:
         self.loop = loop or asyncio.get_running_loop()
         self.stats = NetworkStats()
         self.in_transit = 0
+        self._queue: list[tuple[_Transport, bytes, tuple[str, int]]] = []  # sent, not yet delivered
         self._endpoints: dict[tuple[str, int], _Transport] = {}
         self._ephemeral = itertools.count(40000)
 
@@ -259,15 +290,27 @@ class VirtualNetwork:
         if src[0] == "0.0.0.0":
             src = ("127.0.0.1", src[1])
         self.in_transit += 1
-        self.loop.call_soon(self._deliver, target, data, src)
+        queue = self._queue
+        queue.append((target, data, src))
+        if len(queue) == 1:  # the first of a batch: one ready callback carries all sent before it runs
+            self.loop.call_soon(self._deliver)
 
-    def _deliver(self, target: _Transport, data: bytes, src: tuple[str, int]) -> None:
-        self.in_transit -= 1
-        if target.is_closing():
-            self.stats.no_endpoint += 1
-            return
-        self.stats.delivered += 1
-        target.get_protocol().datagram_received(data, src)
+    def _deliver(self) -> None:
+        """Deliver the batch, in send order. What the receivers send meanwhile is the next batch, a callback
+        of its own, so it arrives after the callbacks already ready, as a datagram would."""
+        batch, self._queue = self._queue, []
+        stats = self.stats
+        for target, data, src in batch:
+            self.in_transit -= 1
+            if target._closing:  # noqa: SLF001
+                stats.no_endpoint += 1
+                continue
+            stats.delivered += 1
+            try:
+                target._protocol.datagram_received(data, src)  # noqa: SLF001
+            except Exception as exc:  # noqa: BLE001 - as the loop treats a failing callback: report, go on
+                self.loop.call_exception_handler({"message": "virtual datagram delivery failed", "exception": exc,
+                                                  "protocol": target._protocol})  # noqa: SLF001
 
     def connection_factory(self) -> ConnectionFactory:
         """The bridge's :data:`ConnectionFactory` (``udpin://`` / ``udpout://`` URLs) on this network."""
