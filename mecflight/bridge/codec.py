@@ -20,9 +20,11 @@ unpacked; frames are encoded by the same codec unless signed (pymavlink signs).
 
 from __future__ import annotations
 
+import operator
+import struct
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -35,6 +37,16 @@ __all__ = ["GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops"
 
 GCS_SYSID, GCS_COMPID = 255, 190
 _FRAMES = FrameCodec(mavlink)
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+try:
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+
+    def _crc16(b: bytes) -> int:
+        return _mcrf4xx(b, 0xFFFF)
+except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
+    def _crc16(b: bytes) -> int:
+        return mavlink.x25crc(b).crc
 
 
 @dataclass(slots=True, frozen=True)
@@ -156,6 +168,21 @@ class MavlinkCodec:
         setattr(drops, verdict.value, getattr(drops, verdict.value) + 1)
         return False
 
+    def encode_values(self, cls: type, values: tuple) -> bytes:
+        """``encode(cls(*values))`` without the message object: ``values`` in the constructor's order, for a
+        message class without array fields (a setpoint stream's SET_POSITION_TARGET_LOCAL_NED, 20 per vehicle
+        and second). Signed links build the message (pymavlink signs)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.encode(cls(*values))
+        spec = _SPECS.get(cls) or _spec(cls)
+        payload = spec[0](*spec[1](values)).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros
+        seq, msgid = mav.seq, spec[2]
+        mav.seq = (seq + 1) % 256
+        body = _HEADER_V2.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
+                               msgid >> 16) + payload
+        return body + _CRC.pack(_crc16(body[1:] + spec[3]))
+
     def encode(self, msg: Any) -> bytes:
         mav = self.mav
         sign = mav.signing
@@ -166,3 +193,15 @@ class MavlinkCodec:
             buf = _FRAMES.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
         mav.seq = (mav.seq + 1) % 256
         return buf
+
+
+_SPECS: dict[type, tuple[Any, Callable[[tuple], tuple], int, bytes]] = {}
+
+
+def _spec(cls: type) -> tuple[Any, Callable[[tuple], tuple], int, bytes]:
+    """(pack, constructor order -> wire order, msgid, crc extra) of a message class without arrays."""
+    if sum(cls.lengths) != len(cls.lengths):
+        raise ValueError(f"{cls.__name__} has array fields: encode a message object")
+    wire = operator.itemgetter(*(cls.fieldnames.index(name) for name in cls.ordered_fieldnames))
+    spec = _SPECS[cls] = (cls.unpacker.pack, wire, cls.id, bytes((cls.crc_extra,)))
+    return spec

@@ -424,9 +424,10 @@ class Flight:
     async def _follow(self, run: VehicleRun, sp: Setpoints, t0: float, k0: int = 0) -> None:
         """Stream the timeline from sample ``k0`` (``fly --resume`` joins late); before each setpoint the
         :class:`Follower` applies the link-loss policy."""
-        clock, b, timeouts = self.clock, run.backend, self.config.timeouts
-        pos, vel, acc = run.ned
-        rate, n = sp.rate_hz, len(sp.t_s)
+        clock, b, timeouts, tel = self.clock, run.backend, self.config.timeouts, run.telemetry
+        pos, vel, acc = (a.tolist() for a in run.ned)  # rows of floats: a setpoint is 9 numbers, not 9 numpy scalars
+        t_s, rate, n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
+        in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
         is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
         what = "GUIDED" if is_ardupilot else "OFFBOARD"
         follower = Follower(timeouts, clock.now(), run.link_gaps, what)
@@ -449,27 +450,29 @@ class Flight:
         try:
             while k < n or follower.down:  # past the timeline's end: hold its last sample
                 kd = min(k, n - 1)
-                await clock.sleep_until(t0 + (sp.t_s[k] if k < n else sp.t_s[-1] + (k - n + 1) / rate))
-                heard = self._heard(run, resume_task)
-                step = follower.step(clock.now(), heard)
-                for name, detail in step.events:
-                    self._event(run, name, detail, set_step=name == "lost")
-                if step.verdict is Verdict.LOST:
-                    run.lost = True
-                    return
-                if step.verdict is Verdict.LEFT:
-                    run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
-                    self._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
-                    return
-                if step.resume:
-                    resume_task = asyncio.create_task(resume(step.gap), name=f"{run.name}-resume")
-                await b.send_setpoint(sp.t_s[kd], kd, pos[kd], vel[kd], acc[kd])
+                await clock.sleep_until(t0 + (t_s[k] if k < n else t_s[-1] + (k - n + 1) / rate))
+                resuming = resume_task is not None and not resume_task.done()
+                if not follower.steady(clock.now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
+                    heard = self._heard(run, resume_task)
+                    step = follower.step(clock.now(), heard)
+                    for name, detail in step.events:
+                        self._event(run, name, detail, set_step=name == "lost")
+                    if step.verdict is Verdict.LOST:
+                        run.lost = True
+                        return
+                    if step.verdict is Verdict.LEFT:
+                        run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
+                        self._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
+                        return
+                    if step.resume:
+                        resume_task = asyncio.create_task(resume(step.gap), name=f"{run.name}-resume")
+                await b.send_setpoint(t_s[kd], kd, pos[kd], vel[kd], acc[kd])
                 if k < n:
                     run.sent += 1
-                    self.observer.on_setpoint(run, kd, sp.t_s[kd])
-                if not mission_logged and k < n and sp.phase[run.index, k] == Phase.MISSION:
-                    mission_logged = True
-                    self._event(run, "mission", f"slot 0 at t = {sp.t_s[k]:.1f} s", set_step=False)
+                    self.observer.on_setpoint(run, kd, t_s[kd])
+                    if not mission_logged and in_mission[k]:
+                        mission_logged = True
+                        self._event(run, "mission", f"slot 0 at t = {t_s[k]:.1f} s", set_step=False)
                 k += 1
         finally:
             if resume_task is not None and not resume_task.done():

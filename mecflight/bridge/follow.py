@@ -70,6 +70,8 @@ def link_step(watch: LinkWatch, now_s: float, last_heard_s: float, link_loss_s: 
     return watch, None
 
 
+_UP = LinkWatch()
+
 # Where an autopilot's own failsafe parks a vehicle that lost its offboard stream; the bridge may take it back.
 HOLD_MODES = frozenset({"AUTO.LOITER", "POSCTL", "ALTCTL", "LOITER", "BRAKE", "POSHOLD", "ALT_HOLD"})
 
@@ -151,6 +153,21 @@ class Follower:
     def down(self) -> bool:
         """The link is down (not lost): the timeline's last sample is held until it is back or given up."""
         return self.watch.state is LinkState.DOWN
+
+    def steady(self, now_s: float, last_message_s: float, last_heartbeat_s: float, in_offboard: bool,
+               resuming: bool) -> bool:
+        """The common step in one look, without a :class:`Heard`: the link is up and the vehicle heard within
+        ``link_loss_s``, no outage waits for its first HEARTBEAT, and the last HEARTBEAT (newer than the last
+        outage) says OFFBOARD/GUIDED. Then it does what :meth:`step` does (nothing to log, follow) and answers
+        True; otherwise it changes nothing and answers False: ask :meth:`step`."""
+        if (self.watch.state is not LinkState.UP or now_s - last_message_s > self.link_loss_s
+                or self._gap_open is not None or not last_heartbeat_s >= self._fresh_after or not in_offboard):
+            return False
+        self.offboard_seen_s = last_heartbeat_s
+        self.watch = _UP
+        if not resuming:
+            self.resume_requested = False
+        return True
 
     def step(self, now_s: float, heard: Heard) -> FollowStep:
         """The policy at mission time ``now_s``, before the setpoint of that time is sent."""

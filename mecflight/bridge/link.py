@@ -97,7 +97,13 @@ class MavlinkLink:
         return bool(msgs)
 
     def send(self, msg: Any) -> None:
-        buf = self.codec.encode(msg)
+        self._send(self.codec.encode(msg))
+
+    def send_values(self, cls: type, values: tuple) -> None:
+        """``send(cls(*values))`` without building the message (:meth:`MavlinkCodec.encode_values`)."""
+        self._send(self.codec.encode_values(cls, values))
+
+    def _send(self, buf: bytes) -> None:
         self.tx += 1
         if self.tlog is not None:
             self.tlog.write(self.clock.unix_us(), buf)

@@ -268,10 +268,11 @@ class PymavlinkBackend(VehicleBackend):
     async def send_setpoint(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:
         sysid, compid = self._target()
         self.telemetry.setpoints.append((self.clock.wall_now(), t, index))
-        self.link.send(self._setpoint(int(t * 1000) & 0xFFFFFFFF, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_PVA,
-                                      float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]),
-                                      float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2]),
-                                      float(acc_ned_m_s2[0]), float(acc_ned_m_s2[1]), float(acc_ned_m_s2[2]), 0.0, 0.0))
+        px, py, pz = pos_ned_m
+        vx, vy, vz = vel_ned_m_s
+        ax, ay, az = acc_ned_m_s2
+        self.link.send_values(self._setpoint, (int(t * 1000) & 0xFFFFFFFF, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED,
+                                               TYPE_MASK_PVA, px, py, pz, vx, vy, vz, ax, ay, az, 0.0, 0.0))
 
     def in_offboard(self) -> bool:
         if self.info is None:
