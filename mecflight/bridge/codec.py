@@ -24,7 +24,7 @@ import operator
 import struct
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -32,7 +32,7 @@ from planner.errors import InputError
 from sitl import wire
 from sitl.wire import SIGNING_KEY_BYTES, FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "read_signing_key",
+__all__ = ["Fields", "GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "read_signing_key",
            "signing_timestamp"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -49,13 +49,22 @@ except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
         return mavlink.x25crc(b).crc
 
 
-@dataclass(slots=True, frozen=True)
-class RawFrame:
+class RawFrame(NamedTuple):
     """An accepted frame left undecoded (nobody reads its type): ``msgid``, sender ``sysid``, the frame ``buf``."""
 
     msgid: int
     sysid: int
     buf: bytes
+
+
+class Fields(NamedTuple):
+    """An accepted frame unpacked to its payload ``values`` in wire order (``ordered_fieldnames``), without a
+    message object: ``msgid``, sender ``sysid``, the frame ``buf``."""
+
+    msgid: int
+    sysid: int
+    buf: bytes
+    values: tuple
 
 
 def read_signing_key(path: str | Path) -> bytes:
@@ -119,24 +128,31 @@ class MavlinkCodec:
     def signing(self) -> bool:
         return self.key is not None
 
-    def decode(self, data: bytes, decode_ids: frozenset[int] | None = None) -> list[Any]:
+    def decode(self, data: bytes, decode_ids: frozenset[int] | None = None,
+               value_ids: frozenset[int] | dict | None = None) -> list[Any]:
         """The acceptable messages in one datagram (a frame never spans datagrams: leftovers are dropped).
 
         With ``decode_ids``, a clean datagram's frames of other types come back as :class:`RawFrame` (still
-        signature-checked and counted), the others as messages; ``None`` decodes every frame."""
+        signature-checked and counted), the others as messages; ``None`` decodes every frame. Frames of a type
+        in ``value_ids`` (message types without array or char fields) come back as :class:`Fields`."""
         frames = _FRAMES.split(data)
         if frames is None:
             return self._decode_robust(data)
         good: list[Any] = []
         key = self.key
         for f in frames:
-            start, total, msgid = f[0], f[1], f[2]
+            start, total, msgid, hlen, plen = f
             if key is not None and not self._verify(data[start:start + total]):
                 continue
-            if decode_ids is None or msgid in decode_ids:
+            if value_ids is not None and msgid in value_ids:
+                unpack, size, zeros = _UNPACKS.get(msgid) or _unpack_spec(msgid)
+                first = start + hlen
+                values = unpack(data[first:first + plen] + zeros[plen:]) if plen < size else unpack(data[first:first + size])
+                good.append(Fields(msgid, data[start + (5 if hlen == 10 else 3)], data[start:start + total], values))
+            elif decode_ids is None or msgid in decode_ids:
                 good.append(_FRAMES.message(data, f))
             else:
-                good.append(RawFrame(msgid, data[start + (5 if f[3] == 10 else 3)], data[start:start + total]))
+                good.append(RawFrame(msgid, data[start + (5 if hlen == 10 else 3)], data[start:start + total]))
         return good
 
     def _decode_robust(self, data: bytes) -> list[Any]:
@@ -204,4 +220,18 @@ def _spec(cls: type) -> tuple[Any, Callable[[tuple], tuple], int, bytes]:
         raise ValueError(f"{cls.__name__} has array fields: encode a message object")
     wire = operator.itemgetter(*(cls.fieldnames.index(name) for name in cls.ordered_fieldnames))
     spec = _SPECS[cls] = (cls.unpacker.pack, wire, cls.id, bytes((cls.crc_extra,)))
+    return spec
+
+
+_UNPACKS: dict[int, tuple[Callable[[bytes], tuple], int, bytes]] = {}
+
+
+def _unpack_spec(msgid: int) -> tuple[Callable[[bytes], tuple], int, bytes]:
+    """(unpack, payload size, zero padding) of a message type whose fields are all numbers, one value each: its
+    values in wire order are then exactly the fields pymavlink's decode sets (MAVLink 2 trims trailing zeros)."""
+    cls = mavlink.mavlink_map[msgid]
+    if sum(cls.lengths) != len(cls.lengths) or any(t == "char" for t in cls.fieldtypes):
+        raise ValueError(f"{cls.__name__} has array or char fields: decode a message object")
+    size = cls.unpacker.size
+    spec = _UNPACKS[msgid] = (cls.unpacker.unpack, size, bytes(size))
     return spec

@@ -237,16 +237,11 @@ class Telemetry:
             self.autopilot = msg.autopilot
             self.base_mode, self.custom_mode, self.system_status = msg.base_mode, msg.custom_mode, msg.system_status
         elif kind == "LOCAL_POSITION_NED":
-            boot = msg.time_boot_ms / 1000.0
-            self.local.append(PositionVelocityNed(t, boot, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
-            self.clock.append((wall_s, boot))
+            self.add_local((msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz), t, wall_s)
         elif kind == "GLOBAL_POSITION_INT":
-            boot = msg.time_boot_ms / 1000.0
-            self.glob.append(GlobalPosition(t, boot, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
-                                            msg.relative_alt * 1e-3))
-            self.clock.append((wall_s, boot))
+            self.add_global((msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.relative_alt), t, wall_s)
         elif kind == "ATTITUDE":
-            self.clock.append((wall_s, msg.time_boot_ms / 1000.0))
+            self.add_clock((msg.time_boot_ms,), t, wall_s)
         elif kind == "BATTERY_STATUS":
             energy = msg.energy_consumed * 100.0 if msg.energy_consumed >= 0 else math.nan  # hJ → J
             current = msg.current_battery / 100.0 if msg.current_battery >= 0 else math.nan
@@ -263,6 +258,22 @@ class Telemetry:
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
             self.statustext.append((t, msg.severity, text.rstrip("\x00")))
+
+    # The rows of the position streams from their values in wire order (a LOCAL_POSITION_NED's, a
+    # GLOBAL_POSITION_INT's, an ATTITUDE's first: time_boot_ms): update() for a message, a link's readers for
+    # its frame's values (mecflight.bridge.link.MavlinkLink ``readers``).
+    def add_local(self, v: tuple, t: float, wall_s: float) -> None:
+        boot = v[0] / 1000.0
+        self.local.append(PositionVelocityNed(t, boot, v[1], v[2], v[3], v[4], v[5], v[6]))
+        self.clock.append((wall_s, boot))
+
+    def add_global(self, v: tuple, t: float, wall_s: float) -> None:
+        boot = v[0] / 1000.0
+        self.glob.append(GlobalPosition(t, boot, v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[4] * 1e-3))
+        self.clock.append((wall_s, boot))
+
+    def add_clock(self, v: tuple, t: float, wall_s: float) -> None:
+        self.clock.append((wall_s, v[0] / 1000.0))
 
     def heard(self, t: float) -> None:
         """The vehicle said something at ``t`` (any message; what, if anything, is recorded by :meth:`update`)."""

@@ -10,7 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
-from mecflight.bridge.codec import MavlinkCodec, RawFrame
+from mecflight.bridge.codec import Fields, MavlinkCodec, RawFrame
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
@@ -27,12 +27,18 @@ class MavlinkLink:
     of other types are not unpacked (a fifth of a fleet's telemetry is SYS_STATUS, GPS_RAW_INT and VFR_HUD,
     which nobody reads); they still count in ``rx``, go to the tlog, and reach ``on_heard(sysid, t_mission)``
     (so a vehicle that sends only those is not silent). ``None``: every frame is unpacked.
+
+    ``readers`` (message id -> ``reader(values, sysid, t_mission, wall_s)``): while no waiter is pending, frames
+    of these types (numbers only, see :class:`~mecflight.bridge.codec.Fields`) go to their reader as payload
+    values in wire order, without a message object, instead of to ``on_message``: the 20 Hz position stream
+    costs an unpack, not a pymavlink object and a type switch.
     """
 
     def __init__(self, name: str, url: str, factory: ConnectionFactory, clock, tlog: TlogWriter | None,
                  on_message: Callable[[Any, float, float], None] | None = None, signing_key: bytes | None = None,
                  link_id: int = 0, reads: frozenset[int] | None = None,
-                 on_heard: Callable[[int, float], None] | None = None) -> None:
+                 on_heard: Callable[[int, float], None] | None = None,
+                 readers: dict[int, Callable[[tuple, int, float, float], None]] | None = None) -> None:
         self.name = name
         self.url = url
         self.factory = factory
@@ -42,6 +48,7 @@ class MavlinkLink:
         self.on_message = on_message
         self.reads = reads
         self.on_heard = on_heard
+        self.readers = dict(readers) if readers else None
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self.rx = self.tx = 0
@@ -66,11 +73,18 @@ class MavlinkLink:
         """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
         clock, tlog = self.clock, self.tlog
         t, wall = clock.now(), clock.wall_now()
-        msgs = self.codec.decode(data, None if self._waiters else self.reads)
+        waiting = bool(self._waiters)
+        msgs = self.codec.decode(data, None if waiting else self.reads, None if waiting else self.readers)
         stamp_us = clock.unix_us(t) if tlog is not None and msgs else 0
         for msg in msgs:
             self.rx += 1
-            if type(msg) is RawFrame:
+            kind = type(msg)
+            if kind is Fields:
+                if tlog is not None:
+                    tlog.write(stamp_us, msg.buf)
+                self.readers[msg.msgid](msg.values, msg.sysid, t, wall)
+                continue
+            if kind is RawFrame:
                 if tlog is not None:
                     tlog.write(stamp_us, msg.buf)
                 if self.on_heard is not None:

@@ -121,7 +121,8 @@ class PymavlinkBackend(VehicleBackend):
         self.info: VehicleInfo | None = None
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message,
-                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._on_heard)
+                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._on_heard,
+                                readers=self._readers())
         self.command_retries = max(1, command_retries)
         self._heartbeat_task: asyncio.Task | None = None
         self._setpoint = mavlink.MAVLink_set_position_target_local_ned_message
@@ -142,6 +143,22 @@ class PymavlinkBackend(VehicleBackend):
         self.telemetry.update(msg, t, wall, self.info.sysid if self.info else None)
         if self.info is not None and msg.get_srcSystem() == self.info.sysid:
             self.progress.update(msg, t)
+
+    def _readers(self) -> dict:
+        """The position streams (30 of a vehicle's 35 read messages a second) straight from their frames' values:
+        what :meth:`_on_message` does for them (MissionProgress reads neither)."""
+        tel = self.telemetry
+
+        def reader(add):
+            def read(values: tuple, sysid: int, t: float, wall: float) -> None:
+                if self.info is None or sysid == self.info.sysid:
+                    tel.heard(t)
+                    add(values, t, wall)
+            return read
+
+        return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: reader(tel.add_local),
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: reader(tel.add_global),
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: reader(tel.add_clock)}
 
     def _on_heard(self, sysid: int, t: float) -> None:
         if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
