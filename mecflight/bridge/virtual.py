@@ -61,8 +61,19 @@ class _JumpSelector(selectors.DefaultSelector):
     """A selector that, instead of sleeping until the next timer, moves its loop's clock there."""
 
     loop: "VirtualTimeLoop"
+    POLL_EVERY = 64  # rounds with callbacks ready between two polls of the descriptors
+
+    _rounds = 0
 
     def select(self, timeout: float | None = None):  # type: ignore[override]
+        if timeout == 0:
+            # Callbacks are ready. The descriptors (in a virtual flight only the loop's self-pipe: signals,
+            # threads' wake-ups) are polled every POLL_EVERY rounds and before every jump, not on every round: a
+            # flight's loop turns ~200 times per mission second, and a syscall each time was most of its cost.
+            self._rounds += 1
+            if self._rounds < self.POLL_EVERY:
+                return []
+        self._rounds = 0
         events = super().select(0)
         if events or timeout == 0:
             return events
