@@ -425,7 +425,7 @@ class Flight:
         """Stream the timeline from sample ``k0`` (``fly --resume`` joins late); before each setpoint the
         :class:`Follower` applies the link-loss policy."""
         clock, b, timeouts, tel = self.clock, run.backend, self.config.timeouts, run.telemetry
-        pos, vel, acc = (a.tolist() for a in run.ned)  # rows of floats: a setpoint is 9 numbers, not 9 numpy scalars
+        pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
         t_s, rate, n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
         in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
         is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
@@ -466,7 +466,8 @@ class Flight:
                         return
                     if step.resume:
                         resume_task = asyncio.create_task(resume(step.gap), name=f"{run.name}-resume")
-                await b.send_setpoint(t_s[kd], kd, pos[kd], vel[kd], acc[kd])
+                row = pva[kd].tolist()
+                await b.send_setpoint(t_s[kd], kd, row[0:3], row[3:6], row[6:9])
                 if k < n:
                     run.sent += 1
                     self.observer.on_setpoint(run, kd, t_s[kd])
