@@ -44,8 +44,9 @@ import numpy as np
 from planner.errors import InputError
 from planner.plan import Plan
 
-from mecflight.bridge.common import Autopilot, FlightError, Timeouts, VehicleBackend, VehicleInfo, mode_name
-from mecflight.bridge.follow import Follower, Heard, LinkGap, LinkState, LinkWatch, Verdict, link_step
+from mecflight.bridge.common import FlightError, Timeouts, VehicleBackend, VehicleInfo, mode_name
+from mecflight.bridge.follow import Heard, LinkGap, LinkState, LinkWatch, link_step
+from mecflight.bridge.stream import Metronome, SetpointStream
 from mecflight.frames import Geodetic, VehicleFrame
 from mecflight.setpoints import TAKEOFF_ALT_M, Phase, Setpoints, generate_setpoints
 
@@ -220,6 +221,7 @@ class Flight:
         self.result = FlightResult(plan, config, [VehicleRun(i, b.name, b) for i, b in enumerate(backends)])
         self._land_on_cancel = False
         self._landing_waits: set[asyncio.Task] = set()
+        self._metronome: Metronome | None = None
         self.missions = ()
         if config.mode == "mission":  # made (and refused: zones, items) before any vehicle is touched
             from mecflight.bridge.mission_mode import check_missions
@@ -423,61 +425,25 @@ class Flight:
 
     async def _follow(self, run: VehicleRun, sp: Setpoints, t0: float, k0: int = 0) -> None:
         """Stream the timeline from sample ``k0`` (``fly --resume`` joins late); before each setpoint the
-        :class:`Follower` applies the link-loss policy."""
-        clock, b, timeouts, tel = self.clock, run.backend, self.config.timeouts, run.telemetry
-        pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
-        t_s, rate, n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
-        in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
-        is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
-        what = "GUIDED" if is_ardupilot else "OFFBOARD"
-        follower = Follower(timeouts, clock.now(), run.link_gaps, what)
-        resume_task: asyncio.Task | None = None
-        mission_logged = False
-
-        async def resume(gap: LinkGap | None) -> None:
-            try:
-                await b.start_offboard(timeouts.offboard_s)
-            except FlightError as exc:
-                self._event(run, "resume failed", exc.problem, set_step=False)
-                return
-            run.resumes += 1
-            now_s = clock.now()
-            if gap is not None:
-                gap.resumed, gap.resumed_s = True, now_s
-            self._event(run, "resumed", f"{what} again; the plan goes on at timeline t = {now_s - t0:.1f} s", set_step=False)
-
-        k = k0
+        :class:`Follower` applies the link-loss policy (:class:`~mecflight.bridge.stream.SetpointStream`). In
+        virtual time the fleet's streams step together (:class:`~mecflight.bridge.stream.Metronome`)."""
+        clock, b = self.clock, run.backend
+        stream = SetpointStream(self, run, sp, t0, k0)
+        send_now = getattr(b, "send_setpoint_now", None)
         try:
-            while k < n or follower.down:  # past the timeline's end: hold its last sample
-                kd = min(k, n - 1)
-                await clock.sleep_until(t0 + (t_s[k] if k < n else t_s[-1] + (k - n + 1) / rate))
-                resuming = resume_task is not None and not resume_task.done()
-                if not follower.steady(clock.now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
-                    heard = self._heard(run, resume_task)
-                    step = follower.step(clock.now(), heard)
-                    for name, detail in step.events:
-                        self._event(run, name, detail, set_step=name == "lost")
-                    if step.verdict is Verdict.LOST:
-                        run.lost = True
-                        return
-                    if step.verdict is Verdict.LEFT:
-                        run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
-                        self._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")
-                        return
-                    if step.resume:
-                        resume_task = asyncio.create_task(resume(step.gap), name=f"{run.name}-resume")
-                row = pva[kd].tolist()
-                await b.send_setpoint(t_s[kd], kd, row[0:3], row[3:6], row[6:9])
-                if k < n:
-                    run.sent += 1
-                    self.observer.on_setpoint(run, kd, t_s[kd])
-                    if not mission_logged and in_mission[k]:
-                        mission_logged = True
-                        self._event(run, "mission", f"slot 0 at t = {t_s[k]:.1f} s", set_step=False)
-                k += 1
+            if send_now is not None and callable(getattr(clock, "call_at", None)):
+                if self._metronome is None:
+                    self._metronome = Metronome(clock)
+                await self._metronome.join(stream, send_now)
+                return
+            while stream.more():  # past the timeline's end: hold its last sample
+                await clock.sleep_until(stream.due_s())
+                if not stream.check():
+                    return
+                await b.send_setpoint(*stream.setpoint())
+                stream.advance()
         finally:
-            if resume_task is not None and not resume_task.done():
-                resume_task.cancel()
+            stream.close()
 
     def _land_timeout(self, run: VehicleRun) -> float:
         timeouts = self.config.timeouts

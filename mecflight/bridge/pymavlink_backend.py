@@ -283,6 +283,10 @@ class PymavlinkBackend(VehicleBackend):
                                timeout_s, "takeoff", f"take-off altitude {altitude_m:g} m")
 
     async def send_setpoint(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:
+        self.send_setpoint_now(t, index, pos_ned_m, vel_ned_m_s, acc_ned_m_s2)
+
+    def send_setpoint_now(self, t: float, index: int, pos_ned_m, vel_ned_m_s, acc_ned_m_s2) -> None:
+        """:meth:`send_setpoint` without a coroutine: a datagram handed to the link, nothing awaited."""
         sysid, compid = self._target()
         self.telemetry.setpoints.append((self.clock.wall_now(), t, index))
         px, py, pz = pos_ned_m

@@ -149,6 +149,10 @@ class VirtualMissionClock(MissionClock):
         if mission_s > 0:
             await self._wake_at(self._timer() + mission_s)
 
+    def call_at(self, mission_s: float, callback: Callable[[], object]) -> asyncio.TimerHandle:
+        """A loop timer at mission time ``mission_s`` (:class:`~mecflight.bridge.stream.Metronome`'s)."""
+        return self._loop.call_at(mission_s + self._epoch, callback)
+
     def _wake_at(self, when: float) -> asyncio.Future:
         """A future done at loop time ``when``. Sleepers until the same time share one timer: a fleet's setpoint
         streams all wait for the same timeline sample, one timer (and heap entry) per sample instead of one per

@@ -1,0 +1,176 @@
+"""The follow phase's setpoint stream of one vehicle, and the metronome that steps a fleet's in virtual time.
+
+:class:`SetpointStream` is one vehicle's follow loop as synchronous steps: at timeline sample k,
+:meth:`~SetpointStream.check` applies the link-loss policy (:class:`~mecflight.bridge.follow.Follower`),
+:meth:`~SetpointStream.setpoint` is what to send, :meth:`~SetpointStream.advance` books it. The flight drives
+it with one task per vehicle that sleeps on the mission clock until each sample; in virtual time, when the
+clock can set a timer at a mission time and the backend sends synchronously, :class:`Metronome` steps every
+vehicle's stream from one timer callback per sample instead: the same setpoints at the same mission times,
+without a task wake-up per vehicle and sample (~3 µs each: 2 % of a 100-vehicle virtual flight).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from mecflight.bridge.common import Autopilot, FlightError
+from mecflight.bridge.follow import Follower, LinkGap, Verdict
+from mecflight.setpoints import Phase, Setpoints
+
+if TYPE_CHECKING:
+    from mecflight.bridge.flight import Flight, VehicleRun
+
+__all__ = ["Metronome", "SetpointStream"]
+
+
+class SetpointStream:
+    """Vehicle ``run``'s timeline from sample ``k0`` (``fly --resume`` joins late), timeline t = 0 at clock ``t0``."""
+
+    def __init__(self, flight: "Flight", run: "VehicleRun", sp: Setpoints, t0: float, k0: int = 0) -> None:
+        self.flight, self.run, self.t0, self.k = flight, run, t0, k0
+        self.clock, self.backend, self.timeouts = flight.clock, run.backend, flight.config.timeouts
+        self._pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
+        self._t_s, self._rate, self.n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
+        self._in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
+        is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
+        self.what = "GUIDED" if is_ardupilot else "OFFBOARD"
+        self.follower = Follower(self.timeouts, self.clock.now(), run.link_gaps, self.what)
+        self.resume_task: asyncio.Task | None = None
+        self._mission_logged = False
+
+    def more(self) -> bool:
+        """Another sample to send: the timeline's, or its last one held while the link is down."""
+        return self.k < self.n or self.follower.down
+
+    def due_s(self) -> float:
+        """Clock time of the next sample (past the timeline's end: on at its rate)."""
+        k, n, t_s = self.k, self.n, self._t_s
+        return self.t0 + (t_s[k] if k < n else t_s[-1] + (k - n + 1) / self._rate)
+
+    def check(self) -> bool:
+        """The link-loss policy before this sample; False when the stream ends here (lost, or left offboard)."""
+        run, tel, b, clock = self.run, self.run.telemetry, self.backend, self.clock
+        resume_task = self.resume_task
+        resuming = resume_task is not None and not resume_task.done()
+        if self.follower.steady(clock.now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
+            return True
+        flight = self.flight
+        heard = flight._heard(run, resume_task)  # noqa: SLF001 - the flight's view of the telemetry
+        step = self.follower.step(clock.now(), heard)
+        for name, detail in step.events:
+            flight._event(run, name, detail, set_step=name == "lost")  # noqa: SLF001
+        if step.verdict is Verdict.LOST:
+            run.lost = True
+            return False
+        if step.verdict is Verdict.LEFT:
+            run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
+            flight._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")  # noqa: SLF001
+            return False
+        if step.resume:
+            self.resume_task = asyncio.create_task(self._resume(step.gap), name=f"{run.name}-resume")
+        return True
+
+    def setpoint(self) -> tuple[float, int, list[float], list[float], list[float]]:
+        """``send_setpoint``'s arguments for this sample: (t, index, pos, vel, acc)."""
+        kd = min(self.k, self.n - 1)
+        row = self._pva[kd].tolist()
+        return self._t_s[kd], kd, row[0:3], row[3:6], row[6:9]
+
+    def advance(self) -> None:
+        """This sample was sent."""
+        k, run = self.k, self.run
+        if k < self.n:
+            run.sent += 1
+            self.flight.observer.on_setpoint(run, k, self._t_s[k])
+            if not self._mission_logged and self._in_mission[k]:
+                self._mission_logged = True
+                self.flight._event(run, "mission", f"slot 0 at t = {self._t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
+        self.k = k + 1
+
+    def close(self) -> None:
+        if self.resume_task is not None and not self.resume_task.done():
+            self.resume_task.cancel()
+
+    async def _resume(self, gap: LinkGap | None) -> None:
+        run, flight = self.run, self.flight
+        try:
+            await self.backend.start_offboard(self.timeouts.offboard_s)
+        except FlightError as exc:
+            flight._event(run, "resume failed", exc.problem, set_step=False)  # noqa: SLF001
+            return
+        run.resumes += 1
+        now_s = self.clock.now()
+        if gap is not None:
+            gap.resumed, gap.resumed_s = True, now_s
+        flight._event(run, "resumed", f"{self.what} again; the plan goes on at timeline t = {now_s - self.t0:.1f} s",  # noqa: SLF001
+                      set_step=False)
+
+
+class Metronome:
+    """Steps the streams that joined it at their samples' times, from one timer per time (virtual time).
+
+    ``clock.call_at(mission_s, callback)`` sets the timer (:class:`~mecflight.bridge.virtual.VirtualMissionClock`).
+    Streams due at the same time step in the order they joined; a stream whose next sample is already due
+    steps again at once, as a task that did not need to sleep would.
+    """
+
+    def __init__(self, clock: Any) -> None:
+        self.clock = clock
+        self._entries: list[tuple[SetpointStream, Callable[..., None], asyncio.Future]] = []
+        self._timer: asyncio.TimerHandle | None = None
+        self._due_s = math.inf
+
+    async def join(self, stream: SetpointStream, send: Callable[..., None]) -> None:
+        """Until ``stream`` ends: ``send(*stream.setpoint())`` at each of its samples (raises what a step raised)."""
+        done = asyncio.get_running_loop().create_future()
+        entry = (stream, send, done)
+        self._entries.append(entry)
+        self._schedule()
+        try:
+            await done
+        finally:
+            if entry in self._entries:  # cancelled: leave the others streaming
+                self._entries.remove(entry)
+
+    def _schedule(self) -> None:
+        due = min((s.due_s() for s, _, _ in self._entries), default=math.inf)
+        if self._timer is not None:
+            if self._due_s <= due:
+                return
+            self._timer.cancel()
+            self._timer = None
+        self._due_s = due
+        if due < math.inf:
+            self._timer = self.clock.call_at(due, self._tick)
+
+    def _tick(self) -> None:
+        self._timer, due = None, self._due_s
+        self._due_s = math.inf
+        ended = []
+        for entry in list(self._entries):
+            stream, send, done = entry
+            if done.done() or stream.due_s() > due:
+                continue
+            try:
+                while True:
+                    if not stream.check():
+                        ends = True
+                        break
+                    send(*stream.setpoint())
+                    stream.advance()
+                    ends = not stream.more()
+                    if ends or stream.due_s() > due:
+                        break
+                if not ends:
+                    continue
+                done.set_result(None)
+            except Exception as exc:  # noqa: BLE001 - the vehicle's task raises it, as its own loop would have
+                done.set_exception(exc)
+            ended.append(entry)
+        for entry in ended:
+            self._entries.remove(entry)
+        self._schedule()
