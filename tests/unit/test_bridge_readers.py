@@ -67,3 +67,16 @@ def test_types_with_arrays_or_text_cannot_be_read_as_values():
     text = mavlink.MAVLink_statustext_message(6, b"hello")
     with pytest.raises(ValueError, match="char"):
         codec.decode(bytes(text.pack(mav)), frozenset(), frozenset({mavlink.MAVLINK_MSG_ID_STATUSTEXT}))
+
+
+def test_rows_carry_the_fields_scaled_to_si():
+    from mecflight.bridge.common import GlobalPosition, PositionVelocityNed, Telemetry
+
+    tel = Telemetry()
+    tel.update(mavlink.MAVLink_local_position_ned_message(1500, 1.0, 2.0, -3.0, 0.5, -0.5, 0.25), 7.0, 70.0)
+    tel.update(mavlink.MAVLink_global_position_int_message(2500, 473977420, 85455940, 488000, 10000, 0, 0, 0, 0), 8.0,
+               80.0)
+    tel.update(mavlink.MAVLink_attitude_message(3500, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 9.0, 90.0)
+    assert tel.local == [PositionVelocityNed(7.0, 1.5, 1.0, 2.0, -3.0, 0.5, -0.5, 0.25)]
+    assert tel.glob == [GlobalPosition(8.0, 2.5, 473977420 * 1e-7, 85455940 * 1e-7, 488.0, 10.0)]
+    assert tel.clock == [(70.0, 1.5), (80.0, 2.5), (90.0, 3.5)] and tel.last_message_t == 9.0
