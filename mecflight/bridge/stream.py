@@ -141,15 +141,20 @@ class Metronome:
         if self._timer is not None:
             if self._due_s <= due:
                 return
-            self._timer.cancel()
-            self._timer = None
-        self._due_s = due
+            self._timer.cancel()  # a later one (or one that already fired: its tick steps what is due by then)
+        self._timer, self._due_s = None, due
         if due < math.inf:
-            self._timer = self.clock.call_at(due, self._tick)
+            self._timer = self.clock.call_at(due, self._wake, due)
 
-    def _tick(self) -> None:
-        self._timer, due = None, self._due_s
-        self._due_s = math.inf
+    def _wake(self, due: float) -> None:
+        # One hop, as a sleeping task's wake-up takes: the streams step after the callbacks made ready with this
+        # timer (the SITL's physics step of the same instant among them), so each vehicle gets its setpoint after
+        # that step, as with a task per vehicle, and a flight is the same either way.
+        asyncio.get_running_loop().call_soon(self._tick, due)
+
+    def _tick(self, due: float) -> None:
+        if due == self._due_s:
+            self._timer, self._due_s = None, math.inf
         ended = []
         for entry in list(self._entries):
             stream, send, done = entry

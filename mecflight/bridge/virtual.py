@@ -149,9 +149,9 @@ class VirtualMissionClock(MissionClock):
         if mission_s > 0:
             await self._wake_at(self._timer() + mission_s)
 
-    def call_at(self, mission_s: float, callback: Callable[[], object]) -> asyncio.TimerHandle:
+    def call_at(self, mission_s: float, callback: Callable[..., object], *args: Any) -> asyncio.TimerHandle:
         """A loop timer at mission time ``mission_s`` (:class:`~mecflight.bridge.stream.Metronome`'s)."""
-        return self._loop.call_at(mission_s + self._epoch, callback)
+        return self._loop.call_at(mission_s + self._epoch, callback, *args)
 
     def _wake_at(self, when: float) -> asyncio.Future:
         """A future done at loop time ``when``. Sleepers until the same time share one timer: a fleet's setpoint
