@@ -431,11 +431,10 @@ class Flight:
         stream = SetpointStream(self, run, sp, t0, k0)
         send_now = getattr(b, "send_setpoint_now", None)
         try:
-            if send_now is not None and callable(getattr(clock, "call_at", None)):
+            if send_now is not None and callable(getattr(clock, "call_at", None)) and not stream.tail():
                 if self._metronome is None:
                     self._metronome = Metronome(clock)
-                await self._metronome.join(stream, send_now)
-                return
+                await self._metronome.join(stream, send_now)  # until it stops or only its tail is left
             while stream.more():  # past the timeline's end: hold its last sample
                 await clock.sleep_until(stream.due_s())
                 if not stream.check():

@@ -41,10 +41,16 @@ class SetpointStream:
         self.follower = Follower(self.timeouts, self.clock.now(), run.link_gaps, self.what)
         self.resume_task: asyncio.Task | None = None
         self._mission_logged = False
+        self.stopped = False  # check() ended it: lost, or left offboard
 
     def more(self) -> bool:
         """Another sample to send: the timeline's, or its last one held while the link is down."""
-        return self.k < self.n or self.follower.down
+        return not self.stopped and (self.k < self.n or self.follower.down)
+
+    def tail(self) -> bool:
+        """At most the timeline's last sample to go (and what a link down holds after it): the vehicle's own task
+        sends those, so it goes on to the end action at once, as a task that streamed all along does."""
+        return self.k >= self.n - 1
 
     def due_s(self) -> float:
         """Clock time of the next sample (past the timeline's end: on at its rate)."""
@@ -64,10 +70,11 @@ class SetpointStream:
         for name, detail in step.events:
             flight._event(run, name, detail, set_step=name == "lost")  # noqa: SLF001
         if step.verdict is Verdict.LOST:
-            run.lost = True
+            run.lost = self.stopped = True
             return False
         if step.verdict is Verdict.LEFT:
             run.left_offboard = getattr(b, "mode", lambda: heard.mode)()
+            self.stopped = True
             flight._event(run, "left offboard", f"autopilot switched to {run.left_offboard}; no longer following")  # noqa: SLF001
             return False
         if step.resume:
@@ -115,7 +122,9 @@ class Metronome:
 
     ``clock.call_at(mission_s, callback)`` sets the timer (:class:`~mecflight.bridge.virtual.VirtualMissionClock`).
     Streams due at the same time step in the order they joined; a stream whose next sample is already due
-    steps again at once, as a task that did not need to sleep would.
+    steps again at once, as a task that did not need to sleep would. The steps run one callback after the timer,
+    as a woken task's would, and a stream's tail is left to its vehicle's task: so the order of everything
+    in an instant, and the flight, are those of a task per vehicle.
     """
 
     def __init__(self, clock: Any) -> None:
@@ -125,7 +134,8 @@ class Metronome:
         self._due_s = math.inf
 
     async def join(self, stream: SetpointStream, send: Callable[..., None]) -> None:
-        """Until ``stream`` ends: ``send(*stream.setpoint())`` at each of its samples (raises what a step raised)."""
+        """``send(*stream.setpoint())`` at each of the stream's samples until it stops or reaches its
+        :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
         done = asyncio.get_running_loop().create_future()
         entry = (stream, send, done)
         self._entries.append(entry)
@@ -167,7 +177,7 @@ class Metronome:
                         break
                     send(*stream.setpoint())
                     stream.advance()
-                    ends = not stream.more()
+                    ends = not stream.more() or stream.tail()
                     if ends or stream.due_s() > due:
                         break
                 if not ends:

@@ -21,6 +21,9 @@ class _Stream:
     def more(self) -> bool:
         return self.k < self.n
 
+    def tail(self) -> bool:  # the real stream leaves its last sample to the vehicle's task; this one never does
+        return False
+
     def due_s(self) -> float:
         return self.t0 + self.k * self.period_s
 
