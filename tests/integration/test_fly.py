@@ -201,7 +201,7 @@ def test_speedup_mismatch_is_refused(tmp_path, port_offset):
 
 def test_ctrl_c_lands_the_vehicles(tmp_path, port_offset):
     out = tmp_path / "flight"
-    proc = subprocess.Popen([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "10",
+    proc = subprocess.Popen([sys.executable, "-m", "mecflight", "fly", "--method", "local", "--speedup", "20",
                              "--out", str(out), "--sitl-port-offset", str(port_offset)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "COLUMNS": "200"})
@@ -213,7 +213,7 @@ def test_ctrl_c_lands_the_vehicles(tmp_path, port_offset):
             line = proc.stderr.readline()
             assert line, "fly exited early: " + seen[-2000:]
             seen += line
-        time.sleep(1.0)
+        time.sleep(0.5)  # 10 mission s into the mission
         proc.send_signal(signal.SIGINT)
         _, rest = proc.communicate(timeout=60)
     finally:
