@@ -21,13 +21,14 @@ frames per vehicle-second).
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from operator import attrgetter
 from typing import Optional
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from .wire import FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["DropCounters", "FrameParser", "Encoder", "signing_timestamp", "CRC_EXTRA", "mavlink"]
+__all__ = ["DropCounters", "FrameParser", "Encoder", "Fields", "signing_timestamp", "CRC_EXTRA", "mavlink"]
 
 CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
 _X25 = mavlink.x25crc
@@ -61,10 +62,13 @@ class DropCounters:
     send_error: int = 0
 
     def total(self) -> int:
-        return sum(getattr(self, f.name) for f in fields(self))
+        return sum(_drop_counts(self))  # SYS_STATUS reports it at 6 Hz per vehicle: no fields() walk per call
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+_drop_counts = attrgetter(*(f.name for f in fields(DropCounters)))
 
 
 class FrameParser:
@@ -166,8 +170,14 @@ class FrameParser:
         return False
 
 
+Fields = tuple
+"""A message as ``(pymavlink class, constructor arguments)``, e.g. ``(MAVLink_attitude_message, (t_ms, roll, …))``:
+what the vehicle's telemetry builders return, so an unsigned link packs it without making the message object
+(:meth:`sitl.wire.FrameCodec.framer`)."""
+
+
 class Encoder:
-    """Packs pymavlink messages as MAVLink 2 frames from one (sysid, compid, link).
+    """Packs messages as MAVLink 2 frames from one (sysid, compid, link): pymavlink messages, or :data:`Fields`.
 
     Each link has its own sequence number and, with signing, its own link id.
     """
@@ -183,6 +193,13 @@ class Encoder:
 
     def pack(self, msg) -> bytes:
         mav = self.mav
+        if type(msg) is tuple:  # Fields
+            cls, args = msg
+            if not mav.signing.sign_outgoing:
+                buf = _FRAMES.framer(cls)(mav.seq, mav.srcSystem, mav.srcComponent, *args)
+                mav.seq = (mav.seq + 1) & 0xFF
+                return buf
+            msg = cls(*args)  # signing: pymavlink makes the signature
         if mav.signing.sign_outgoing:
             now = signing_timestamp()
             if now > mav.signing.timestamp:

@@ -178,7 +178,7 @@ _NO_FIX, _FIX_3D = 1, 3
 
 
 def gps_raw_int(fix: GpsFix, config, time_usec: int, geodetic: tuple[float, float, float] | None = None):
-    """GPS_RAW_INT for a fix, with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm).
+    """GPS_RAW_INT for a fix (as :data:`sitl.codec.Fields`), with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm).
 
     ``geodetic``: the fix's (lat °, lon °, alt m) when the caller converted many at once (``sitl.fleet``)."""
     if geodetic is None:
@@ -188,9 +188,9 @@ def gps_raw_int(fix: GpsFix, config, time_usec: int, geodetic: tuple[float, floa
     vn, ve, _vd = fix.vel_ned_m_s
     speed = math.hypot(vn, ve)
     cog = int(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if speed > 0.5 else 65535
-    return M.MAVLink_gps_raw_int_message(
-        time_usec=time_usec, fix_type=_FIX_3D if fix.fix else _NO_FIX, lat=int(round(float(lat) * 1e7)),
-        lon=int(round(float(lon) * 1e7)), alt=int(round(float(alt) * 1000)),
-        eph=_HDOP_X100 if fix.fix else 65535, epv=120 if fix.fix else 65535, vel=min(int(speed * 100), 65534),
-        cog=cog, satellites_visible=fix.satellites, h_acc=int(round(fix.h_acc_m * 1000)),
-        v_acc=int(round(fix.v_acc_m * 1000)))
+    # time_usec, fix_type, lat, lon, alt, eph, epv, vel, cog, satellites_visible, alt_ellipsoid, h_acc, v_acc
+    return (M.MAVLink_gps_raw_int_message,
+            (time_usec, _FIX_3D if fix.fix else _NO_FIX, int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
+             int(round(float(alt) * 1000)), _HDOP_X100 if fix.fix else 65535, 120 if fix.fix else 65535,
+             min(int(speed * 100), 65534), cog, fix.satellites, 0, int(round(fix.h_acc_m * 1000)),
+             int(round(fix.v_acc_m * 1000))))

@@ -301,7 +301,7 @@ def msg_mission_current(vehicle: "Vehicle", link):
         state = _ACTIVE
     else:
         state = _NOT_STARTED
-    return M.MAVLink_mission_current_message(vehicle.plans.current, len(items), state, int(in_mission))
+    return (M.MAVLink_mission_current_message, (vehicle.plans.current, len(items), state, int(in_mission)))
 
 
 def _broadcast(vehicle: "Vehicle", msg) -> None:

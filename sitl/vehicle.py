@@ -59,6 +59,7 @@ _LOCAL_NED = 1
 _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
+_ZERO4, _Q_LEVEL = (0, 0, 0, 0), (1.0, 0.0, 0.0, 0.0)
 # SET_MESSAGE_INTERVAL's longest interval: one message an hour. Beyond that (1e38 from
 # a fuzzer) a stream would be silenced by a value that merely claims to be a rate.
 _MAX_INTERVAL_US = 3.6e9
@@ -238,8 +239,8 @@ class Vehicle:
     def _msg_heartbeat(self, link):
         s = self.state
         status = (5 if failsafe.active(s) else 4) if s.armed else 3  # MAV_STATE_CRITICAL / ACTIVE / STANDBY
-        return M.MAVLink_heartbeat_message(
-            2, self._ap, base_mode_flags(s.mode, s.armed), encode_mode(self.personality, s.mode), status, 3)
+        return (M.MAVLink_heartbeat_message,
+                (2, self._ap, base_mode_flags(s.mode, s.armed), encode_mode(self.personality, s.mode), status, 3))
 
     def _battery(self) -> tuple[int, int, int]:
         """(voltage mV, current cA, remaining %)."""
@@ -253,11 +254,8 @@ class Vehicle:
     def _msg_sys_status(self, link):
         mv, ca, rem = self._battery()
         errors = min(self.drops.total(), 65535)
-        return M.MAVLink_sys_status_message(
-            onboard_control_sensors_present=_SENSORS, onboard_control_sensors_enabled=_SENSORS,
-            onboard_control_sensors_health=_SENSORS, load=200, voltage_battery=mv, current_battery=ca,
-            battery_remaining=rem, drop_rate_comm=0, errors_comm=errors, errors_count1=0, errors_count2=0,
-            errors_count3=0, errors_count4=0)
+        # sensors present, enabled, healthy; load 20 %; battery; drop rate; errors_comm, errors_count1..4
+        return (M.MAVLink_sys_status_message, (_SENSORS, _SENSORS, _SENSORS, 200, mv, ca, rem, 0, errors, 0, 0, 0, 0))
 
     def _landed_state(self) -> int:
         s = self.state
@@ -270,7 +268,7 @@ class Vehicle:
         return 2  # IN_AIR
 
     def _msg_extended_sys_state(self, link):
-        return M.MAVLink_extended_sys_state_message(0, self._landed_state())
+        return (M.MAVLink_extended_sys_state_message, (0, self._landed_state()))
 
     def _msg_battery_status(self, link):
         s, p = self.state, self.inputs.params
@@ -281,23 +279,23 @@ class Vehicle:
         time_left = int(left_j / s.power_w) if s.power_w > 1.0 else 0
         state = 1 if rem > 20 else 2 if rem > 10 else 3 if rem > 5 else 4
         voltages = [mv] + [65535] * 9
-        return M.MAVLink_battery_status_message(
-            id=0, battery_function=1, type=1, temperature=32767, voltages=voltages, current_battery=ca,
-            current_consumed=consumed_mah, energy_consumed=energy_hj, battery_remaining=rem,
-            time_remaining=min(time_left, 2**31 - 1), charge_state=state, voltages_ext=[0, 0, 0, 0],
-            mode=0, fault_bitmask=0)
+        # id, function, type, temperature (unknown), cell voltages, current, consumed, energy, remaining, time left,
+        # charge state, voltages_ext, mode, fault_bitmask
+        return (M.MAVLink_battery_status_message,
+                (0, 1, 1, 32767, voltages, ca, consumed_mah, energy_hj, rem, min(time_left, 2**31 - 1), state,
+                 _ZERO4, 0, 0))
 
     def _msg_home_position(self, link):
         c = self.config
-        return M.MAVLink_home_position_message(
-            latitude=int(round(c.home_lat_deg * 1e7)), longitude=int(round(c.home_lon_deg * 1e7)),
-            altitude=int(round(c.home_alt_m * 1000)), x=0.0, y=0.0, z=0.0, q=[1.0, 0.0, 0.0, 0.0],
-            approach_x=0.0, approach_y=0.0, approach_z=0.0, time_usec=self._t_us())
+        # lat, lon, alt; local x, y, z; q; approach x, y, z; time_usec
+        return (M.MAVLink_home_position_message,
+                (int(round(c.home_lat_deg * 1e7)), int(round(c.home_lon_deg * 1e7)), int(round(c.home_alt_m * 1000)),
+                 0.0, 0.0, 0.0, _Q_LEVEL, 0.0, 0.0, 0.0, self._t_us()))
 
     def _msg_local_position_ned(self, link):
         s = self.seen
         (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_m_s
-        return M.MAVLink_local_position_ned_message(self._t_ms(), n, e, d, vn, ve, vd)
+        return (M.MAVLink_local_position_ned_message, (self._t_ms(), n, e, d, vn, ve, vd))
 
     def _heading_cdeg(self) -> int:
         return int(math.degrees(self.state.yaw_rad) * 100.0) % 36000
@@ -306,14 +304,14 @@ class Vehicle:
         s = self.seen
         lat, lon, alt = self._global()
         vn, ve, vd = s.vel_ned_m_s
-        return M.MAVLink_global_position_int_message(
-            self._t_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round(-s.pos_ned_m[2] * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
-            self._heading_cdeg())
+        return (M.MAVLink_global_position_int_message,
+                (self._t_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                 int(round(-s.pos_ned_m[2] * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+                 self._heading_cdeg()))
 
     def _msg_attitude(self, link):
         roll, pitch, yaw = model.attitude_rad(self.state)
-        return M.MAVLink_attitude_message(self._t_ms(), roll, pitch, yaw, 0.0, 0.0, self.state.yaw_rate_rad_s)
+        return (M.MAVLink_attitude_message, (self._t_ms(), roll, pitch, yaw, 0.0, 0.0, self.state.yaw_rate_rad_s))
 
     def _msg_attitude_quaternion(self, link):
         q = model.attitude_quaternion(self.state)
@@ -331,10 +329,10 @@ class Vehicle:
         speed = s.horizontal_speed_m_s
         cog = (int(math.degrees(math.atan2(s.vel_ned_m_s[1], s.vel_ned_m_s[0])) * 100) % 36000
                if speed > 0.5 else 65535)
-        return M.MAVLink_gps_raw_int_message(
-            time_usec=self._t_us(), fix_type=3, lat=int(round(lat * 1e7)), lon=int(round(lon * 1e7)),
-            alt=int(round(alt * 1000)), eph=80, epv=120, vel=min(int(speed * 100), 65534), cog=cog,
-            satellites_visible=12)
+        # time_usec, fix_type 3D, lat, lon, alt, eph, epv, vel, cog, satellites_visible
+        return (M.MAVLink_gps_raw_int_message,
+                (self._t_us(), 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
+                 min(int(speed * 100), 65534), cog, 12))
 
     def _msg_vfr_hud(self, link):
         s = self.state
@@ -342,8 +340,8 @@ class Vehicle:
         speed = s.horizontal_speed_m_s
         hover = self.config.propulsion.power_w(0.0)
         throttle = 0 if s.landed else max(0, min(100, int(50.0 * s.power_w / hover)))
-        return M.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(s.yaw_rad)) % 360, throttle, alt,
-                                         -s.vel_ned_m_s[2])
+        return (M.MAVLink_vfr_hud_message,
+                (speed, speed, int(math.degrees(s.yaw_rad)) % 360, throttle, alt, -s.vel_ned_m_s[2]))
 
     def _msg_system_time(self, link):
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self._t_ms())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import inspect
 import struct
 import time
 from dataclasses import dataclass, field
@@ -224,6 +225,7 @@ class FrameCodec:
         self._crc16: Callable[[bytes], int] = (
             (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None else (lambda b: x25(b).crc))
         self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
+        self._framers: dict[type, Callable[..., bytes]] = {}
         self._unpackers: dict[int, tuple[Any, int, bytes, Callable[..., Any]]] = {}
         self._extra: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in self._map.items()}
 
@@ -257,6 +259,47 @@ class FrameCodec:
         head = _HEADER_V2.pack(0xFD, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
         body = head + payload
         return body + _CRC.pack(self._crc16(body[1:] + self._extra[msgid]))
+
+    def framer(self, cls: type) -> Callable[..., bytes]:
+        """``frame(seq, sysid, compid, *args)``: the frame :meth:`pack` makes of ``cls(*args)``, without the message.
+
+        ``args`` in the constructor's order, with its defaults (extensions); arrays as sequences. At fleet scale
+        the telemetry is most of the SITL's frames, and building a pymavlink message only to read its fields
+        back cost as much as packing it. Classes with a char field are refused (ValueError): their constructor
+        encodes the text, so those go through :meth:`pack`."""
+        frame = self._framers.get(cls)
+        if frame is not None:
+            return frame
+        ftype = dict(zip(cls.fieldnames, cls.fieldtypes))
+        if "char" in ftype.values():
+            raise ValueError(f"{cls.__name__} has a char field; pack the message instead")
+        alen = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # array_lengths is in wire order
+        params = inspect.signature(cls.__init__).parameters
+        env: dict[str, Any] = {"S": cls.unpacker.pack, "HEAD": _HEADER_V2.pack, "CRC": _CRC.pack,
+                               "crc16": self._crc16, "EXTRA": self._extra[cls.id]}
+        args = []
+        for name in cls.fieldnames:  # the constructor's order; f_ keeps a field called "type" or "id" a plain name
+            default = params[name].default
+            if default is inspect.Parameter.empty:
+                args.append(f"f_{name}")
+            else:
+                env[f"d_{name}"] = default
+                args.append(f"f_{name}=d_{name}")
+        values = []
+        for name in cls.ordered_fieldnames:  # the wire order, arrays element by element (as the class's pack())
+            if alen[name]:
+                values.extend(f"f_{name}[{k}]" for k in range(alen[name]))
+            else:
+                values.append(f"f_{name}")
+        msgid = cls.id
+        # Generated once per class from the dialect's own field names (identifiers), as _packer.
+        code = (f"def frame(seq, sysid, compid, {', '.join(args)}):\n"
+                f"    p = S({', '.join(values)}).rstrip(b'\\x00') or b'\\x00'\n"  # MAVLink 2 trims trailing zeros
+                f"    b = HEAD(0xFD, len(p), 0, 0, seq, sysid, compid, {msgid & 0xFFFF}, {msgid >> 16}) + p\n"
+                "    return b + CRC(crc16(b[1:] + EXTRA))\n")
+        exec(code, env)  # noqa: S102 - trusted, from the dialect module
+        frame = self._framers[cls] = env["frame"]
+        return frame
 
     # ------------------------------------------------------------ decode
     def split(self, data: bytes) -> list[tuple[int, int, int, int, int]] | None:
