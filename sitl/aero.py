@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from .state import AirInputs, Mode, StepInputs, Vec3, VehicleState
+from .state import AirInputs, Mode, StepInputs, Vec3, VehicleState, updated
 
 __all__ = ["POSITION_LOSS_S", "estimated", "integrate", "position_failsafe"]
 
@@ -39,7 +39,7 @@ def estimated(state: VehicleState, air: AirInputs) -> VehicleState:
         return state
     (n, e, d), (on, oe, od) = state.pos_ned_m, air.est_offset_ned_m
     (vn, ve, vd), (wn, we, wd) = state.vel_ned_m_s, air.est_vel_offset_ned_m_s
-    return replace(state, pos_ned_m=(n + on, e + oe, d + od), vel_ned_m_s=(vn + wn, ve + we, vd + wd))
+    return updated(state, {"pos_ned_m": (n + on, e + oe, d + od), "vel_ned_m_s": (vn + wn, ve + we, vd + wd)})
 
 
 def position_failsafe(state: VehicleState, inputs: StepInputs, air: AirInputs, enter) -> VehicleState:

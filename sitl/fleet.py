@@ -25,12 +25,14 @@ import pymap3d
 from .clock import ScaledClock
 from .config import VehicleConfig
 from .fleetstep import FleetStep
+from .streams import COLUMN, STREAMABLE, StreamTable
 from .wire import MAX_WIDE_INSTANCE, PortLayout, ports_of
-from .vehicle import Vehicle
+from .vehicle import GLOBAL_IDS, Vehicle
 
 __all__ = ["Fleet", "FleetStats", "Clock", "ports_of"]
 
-_GPS_RAW_INT = 24  # MAVLINK_MSG_ID_GPS_RAW_INT
+_GPS_COLUMN = COLUMN[24]  # MAVLINK_MSG_ID_GPS_RAW_INT
+_GEO_COLUMN = [msgid in GLOBAL_IDS for msgid in STREAMABLE]  # the messages that report a geodetic position
 
 
 class Clock(Protocol):
@@ -143,6 +145,8 @@ class Fleet:
         self._lon0 = np.array([c.home_lon_deg for c in configs])
         self._alt0 = np.array([c.home_alt_m for c in configs])
         self._index = {id(v): k for k, v in enumerate(self.vehicles)}
+        self._links: list = []
+        self._table = StreamTable(0)
 
     @property
     def sim_time_s(self) -> float:
@@ -170,6 +174,10 @@ class Fleet:
         except BaseException:
             self._close()
             raise
+        self._links = [link for v in self.vehicles for link in v.links]
+        self._table = StreamTable(len(self._links))  # every link's schedule, so a step finds what is due at once
+        for row, link in enumerate(self._links):
+            link.attach(self._table, row)
         self.clock.start()
         self._task = asyncio.create_task(self._run(), name="sitl-fleet")
 
@@ -254,19 +262,35 @@ class Fleet:
             await clock.sleep(max(wait, clock.min_tick_s))
 
     def _telemetry(self, t_s: float) -> None:
-        work = []
+        rows, columns = self._table.due(t_s)  # row-major: link by link, a vehicle's links side by side
+        if not rows:
+            return
+        links, geo_column = self._links, _GEO_COLUMN
+        work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, msgid) in sending order
         need: list[Vehicle] = []
-        for v in self.vehicles:
-            due: list = []
-            for link in v.links:
-                link.collect_due(t_s, due)
-            if due:
-                work.append((v, due))
-                if v.needs_geo(due):
-                    need.append(v)
+        gps: list[Vehicle] = []  # one entry per GPS_RAW_INT due from a vehicle in weather, in sending order
+        k, n = 0, len(rows)
+        while k < n:
+            row = rows[k]
+            j = k + 1
+            while j < n and rows[j] == row:
+                j += 1
+            link = links[row]
+            if not link.unheard(j - k):
+                v = link.vehicle
+                due = [(link, STREAMABLE[c]) for c in columns[k:j]]
+                if work and work[-1][0] is v:
+                    work[-1][1].extend(due)
+                else:
+                    work.append((v, due))
+                if any(geo_column[c] for c in columns[k:j]):
+                    if v.needs_geo(due) and (not need or need[-1] is not v):
+                        need.append(v)
+                    if v.env is not None:
+                        gps.extend(v for c in columns[k:j] if c == _GPS_COLUMN)
+            k = j
         # the receivers' raw fixes for GPS_RAW_INT (weather only), drawn in the order the messages go out
-        fixes = [(v, v.env.raw_fix(v.state)) for v, due in work if v.env is not None
-                 for _link, msgid in due if msgid == _GPS_RAW_INT]
+        fixes = [(v, v.env.raw_fix(v.state)) for v in gps]
         if need or fixes:  # every geodetic position of the step in one vectorised call
             idx = [self._index[id(v)] for v in need] + [self._index[id(v)] for v, _fix in fixes]
             ned = np.array([v.seen.pos_ned_m for v in need] + [fix.pos_ned_m for _v, fix in fixes]).reshape(-1, 3)

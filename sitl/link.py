@@ -11,6 +11,7 @@ import math
 from typing import TYPE_CHECKING, Optional
 
 from .codec import Encoder, FrameParser
+from .streams import COLUMN, STREAMABLE, StreamTable
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -49,10 +50,9 @@ class Link(asyncio.DatagramProtocol):
         self.encoder = Encoder(vehicle.sysid, 1, signing_key, link_id)
         self.parser = FrameParser(vehicle.drops, signing_key)
         self.default_rates_hz = dict(rates_hz)
-        self.streams: dict[int, list[float]] = {}  # msgid -> [interval_s, next_due_s]
+        self.table, self.row = StreamTable(1), 0  # its schedule: its own row, or its fleet's (attach)
         for msgid, hz in rates_hz.items():
-            self.streams[msgid] = [1.0 / hz, 0.0]
-        self.next_due_s = 0.0
+            self.table.set(0, COLUMN[msgid], 1.0 / hz, 0.0)
         self.out: list[bytes] = []
         self.frames_sent = 0
         self.frames_received = 0
@@ -118,45 +118,49 @@ class Link(asyncio.DatagramProtocol):
             self.vehicle.drops.send_error += 1
 
     # streams -----------------------------------------------------------
+    def attach(self, table: StreamTable, row: int) -> None:
+        """Keep the schedule in ``row`` of ``table`` (a fleet's, for all its links), from where it stands."""
+        table.take_row(row, self.table, self.row)
+        self.table, self.row = table, row
+
+    @property
+    def streams(self) -> dict[int, float]:
+        """msgid -> interval (sim s) of every message the link streams."""
+        row = self.table.interval_s[self.row].tolist()
+        return {msgid: interval for msgid, interval in zip(STREAMABLE, row) if interval != math.inf}
+
     def set_interval(self, msgid: int, interval_us: float) -> None:
+        """SET_MESSAGE_INTERVAL's semantics: < 0 stops, 0 restores the default rate, else that interval (at
+        least 1 ms); the stream starts now."""
+        column = COLUMN.get(msgid)
+        if column is None:
+            return  # not a message a link streams (the vehicle refuses those before)
         if interval_us < 0:
-            self.streams.pop(msgid, None)
+            interval = math.inf
         elif interval_us == 0:
             hz = self.default_rates_hz.get(msgid)
-            if hz is None:
-                self.streams.pop(msgid, None)
-            else:
-                self.streams[msgid] = [1.0 / hz, self.vehicle.now_s()]
+            interval = math.inf if hz is None else 1.0 / hz
         else:
-            self.streams[msgid] = [max(interval_us * 1e-6, _MIN_INTERVAL_S), self.vehicle.now_s()]
-        self.next_due_s = min((s[1] for s in self.streams.values()), default=math.inf)
+            interval = max(interval_us * 1e-6, _MIN_INTERVAL_S)
+        self.table.set(self.row, column, interval, math.inf if interval == math.inf else self.vehicle.now_s())
 
     def interval_us(self, msgid: int) -> int:
-        s = self.streams.get(msgid)
-        return -1 if s is None else int(round(s[0] * 1e6))
+        column = COLUMN.get(msgid)
+        interval = math.inf if column is None else float(self.table.interval_s[self.row, column])
+        return -1 if interval == math.inf else int(round(interval * 1e6))
 
-    def collect_due(self, t_s: float, due: list) -> None:
-        """Append ``(link, msgid)`` for every stream due at ``t_s``; schedule the next.
-
-        When the transport says nobody listens at the partner's address, nothing is appended (the streams
-        are still rescheduled, so they go on in phase when a listener appears)."""
-        if t_s < self.next_due_s:
-            return
-        start = len(due)
-        nxt = math.inf
-        for msgid, s in self.streams.items():
-            if s[1] <= t_s:
-                due.append((self, msgid))
-                s[1] += s[0]
-                if s[1] <= t_s:
-                    s[1] = t_s + s[0]
-            if s[1] < nxt:
-                nxt = s[1]
-        self.next_due_s = nxt
+    def unheard(self, frames: int) -> bool:
+        """Whether ``frames`` due frames would reach no one, and are then not to be built (counted in
+        ``frames_unheard``, and by the transport): a silent link, or a transport that can tell nobody listens
+        at the partner's address. Their streams are rescheduled as if sent, so they go on in phase when a
+        listener appears."""
+        if self.silent:
+            return True
         reaches, remote = self._reaches, self.remote
-        if reaches is not None and remote is not None and len(due) > start and not reaches(remote, len(due) - start):
-            self.frames_unheard += len(due) - start
-            del due[start:]
+        if reaches is not None and remote is not None and not reaches(remote, frames):
+            self.frames_unheard += frames
+            return True
+        return False
 
 
 def _signed(msg) -> bool:

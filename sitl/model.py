@@ -66,6 +66,8 @@ __all__ = [
     "GRAVITY_M_S2",
 ]
 
+_ZERO3 = (0.0, 0.0, 0.0)
+
 GRAVITY_M_S2 = 9.80665
 KP_POS = 1.0  # 1/s, position error → velocity correction (linear region)
 KV = 4.0  # 1/s, velocity error → acceleration
@@ -381,10 +383,10 @@ def _integrate_free_fall(state: VehicleState, dt: float) -> VehicleState:
     d2 = d + 0.5 * (vd + vd2) * dt
     n2, e2 = n + vn * dt, e + ve * dt
     if d2 >= 0.0:
-        return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0),
-                       acc_ned_m_s2=(0.0, 0.0, 0.0), landed=True, power_w=0.0)
-    return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, d2), vel_ned_m_s=(vn, ve, vd2),
-                   acc_ned_m_s2=(0.0, 0.0, GRAVITY_M_S2), power_w=0.0)
+        return updated(state, {"t_s": state.t_s + dt, "pos_ned_m": (n2, e2, 0.0), "vel_ned_m_s": _ZERO3,
+                               "acc_ned_m_s2": _ZERO3, "landed": True, "power_w": 0.0})
+    return updated(state, {"t_s": state.t_s + dt, "pos_ned_m": (n2, e2, d2), "vel_ned_m_s": (vn, ve, vd2),
+                           "acc_ned_m_s2": (0.0, 0.0, GRAVITY_M_S2), "power_w": 0.0})
 
 
 def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | None = None) -> VehicleState:
@@ -400,14 +402,16 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
         if state.landed:
             if state.t_s == t:
                 return state
-            return replace(state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0), power_w=0.0)
+            # on the ground, disarmed: the step of most vehicles before take-off and after landing (``updated``,
+            # the same state as ``replace`` makes at a tenth of its cost)
+            return updated(state, {"t_s": t, "vel_ned_m_s": _ZERO3, "acc_ned_m_s2": _ZERO3, "power_w": 0.0})
         return _integrate_free_fall(state, dt_s)
 
     state = _mode_logic(state, inputs)
     if air is not None:
         state = aero.position_failsafe(state, inputs, air, _enter)
     if not state.armed:  # failsafe disarmed
-        return _integrate_free_fall(state, dt_s) if not state.landed else replace(state, t_s=t)
+        return _integrate_free_fall(state, dt_s) if not state.landed else updated(state, {"t_s": t})
     seen = state if air is None else aero.estimated(state, air)
     ref = _reference(seen, inputs)
     (n, e, d), (vn, ve, vd), (an, ae, ad) = seen.pos_ned_m, seen.vel_ned_m_s, state.acc_ned_m_s2
@@ -459,10 +463,8 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
         climbing = ad2 < -0.05 or vtd < -0.05
         if not climbing:
             # sitting on the ground: no sliding, no sinking
-            new = replace(
-                state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0),
-                pos_ned_m=(state.pos_ned_m[0], state.pos_ned_m[1], 0.0), power_w=0.0,
-            )
+            new = updated(state, {"t_s": t, "vel_ned_m_s": _ZERO3, "acc_ned_m_s2": _ZERO3,
+                                  "pos_ned_m": (state.pos_ned_m[0], state.pos_ned_m[1], 0.0), "power_w": 0.0})
             return _auto_disarm(new, inputs)
         landed = False
         landed_since = None
@@ -503,21 +505,11 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
     volt = _pack_voltage(energy, p)
     charge = state.charge_used_c + (power / volt) * dt_s
 
-    new = replace(
-        state,
-        t_s=t,
-        pos_ned_m=(n2, e2, d2),
-        vel_ned_m_s=(vn2, ve2, vd2),
-        acc_ned_m_s2=(an2, ae2, ad2),
-        yaw_rad=yaw,
-        yaw_rate_rad_s=yaw_rate,
-        landed=landed,
-        landed_since_s=landed_since,
-        energy_used_j=energy,
-        charge_used_c=charge,
-        power_w=power,
-        vel_integral_ned_m_s2=integral if not landed else (0.0, 0.0, 0.0),
-    )
+    new = updated(state, {"t_s": t, "pos_ned_m": (n2, e2, d2), "vel_ned_m_s": (vn2, ve2, vd2),
+                          "acc_ned_m_s2": (an2, ae2, ad2), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
+                          "landed": landed, "landed_since_s": landed_since, "energy_used_j": energy,
+                          "charge_used_c": charge, "power_w": power,
+                          "vel_integral_ned_m_s2": integral if not landed else _ZERO3})
     return _auto_disarm(new, inputs) if landed else new
 
 

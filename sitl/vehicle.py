@@ -51,8 +51,8 @@ __all__ = ["Vehicle", "Link", "API_RATES_HZ", "GCS_RATES_HZ"]  # Link lives in s
 log = logging.getLogger("sitl")
 
 M = mavlink
-_GLOBAL_IDS = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_GPS_RAW_INT,
-                         M.MAVLINK_MSG_ID_VFR_HUD})
+GLOBAL_IDS = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                         M.MAVLINK_MSG_ID_VFR_HUD})  # the telemetry that reports a geodetic position
 _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
             | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
 _LOCAL_NED = 1
@@ -198,7 +198,7 @@ class Vehicle:
 
     # ------------------------------------------------------------ geodesy
     def needs_geo(self, due: list) -> bool:
-        return self._geo_t != self.state.t_s and any(m in _GLOBAL_IDS for _link, m in due)
+        return self._geo_t != self.state.t_s and any(m in GLOBAL_IDS for _link, m in due)
 
     def set_geo(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         self.geo = (lat_deg, lon_deg, alt_m)
