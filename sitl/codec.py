@@ -185,6 +185,8 @@ class Encoder:
     def __init__(self, sysid: int, compid: int = 1, signing_key: Optional[bytes] = None,
                  link_id: int = 0) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._signing = signing_key is not None
+        self._sysid, self._compid = sysid, compid
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key
             self.mav.signing.link_id = link_id
@@ -195,10 +197,10 @@ class Encoder:
         mav = self.mav
         if type(msg) is tuple:  # Fields
             cls, args = msg
-            if not mav.signing.sign_outgoing:
-                buf = _FRAMES.framer(cls)(mav.seq, mav.srcSystem, mav.srcComponent, *args)
-                mav.seq = (mav.seq + 1) & 0xFF
-                return buf
+            if not self._signing:
+                seq = mav.seq
+                mav.seq = (seq + 1) & 0xFF
+                return _FRAMES.framer(cls)(seq, self._sysid, self._compid, *args)
             msg = cls(*args)  # signing: pymavlink makes the signature
         if mav.signing.sign_outgoing:
             now = signing_timestamp()

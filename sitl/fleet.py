@@ -230,8 +230,9 @@ class Fleet:
 
     def flush(self) -> None:
         """Send what every link collected, batched into datagrams."""
-        for v in self.vehicles:
-            v.flush()
+        for link in self._links:
+            if link.out:  # most links have nothing most ticks
+                link.flush()
 
     async def _run(self) -> None:
         dt = self.dt_s

@@ -218,7 +218,7 @@ class Vehicle:
         for link, msgid in due:
             builder = builders.get(msgid)
             if builder is not None:
-                link.emit(builder(link))
+                link.out.append(link.encoder.pack(builder(link)))  # Link.emit, one call less per frame
         self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:
@@ -594,4 +594,5 @@ def _as_int(value: float, lo: int, hi: int) -> Optional[int]:
 
 
 def _i16(x: float) -> int:
-    return max(-32768, min(32767, int(round(x))))
+    v = int(round(x))
+    return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
