@@ -67,6 +67,7 @@ __all__ = [
 ]
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_NONE3 = (None, None, None)
 
 GRAVITY_M_S2 = 9.80665
 KP_POS = 1.0  # 1/s, position error → velocity correction (linear region)
@@ -220,13 +221,14 @@ def accept_setpoint(state: VehicleState, sp: Setpoint) -> VehicleState:
 def _pick(values: Vec3, type_mask: int, first_bit: int, bound: float) -> Optional[OptVec3]:
     """The used fields of one vector (None where ignored), or None when a used one is not finite or beyond
     ``bound`` (``abs(x) <= bound`` is False for NaN, so one comparison checks both)."""
-    x, y, z = values
-    out = (None if type_mask & first_bit else float(x), None if type_mask & (first_bit << 1) else float(y),
-           None if type_mask & (first_bit << 2) else float(z))
-    for c in out:
-        if c is not None and not abs(c) <= bound:
-            return None
-    return out
+    x = None if type_mask & first_bit else float(values[0])
+    y = None if type_mask & (first_bit << 1) else float(values[1])
+    z = None if type_mask & (first_bit << 2) else float(values[2])
+    # unrolled (this runs three times for every setpoint of every vehicle)
+    if (x is not None and not abs(x) <= bound) or (y is not None and not abs(y) <= bound) \
+            or (z is not None and not abs(z) <= bound):
+        return None
+    return x, y, z
 
 
 def make_setpoint(
@@ -256,7 +258,7 @@ def make_setpoint(
     a = _pick(acc, type_mask, 64, 200.0)
     if a is None:
         return None, "acceleration not finite or out of range"
-    if all(x is None for x in p + v + a):
+    if p == _NONE3 and v == _NONE3 and a == _NONE3:
         return None, "setpoint ignores every axis"
     yaw = None
     if not type_mask & 1024:

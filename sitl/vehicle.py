@@ -59,7 +59,7 @@ _LOCAL_NED = 1
 _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
-_ZERO4, _Q_LEVEL = (0, 0, 0, 0), (1.0, 0.0, 0.0, 0.0)
+_ZERO4, _Q_LEVEL, _GPS_RAW_INT = (0, 0, 0, 0), (1.0, 0.0, 0.0, 0.0), M.MAVLINK_MSG_ID_GPS_RAW_INT
 # SET_MESSAGE_INTERVAL's longest interval: one message an hour. Beyond that (1e38 from
 # a fuzzer) a stream would be silenced by a value that merely claims to be a rate.
 _MAX_INTERVAL_US = 3.6e9
@@ -214,21 +214,25 @@ class Vehicle:
 
     # ------------------------------------------------------------ telemetry
     def emit_due(self, due: list) -> None:
-        builders = self._builders
+        """Build and pack the ``(link, msgid)`` due this step; one due on both links is built once (builders do
+        not depend on the link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``)."""
+        builders, made = self._builders, {}
         for link, msgid in due:
-            builder = builders.get(msgid)
-            if builder is not None:
-                link.out.append(link.encoder.pack(builder(link)))  # Link.emit, one call less per frame
+            fields = made.get(msgid)
+            if fields is None:
+                builder = builders.get(msgid)
+                if builder is None:
+                    continue
+                fields = builder(link)
+                if msgid != _GPS_RAW_INT:
+                    made[msgid] = fields
+            link.out.append(link.encoder.pack(fields))  # Link.emit, one call less per frame
         self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:
         raw = text.encode("ascii", "replace")[:50]
         for link in self.links:
             link.emit(M.MAVLink_statustext_message(severity, raw))
-
-    def flush(self) -> None:
-        for link in self.links:
-            link.flush()
 
     def _t_ms(self) -> int:
         return int(self.state.t_s * 1000.0) & 0xFFFFFFFF
@@ -279,11 +283,9 @@ class Vehicle:
         time_left = int(left_j / s.power_w) if s.power_w > 1.0 else 0
         state = 1 if rem > 20 else 2 if rem > 10 else 3 if rem > 5 else 4
         voltages = [mv] + [65535] * 9
-        # id, function, type, temperature (unknown), cell voltages, current, consumed, energy, remaining, time left,
-        # charge state, voltages_ext, mode, fault_bitmask
-        return (M.MAVLink_battery_status_message,
-                (0, 1, 1, 32767, voltages, ca, consumed_mah, energy_hj, rem, min(time_left, 2**31 - 1), state,
-                 _ZERO4, 0, 0))
+        # id, function, type, temperature (unknown), cells, current, consumed, energy, remaining, time left, state, …
+        return (M.MAVLink_battery_status_message, (0, 1, 1, 32767, voltages, ca, consumed_mah, energy_hj, rem,
+                                                   min(time_left, 2**31 - 1), state, _ZERO4, 0, 0))
 
     def _msg_home_position(self, link):
         c = self.config
