@@ -169,10 +169,11 @@ class FleetStep:
             if v.run is not None or not v.fence.empty:
                 services.mission_step(v)
         before = [v.state for v in vehicles]
-        x = np.array([(b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                       b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost,
-                       _NAN if v.gcs_heard_s is None else b.t_s - v.gcs_heard_s)
-                      for v, b in zip(vehicles, before)]).reshape(n, 19)
+        # one flat list of floats: numpy takes it in a quarter of the time of a list of mixed-type tuples
+        x = np.array([c for v, b in zip(vehicles, before)
+                      for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                                b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost,
+                                _NAN if v.gcs_heard_s is None else b.t_s - v.gcs_heard_s)], dtype=float).reshape(n, 19)
         notes: list = [()] * n
         act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 18], x[:, 17] != 0.0)).tolist()
         for k in act:
@@ -264,11 +265,11 @@ class FleetStep:
         out = np.empty((m, 15))
         slow = [j for j, x in enumerate(refs) if x is not None]
         if slow:
-            out[slow] = np.array([refs[j] for j in slow]).reshape(len(slow), 15)
+            out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
         fast = [j for j, x in enumerate(sps) if x is not None]
         if fast:
             P, rr = self._params, r[fast]
-            sp = np.array([sps[j] for j in fast]).reshape(len(fast), 10)
+            sp = np.array([c for j in fast for c in sps[j]], dtype=float).reshape(len(fast), 10)
             p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
             tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
             has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
