@@ -83,5 +83,5 @@ class StreamTable:
             interval = self.interval_s[r, c]
             later = nxt[r, c] + interval
             nxt[r, c] = np.where(later <= t_s, t_s + interval, later)
-        self._soonest_s = nxt.min()
+        self._soonest_s = nxt.min() if nxt.size else np.inf  # a fleet not started has no links
         return r.tolist(), c.tolist()

@@ -50,6 +50,11 @@ def test_table_matches_the_per_link_loop_over_random_rates_and_stalls():
     assert checked > 10_000
 
 
+def test_an_empty_table_has_nothing_due():
+    """A fleet stepped before it started has no links yet."""
+    assert StreamTable(0).due(1.0) == ([], [])
+
+
 def _link(rates=API_RATES_HZ, now=lambda: 3.0) -> Link:
     v = Vehicle(VehicleConfig(instance=0), now)
     return Link(v, "api", ("127.0.0.1", 0), ("127.0.0.1", 1), rates, None, 0)
