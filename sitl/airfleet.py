@@ -199,7 +199,8 @@ class AirFleet:
         ``t_s``, ``energy_j``, ``in_air``: (N,); ``pos_ned_m``, ``vel_ned_m_s``: (N, 3). Leaves the step's
         air in ``wind``, ``offset``, ``vel_offset`` and ``position_ok``."""
         n = self.n
-        origin = np.array([math.nan if e.mission_origin_s is None else e.mission_origin_s for e in self.envs], dtype=float)
+        origin = np.array([math.nan if e.mission_origin_s is None else e.mission_origin_s for e in self.envs],
+                          dtype=float)
         t_mission = np.where(np.isnan(origin), -math.inf, t_s - origin)
         rel = vel_ned_m_s - self.wind
         airspeed = np.sqrt(rel[:, 0] ** 2 + rel[:, 1] ** 2 + rel[:, 2] ** 2)

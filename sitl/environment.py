@@ -178,7 +178,7 @@ _NO_FIX, _FIX_3D = 1, 3
 
 
 def gps_raw_int(fix: GpsFix, config, time_usec: int, geodetic: tuple[float, float, float] | None = None):
-    """GPS_RAW_INT for a fix (as :data:`sitl.codec.Fields`), with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm).
+    """GPS_RAW_INT for a fix (:data:`sitl.codec.Fields`), with the honest 1-σ accuracies in ``h_acc``/``v_acc`` (mm).
 
     ``geodetic``: the fix's (lat °, lon °, alt m) when the caller converted many at once (``sitl.fleet``)."""
     if geodetic is None:

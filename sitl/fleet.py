@@ -294,8 +294,8 @@ class Fleet:
         fixes = [(v, v.env.raw_fix(v.state)) for v in gps]
         if need or fixes:  # every geodetic position of the step in one vectorised call
             idx = [self._index[id(v)] for v in need] + [self._index[id(v)] for v, _fix in fixes]
-            ned = np.array([c for v in need for c in v.seen.pos_ned_m] + [c for _v, fix in fixes for c in fix.pos_ned_m],
-                           dtype=float).reshape(-1, 3)
+            flat = [c for v in need for c in v.seen.pos_ned_m] + [c for _v, fix in fixes for c in fix.pos_ned_m]
+            ned = np.array(flat, dtype=float).reshape(-1, 3)
             lat, lon, alt = pymap3d.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], self._lat0[idx],
                                                  self._lon0[idx], self._alt0[idx])
             geo = np.stack([np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)], 1).tolist()
