@@ -66,6 +66,9 @@ __all__ = [
     "GRAVITY_M_S2",
 ]
 
+_ZERO3 = (0.0, 0.0, 0.0)
+_NONE3 = (None, None, None)
+
 GRAVITY_M_S2 = 9.80665
 KP_POS = 1.0  # 1/s, position error → velocity correction (linear region)
 KV = 4.0  # 1/s, velocity error → acceleration
@@ -218,13 +221,14 @@ def accept_setpoint(state: VehicleState, sp: Setpoint) -> VehicleState:
 def _pick(values: Vec3, type_mask: int, first_bit: int, bound: float) -> Optional[OptVec3]:
     """The used fields of one vector (None where ignored), or None when a used one is not finite or beyond
     ``bound`` (``abs(x) <= bound`` is False for NaN, so one comparison checks both)."""
-    x, y, z = values
-    out = (None if type_mask & first_bit else float(x), None if type_mask & (first_bit << 1) else float(y),
-           None if type_mask & (first_bit << 2) else float(z))
-    for c in out:
-        if c is not None and not abs(c) <= bound:
-            return None
-    return out
+    x = None if type_mask & first_bit else float(values[0])
+    y = None if type_mask & (first_bit << 1) else float(values[1])
+    z = None if type_mask & (first_bit << 2) else float(values[2])
+    # unrolled (this runs three times for every setpoint of every vehicle)
+    if (x is not None and not abs(x) <= bound) or (y is not None and not abs(y) <= bound) \
+            or (z is not None and not abs(z) <= bound):
+        return None
+    return x, y, z
 
 
 def make_setpoint(
@@ -254,7 +258,7 @@ def make_setpoint(
     a = _pick(acc, type_mask, 64, 200.0)
     if a is None:
         return None, "acceleration not finite or out of range"
-    if all(x is None for x in p + v + a):
+    if p == _NONE3 and v == _NONE3 and a == _NONE3:
         return None, "setpoint ignores every axis"
     yaw = None
     if not type_mask & 1024:
@@ -381,10 +385,10 @@ def _integrate_free_fall(state: VehicleState, dt: float) -> VehicleState:
     d2 = d + 0.5 * (vd + vd2) * dt
     n2, e2 = n + vn * dt, e + ve * dt
     if d2 >= 0.0:
-        return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0),
-                       acc_ned_m_s2=(0.0, 0.0, 0.0), landed=True, power_w=0.0)
-    return replace(state, t_s=state.t_s + dt, pos_ned_m=(n2, e2, d2), vel_ned_m_s=(vn, ve, vd2),
-                   acc_ned_m_s2=(0.0, 0.0, GRAVITY_M_S2), power_w=0.0)
+        return updated(state, {"t_s": state.t_s + dt, "pos_ned_m": (n2, e2, 0.0), "vel_ned_m_s": _ZERO3,
+                               "acc_ned_m_s2": _ZERO3, "landed": True, "power_w": 0.0})
+    return updated(state, {"t_s": state.t_s + dt, "pos_ned_m": (n2, e2, d2), "vel_ned_m_s": (vn, ve, vd2),
+                           "acc_ned_m_s2": (0.0, 0.0, GRAVITY_M_S2), "power_w": 0.0})
 
 
 def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | None = None) -> VehicleState:
@@ -400,14 +404,16 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
         if state.landed:
             if state.t_s == t:
                 return state
-            return replace(state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0), power_w=0.0)
+            # on the ground, disarmed: the step of most vehicles before take-off and after landing (``updated``,
+            # the same state as ``replace`` makes at a tenth of its cost)
+            return updated(state, {"t_s": t, "vel_ned_m_s": _ZERO3, "acc_ned_m_s2": _ZERO3, "power_w": 0.0})
         return _integrate_free_fall(state, dt_s)
 
     state = _mode_logic(state, inputs)
     if air is not None:
         state = aero.position_failsafe(state, inputs, air, _enter)
     if not state.armed:  # failsafe disarmed
-        return _integrate_free_fall(state, dt_s) if not state.landed else replace(state, t_s=t)
+        return _integrate_free_fall(state, dt_s) if not state.landed else updated(state, {"t_s": t})
     seen = state if air is None else aero.estimated(state, air)
     ref = _reference(seen, inputs)
     (n, e, d), (vn, ve, vd), (an, ae, ad) = seen.pos_ned_m, seen.vel_ned_m_s, state.acc_ned_m_s2
@@ -459,10 +465,8 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
         climbing = ad2 < -0.05 or vtd < -0.05
         if not climbing:
             # sitting on the ground: no sliding, no sinking
-            new = replace(
-                state, t_s=t, vel_ned_m_s=(0.0, 0.0, 0.0), acc_ned_m_s2=(0.0, 0.0, 0.0),
-                pos_ned_m=(state.pos_ned_m[0], state.pos_ned_m[1], 0.0), power_w=0.0,
-            )
+            new = updated(state, {"t_s": t, "vel_ned_m_s": _ZERO3, "acc_ned_m_s2": _ZERO3,
+                                  "pos_ned_m": (state.pos_ned_m[0], state.pos_ned_m[1], 0.0), "power_w": 0.0})
             return _auto_disarm(new, inputs)
         landed = False
         landed_since = None
@@ -503,21 +507,11 @@ def step(state: VehicleState, inputs: StepInputs, dt_s: float, air: AirInputs | 
     volt = _pack_voltage(energy, p)
     charge = state.charge_used_c + (power / volt) * dt_s
 
-    new = replace(
-        state,
-        t_s=t,
-        pos_ned_m=(n2, e2, d2),
-        vel_ned_m_s=(vn2, ve2, vd2),
-        acc_ned_m_s2=(an2, ae2, ad2),
-        yaw_rad=yaw,
-        yaw_rate_rad_s=yaw_rate,
-        landed=landed,
-        landed_since_s=landed_since,
-        energy_used_j=energy,
-        charge_used_c=charge,
-        power_w=power,
-        vel_integral_ned_m_s2=integral if not landed else (0.0, 0.0, 0.0),
-    )
+    new = updated(state, {"t_s": t, "pos_ned_m": (n2, e2, d2), "vel_ned_m_s": (vn2, ve2, vd2),
+                          "acc_ned_m_s2": (an2, ae2, ad2), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
+                          "landed": landed, "landed_since_s": landed_since, "energy_used_j": energy,
+                          "charge_used_c": charge, "power_w": power,
+                          "vel_integral_ned_m_s2": integral if not landed else _ZERO3})
     return _auto_disarm(new, inputs) if landed else new
 
 
