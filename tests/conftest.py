@@ -6,6 +6,10 @@
   is set up once, not once per worker. A module whose shared fixtures are cheap and whose tests
   are long says ``pytest.mark.spread`` to have them spread over the workers instead. An
   explicit ``xdist_group`` mark (tests that must not run side by side) wins over both.
+* A test marked ``wallclock`` spends most of its time waiting on the wall clock (a real-time flight, a process
+  killed and restarted): all of them run one after another on one worker (the group ``wallclock``), beside the
+  CPU-bound rest on the others. On two cores, three workers so keep both cores busy while a flight waits, and two
+  wall-clock tests never share the machine with each other.
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.get_closest_marker("xdist_group") is None and item.get_closest_marker("spread") is None \
-                and _shares_a_module_fixture(item):
+        if item.get_closest_marker("xdist_group") is not None:
+            continue
+        if item.get_closest_marker("wallclock") is not None:
+            item.add_marker(pytest.mark.xdist_group("wallclock"))
+        elif item.get_closest_marker("spread") is None and _shares_a_module_fixture(item):
             item.add_marker(pytest.mark.xdist_group(_module_id(item)))

@@ -115,6 +115,7 @@ def test_default_scenario_on_builtin_sitl(tmp_path, personality, port_offset):
 
 
 # One wall-clock flight per backend: the personality changes no timing (ArduPilot flies in virtual time above).
+@pytest.mark.wallclock
 @pytest.mark.parametrize("personality, backend, speedup", [
     ("px4", "pymavlink", SPEEDUP),
     # MAVSDK's calls go through a thread pool and its own threads share the GIL with the in-process SITL, whose
@@ -161,6 +162,7 @@ def _start_sitl(args: list[str]) -> subprocess.Popen:
                             text=True)
 
 
+@pytest.mark.wallclock
 def test_external_sitl_with_displaced_homes(tmp_path, port_offset):
     """The vehicles' homes are 20-40 m from where the plan expects them: measured, not assumed (the short plan)."""
     plan = short_plan()

@@ -22,7 +22,7 @@ from mecflight.export import flight_missions
 from mecflight.planning import plan as plan_mission
 from tests.support.processes import stop_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.wallclock, pytest.mark.timeout(240)]
 
 SPEEDUP = 10.0
 

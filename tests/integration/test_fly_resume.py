@@ -19,7 +19,7 @@ import pytest
 from planner.scenario import Scenario
 from tests.support.processes import StderrLines, kill_all, mecflight_process, stop_process
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.integration, pytest.mark.wallclock, pytest.mark.timeout(300)]
 
 SPEEDUP = 10.0
 KILLS = 5

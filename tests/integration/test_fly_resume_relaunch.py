@@ -23,7 +23,7 @@ from tests.support.processes import StderrLines, kill_all, mecflight_process, st
 
 TERMINAL = {s.value for s in JobState}
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.integration, pytest.mark.wallclock, pytest.mark.timeout(240)]
 
 SPEEDUP = 10.0
 

@@ -89,6 +89,7 @@ def _sitl(instance: int, offset: int) -> subprocess.Popen:
                              "--speedup", str(SPEEDUP)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.wallclock
 def test_killed_vehicle_process_is_detected_rerouted_and_the_other_lands(tmp_path, port_offset):
     """Two `mecflight sitl --instance I` processes; SIGKILL one 12 mission s into a 40 s mission."""
     offset = port_offset

@@ -109,6 +109,7 @@ def _documented_s(alt_m: float) -> float:
     return 1.0 + max(alt_m - 5.0, 0.0) / 3.0 + min(alt_m, 5.0) / 1.0 + 2.0 + MARGIN_S
 
 
+@pytest.mark.wallclock
 async def test_sigkilled_fly_leaves_vehicles_that_land_by_themselves(tmp_path, port_offset, mav_client):
     """`mecflight sitl --param COM_OBL_RC_ACT=4` in its own process; `fly --connect` SIGKILLed mid-mission;
     both vehicles land and disarm within the documented time, measured in their own (boot) clock."""

@@ -23,7 +23,7 @@ from sitl.config import VehicleConfig
 from sitl.params import param_table
 from tests.support.processes import read_until
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.integration, pytest.mark.wallclock, pytest.mark.timeout(120)]
 
 
 @pytest.fixture(scope="module")
