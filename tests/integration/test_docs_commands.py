@@ -537,9 +537,13 @@ def _bin_dir() -> str:
 
 def _param(command: str, run: Run):
     # A viewer served on rerun's default port would change what `view` does: those commands share one xdist worker
-    # with the other tests that serve or look there.
+    # with the other tests that serve or look there. A flight on the wall clock (a speed-up, not max) waits most
+    # of its time: it runs with the other wall-clock tests (tests/conftest.py).
     viewer = command.startswith("mecflight view plan.json") and "save:" not in command
-    return pytest.param(command, marks=[pytest.mark.xdist_group("rerun_default_port")] if viewer else [])
+    if viewer:
+        return pytest.param(command, marks=[pytest.mark.xdist_group("rerun_default_port")])
+    on_the_wall_clock = re.search(r"mecflight fly .*--speedup \d", run.script) is not None
+    return pytest.param(command, marks=[pytest.mark.wallclock] if on_the_wall_clock else [])
 
 
 @pytest.mark.timeout(900)
