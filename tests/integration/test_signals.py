@@ -5,9 +5,8 @@
 * SIGKILL of ``view --rerun serve``, ``sweep --workers 2`` and ``pareto --workers 2``: none of their child
   processes is left 5 s later; SIGTERM ends a busy ``sweep --workers 2`` without waiting for its cells.
 
-The flights run on the wall clock (at ``--speedup max`` the mission is over before a signal can land in it): at x20
-where only the landing after the signal is checked, at x10 where the second signal must come before the landing
-ends.
+The flights run in real time at x10 (at ``--speedup max`` the mission is over before a signal can land in it; at x20
+the bridge's 5 mission-second step timeouts are 0.25 wall s, too short on a loaded machine).
 Every wait is bounded; the bounds hold on a loaded 2-core machine.
 """
 
@@ -82,10 +81,11 @@ def _gone_within(pids, timeout_s: float) -> list[int]:
     return _alive(pids)
 
 
+@pytest.mark.wallclock
 @pytest.mark.parametrize("sig, ignore_sigint, code", FLY_SIGNALS)
 def test_signal_mid_mission_lands_both_and_writes_the_report(tmp_path, port_offset, sig, ignore_sigint, code):
     out = tmp_path / "flight"
-    proc = _mecflight(["fly", "--method", "local", "--speedup", "20", "--out", str(out),
+    proc = _mecflight(["fly", "--method", "local", "--speedup", "10", "--out", str(out),
                        "--sitl-port-offset", str(port_offset)], ignore_sigint,
                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -113,6 +113,7 @@ def test_signal_mid_mission_lands_both_and_writes_the_report(tmp_path, port_offs
         assert (out / u["tlog"]).stat().st_size > 0
 
 
+@pytest.mark.wallclock
 def test_a_second_signal_skips_the_landing_wait_and_still_writes_the_report(tmp_path, port_offset):
     out = tmp_path / "flight"
     proc = _mecflight(["fly", "--method", "local", "--speedup", "10", "--out", str(out),
