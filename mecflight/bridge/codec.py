@@ -26,17 +26,18 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from planner.errors import InputError
 from sitl import wire
 from sitl.wire import SIGNING_KEY_BYTES, FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["Fields", "GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "read_signing_key",
-           "signing_timestamp"]
+__all__ = ["FRAMES", "Fields", "GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "pack_rows",
+           "read_signing_key", "signing_timestamp", "unpack_spec"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
-_FRAMES = FrameCodec(mavlink)
+FRAMES = _FRAMES = FrameCodec(mavlink)  # the dialect's frame codec, shared (stateless)
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 try:
@@ -145,7 +146,7 @@ class MavlinkCodec:
             if key is not None and not self._verify(data[start:start + total]):
                 continue
             if value_ids is not None and msgid in value_ids:
-                unpack, size, zeros = _UNPACKS.get(msgid) or _unpack_spec(msgid)
+                unpack, size, zeros = _UNPACKS.get(msgid) or unpack_spec(msgid)
                 first = start + hlen
                 values = unpack(data[first:first + plen] + zeros[plen:]) if plen < size else unpack(data[first:first + size])
                 good.append(Fields(msgid, data[start + (5 if hlen == 10 else 3)], data[start:start + total], values))
@@ -192,12 +193,17 @@ class MavlinkCodec:
         if mav.signing.sign_outgoing:
             return self.encode(cls(*values))
         spec = _SPECS.get(cls) or _spec(cls)
-        payload = spec[0](*spec[1](values)).rstrip(b"\x00") or b"\x00"  # MAVLink 2 trims trailing zeros
-        seq, msgid = mav.seq, spec[2]
+        return self.encode_payload(spec[2], spec[3], spec[0](*spec[1](values)).rstrip(b"\x00") or b"\x00")
+
+    def encode_payload(self, msgid: int, crc_extra: bytes, payload: bytes) -> bytes:
+        """The unsigned MAVLink 2 frame of a packed, trimmed ``payload`` (:func:`pack_rows`) with this link's next
+        sequence number; ``crc_extra`` is the message type's (one byte)."""
+        mav = self.mav
+        seq = mav.seq
         mav.seq = (seq + 1) % 256
         body = _HEADER_V2.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
                                msgid >> 16) + payload
-        return body + _CRC.pack(_crc16(body[1:] + spec[3]))
+        return body + _CRC.pack(_crc16(body[1:] + crc_extra))
 
     def encode(self, msg: Any) -> bytes:
         mav = self.mav
@@ -223,10 +229,50 @@ def _spec(cls: type) -> tuple[Any, Callable[[tuple], tuple], int, bytes]:
     return spec
 
 
+_NUMPY_TYPES = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8", "f": "<f4",
+                "d": "<f8"}
+
+
+def pack_rows(cls: type, values: tuple) -> tuple[bytes, int, list[int]]:
+    """The payloads of many messages of ``cls`` (no array fields) packed at once: ``values`` in the constructor's
+    order, each a scalar or an (n,) array. Returns ``(buf, size, lengths)``: message k's payload, trailing zeros
+    trimmed as :meth:`MavlinkCodec.encode_values` trims them, is ``buf[k * size:k * size + lengths[k]]``.
+
+    The same bytes as ``struct.pack`` of each message's values: numpy's float64 -> float32 and int casts are the
+    C casts struct uses. Integer fields must hold in their type (struct would refuse; numpy would wrap) and
+    floats must fit a float32 (struct would refuse; numpy gives inf): ValueError otherwise."""
+    spec = _SPECS.get(cls) or _spec(cls)
+    fmt = cls.unpacker.format.lstrip("<")
+    wire = spec[1](tuple(range(len(values))))  # constructor positions in wire order
+    wire = wire if isinstance(wire, tuple) else (wire,)
+    n = max((np.size(v) for v in values), default=1)
+    rows = np.zeros(n, dtype=np.dtype([(f"f{i}", _NUMPY_TYPES[c]) for i, c in enumerate(fmt)]))
+    for i, (code, position) in enumerate(zip(fmt, wire)):
+        column = np.asarray(values[position])
+        target = rows.dtype[i]
+        if code in "fd":
+            cast = column.astype(target)
+            if not np.array_equal(np.isfinite(cast), np.isfinite(column)):
+                raise ValueError(f"{cls.__name__}: a value does not fit a float32")
+        else:
+            info = np.iinfo(target)
+            if column.size and (column.min() < info.min or column.max() > info.max):
+                raise ValueError(f"{cls.__name__}: a value does not fit {target}")
+            cast = column.astype(target)
+        rows[f"f{i}"] = cast
+    size = rows.dtype.itemsize
+    assert size == cls.unpacker.size  # packed: no alignment padding
+    raw = rows.view(np.uint8).reshape(n, size)
+    nonzero = raw != 0
+    last = size - np.argmax(nonzero[:, ::-1], axis=1)  # one past the last non-zero byte
+    lengths = np.where(nonzero.any(axis=1), last, 1)  # an all-zero payload keeps one byte
+    return rows.tobytes(), size, lengths.tolist()
+
+
 _UNPACKS: dict[int, tuple[Callable[[bytes], tuple], int, bytes]] = {}
 
 
-def _unpack_spec(msgid: int) -> tuple[Callable[[bytes], tuple], int, bytes]:
+def unpack_spec(msgid: int) -> tuple[Callable[[bytes], tuple], int, bytes]:
     """(unpack, payload size, zero padding) of a message type whose fields are all numbers, one value each: its
     values in wire order are then exactly the fields pymavlink's decode sets (MAVLink 2 trims trailing zeros)."""
     cls = mavlink.mavlink_map[msgid]

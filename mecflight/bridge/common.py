@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import abc
 import enum
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Awaitable, Callable, NamedTuple, Protocol, Sequence, TypeVar
@@ -181,7 +182,10 @@ _Row = TypeVar("_Row", PositionVelocityNed, GlobalPosition, BatteryReading)
 def columns(rows: Sequence[_Row], row_type: type[_Row]) -> _Row:
     """The rows as one float array per field, (K,) each, under the row type's own names
     (``columns(tel.local, PositionVelocityNed).north_m``)."""
-    table = np.asarray(rows, dtype=float).reshape(-1, len(row_type._fields))
+    width = len(row_type._fields)
+    # fromiter over the flattened rows: a tenth of np.asarray's time on a list of tuples (a fleet's report
+    # reads ~5000 rows per vehicle)
+    table = np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * width).reshape(-1, width)
     return row_type(*table.T)
 
 

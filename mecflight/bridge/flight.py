@@ -434,7 +434,9 @@ class Flight:
             if send_now is not None and callable(getattr(clock, "call_at", None)) and not stream.tail():
                 if self._metronome is None:
                     self._metronome = Metronome(clock)
-                await self._metronome.join(stream, send_now)  # until it stops or only its tail is left
+                fast = stream.timeline_sender()  # the same frames, packed for the whole timeline at once
+                await self._metronome.join(stream, *((fast, stream.index) if fast is not None else (send_now,)))
+                # until it stops or only its tail is left
             while stream.more():  # past the timeline's end: hold its last sample
                 await clock.sleep_until(stream.due_s())
                 if not stream.check():

@@ -10,7 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
-from mecflight.bridge.codec import Fields, MavlinkCodec, RawFrame
+from mecflight.bridge.codec import FRAMES, Fields, MavlinkCodec, RawFrame, unpack_spec
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
@@ -49,6 +49,8 @@ class MavlinkLink:
         self.reads = reads
         self.on_heard = on_heard
         self.readers = dict(readers) if readers else None
+        # The clean-datagram path (_on_clean): each reader with its type's unpack, looked up once per type.
+        self._value_readers = {msgid: (reader, *unpack_spec(msgid)) for msgid, reader in (readers or {}).items()}
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self.rx = self.tx = 0
@@ -71,6 +73,41 @@ class MavlinkLink:
 
     def _on_datagram(self, data: bytes) -> bool:
         """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
+        if not self._waiters and not self.codec.signing:
+            frames = FRAMES.split(data)
+            if frames is not None:
+                return self._on_clean(data, frames)
+        return self._on_any(data)
+
+    def _on_clean(self, data: bytes, frames: list[tuple[int, int, int, int, int]]) -> bool:
+        """:meth:`_on_any` for a clean datagram (``frames``: :meth:`sitl.wire.FrameCodec.split`'s) on an unsigned
+        link with no waiter pending: the same calls with the same arguments, in one pass and with the tlog's
+        records of the datagram written at once (the receivers send nothing from these calls, so the file's
+        order is the same). A virtual flight's telemetry takes this path: ~2 frames a datagram."""
+        clock, tlog = self.clock, self.tlog
+        t, wall = clock.now(), clock.wall_now()
+        if tlog is not None:
+            tlog.write_frames(clock.unix_us(t), data, frames)
+        self.rx += len(frames)
+        readers, reads, on_heard, on_message = self._value_readers, self.reads, self.on_heard, self.on_message
+        for f in frames:
+            start, _total, msgid, hlen, plen = f
+            spec = readers.get(msgid)
+            if spec is not None:
+                read, unpack, size, zeros = spec
+                first = start + hlen
+                read(unpack(data[first:first + plen] + zeros[plen:]) if plen < size else unpack(data[first:first + size]),
+                     data[start + (5 if hlen == 10 else 3)], t, wall)
+            elif reads is None or msgid in reads:
+                if on_message is not None:
+                    on_message(FRAMES.message(data, f), t, wall)
+            elif on_heard is not None:
+                on_heard(data[start + (5 if hlen == 10 else 3)], t)
+        return True
+
+    def _on_any(self, data: bytes) -> bool:
+        """Any datagram, decoded by the codec: signed links, frames pymavlink's robust parser must take, and
+        every frame unpacked to a message while a waiter is pending."""
         clock, tlog = self.clock, self.tlog
         t, wall = clock.now(), clock.wall_now()
         waiting = bool(self._waiters)
@@ -111,13 +148,14 @@ class MavlinkLink:
         return bool(msgs)
 
     def send(self, msg: Any) -> None:
-        self._send(self.codec.encode(msg))
+        self.send_frame(self.codec.encode(msg))
 
     def send_values(self, cls: type, values: tuple) -> None:
         """``send(cls(*values))`` without building the message (:meth:`MavlinkCodec.encode_values`)."""
-        self._send(self.codec.encode_values(cls, values))
+        self.send_frame(self.codec.encode_values(cls, values))
 
-    def _send(self, buf: bytes) -> None:
+    def send_frame(self, buf: bytes) -> None:
+        """Send (and log) an encoded frame, e.g. :meth:`MavlinkCodec.encode_payload`'s."""
         self.tx += 1
         if self.tlog is not None:
             self.tlog.write(self.clock.unix_us(), buf)

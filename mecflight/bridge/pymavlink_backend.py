@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -55,7 +55,7 @@ from mecflight.bridge.common import (
     mode_name,
     px4_custom_mode,
 )
-from mecflight.bridge.codec import SigningDrops, mavlink
+from mecflight.bridge.codec import SigningDrops, mavlink, pack_rows
 from mecflight.bridge.link import MavlinkLink
 from mecflight.bridge.mission_client import MissionClient, UploadStatus, WireItem
 from mecflight.bridge.udp import udp_factory
@@ -294,6 +294,35 @@ class PymavlinkBackend(VehicleBackend):
         ax, ay, az = acc_ned_m_s2
         self.link.send_values(self._setpoint, (int(t * 1000) & 0xFFFFFFFF, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED,
                                                TYPE_MASK_PVA, px, py, pz, vx, vy, vz, ax, ay, az, 0.0, 0.0))
+
+    def timeline_sender(self, t_s: Sequence[float], pva: np.ndarray) -> Callable[[int], None] | None:
+        """``send(k)``: :meth:`send_setpoint_now` of timeline sample k, i.e. of ``(t_s[k], k, pva[k, 0:3],
+        pva[k, 3:6], pva[k, 6:9])`` ((n,) and (n, 9), LOCAL_NED): the same frame, its payload packed with all the
+        timeline's others in one numpy pass (:func:`~mecflight.bridge.codec.pack_rows`) instead of one pack per
+        sample (a fleet sends 20 a second per vehicle). None on a signed link (pymavlink signs message objects)
+        or for values a frame cannot carry (the per-sample path then refuses them as it would)."""
+        if self.signing:
+            return None
+        sysid, compid = self._target()
+        times = list(t_s)
+        pva = np.asarray(pva, dtype=float)
+        boot_ms = np.trunc(np.asarray(times, dtype=float) * 1000).astype(np.int64) & 0xFFFFFFFF  # int(t * 1000)
+        cls = self._setpoint
+        try:
+            buf, size, lengths = pack_rows(cls, (boot_ms, sysid, compid, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_PVA,
+                                                 *pva.T, 0.0, 0.0))
+        except ValueError:
+            return None
+        msgid, extra = cls.id, bytes((cls.crc_extra,))
+        setpoints, wall_now, encode, send = (self.telemetry.setpoints, self.clock.wall_now,
+                                             self.link.codec.encode_payload, self.link.send_frame)
+
+        def send_sample(k: int) -> None:
+            setpoints.append((wall_now(), times[k], k))
+            first = k * size
+            send(encode(msgid, extra, buf[first:first + lengths[k]]))
+
+        return send_sample
 
     def in_offboard(self) -> bool:
         if self.info is None:

@@ -81,6 +81,15 @@ class SetpointStream:
             self.resume_task = asyncio.create_task(self._resume(step.gap), name=f"{run.name}-resume")
         return True
 
+    def index(self) -> tuple[int]:
+        """The sample :meth:`setpoint` is, as ``(index,)``: the argument of a backend's ``timeline_sender``'s send."""
+        return (min(self.k, self.n - 1),)
+
+    def timeline_sender(self) -> Callable[[int], None] | None:
+        """The backend's ``send(k)`` of this timeline's samples (its ``timeline_sender``), or None."""
+        make = getattr(self.backend, "timeline_sender", None)
+        return None if make is None else make(self._t_s, self._pva)
+
     def setpoint(self) -> tuple[float, int, list[float], list[float], list[float]]:
         """``send_setpoint``'s arguments for this sample: (t, index, pos, vel, acc)."""
         kd = min(self.k, self.n - 1)
@@ -129,15 +138,16 @@ class Metronome:
 
     def __init__(self, clock: Any) -> None:
         self.clock = clock
-        self._entries: list[tuple[SetpointStream, Callable[..., None], asyncio.Future]] = []
+        self._entries: list[tuple[SetpointStream, Callable[..., None], Callable[[], tuple], asyncio.Future]] = []
         self._timer: asyncio.TimerHandle | None = None
         self._due_s = math.inf
 
-    async def join(self, stream: SetpointStream, send: Callable[..., None]) -> None:
-        """``send(*stream.setpoint())`` at each of the stream's samples until it stops or reaches its
-        :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
+    async def join(self, stream: SetpointStream, send: Callable[..., None],
+                   args: Callable[[], tuple] | None = None) -> None:
+        """``send(*args())`` (default ``args``: ``stream.setpoint``) at each of the stream's samples until it stops
+        or reaches its :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
         done = asyncio.get_running_loop().create_future()
-        entry = (stream, send, done)
+        entry = (stream, send, args or stream.setpoint, done)
         self._entries.append(entry)
         self._schedule()
         try:
@@ -147,7 +157,7 @@ class Metronome:
                 self._entries.remove(entry)
 
     def _schedule(self) -> None:
-        due = min((s.due_s() for s, _, _ in self._entries), default=math.inf)
+        due = min((e[0].due_s() for e in self._entries), default=math.inf)
         if self._timer is not None:
             if self._due_s <= due:
                 return
@@ -167,7 +177,7 @@ class Metronome:
             self._timer, self._due_s = None, math.inf
         ended = []
         for entry in list(self._entries):
-            stream, send, done = entry
+            stream, send, args, done = entry
             if done.done() or stream.due_s() > due:
                 continue
             try:
@@ -175,7 +185,7 @@ class Metronome:
                     if not stream.check():
                         ends = True
                         break
-                    send(*stream.setpoint())
+                    send(*args())
                     stream.advance()
                     ends = not stream.more() or stream.tail()
                     if ends or stream.due_s() > due:

@@ -49,6 +49,23 @@ class TlogWriter:
         if len(self._pending) >= _BATCH_BYTES or self._clock() - self._flushed_at >= self._interval_s:
             self.flush()
 
+    def write_frames(self, unix_us: int, data: bytes, frames: Sequence[tuple[int, int, int, int, int]]) -> None:
+        """:meth:`write` of each frame of a datagram, all at ``unix_us``: ``frames`` are its (start, length, ...)
+        back to back from byte 0 (:meth:`sitl.wire.FrameCodec.split`), so one frame is the whole datagram."""
+        if self._file.closed:
+            return
+        stamp = _STAMP.pack(unix_us)
+        pending = self._pending
+        if len(frames) == 1:
+            pending += stamp
+            pending += data
+        else:
+            pending += stamp
+            pending += stamp.join([data[f[0]:f[0] + f[1]] for f in frames])
+        self.count += len(frames)
+        if len(pending) >= _BATCH_BYTES or self._clock() - self._flushed_at >= self._interval_s:
+            self.flush()
+
     def flush(self) -> None:
         """Write what is pending (whole records) to the file."""
         if self._file.closed:

@@ -207,21 +207,42 @@ class _Transport(asyncio.DatagramTransport):
         super().__init__()
         self._net, self._local, self._protocol, self._remote = net, local, protocol, remote
         self._closing = False
+        self._src = ("127.0.0.1", local[1]) if local[0] == "0.0.0.0" else local  # what receivers see as the sender
+        # The endpoint each address sent to resolved to, valid while the network's bindings are those of
+        # generation _gen: a vehicle's link sends ~35 datagrams a mission second to one address, and resolving it
+        # each time (two dict probes, the address normalised) was a tenth of the network's cost.
+        self._peers: dict[Any, _Transport | None] = {}
+        self._gen = -1
+
+    def _peer(self, addr: Any) -> "_Transport | None":
+        """The endpoint holding ``addr`` now (None: nobody), through the cache."""
+        net = self._net
+        if self._gen != net._gen:  # noqa: SLF001 - an endpoint bound or unbound since: resolve afresh
+            self._peers.clear()
+            self._gen = net._gen  # noqa: SLF001
+        try:
+            return self._peers[addr]
+        except KeyError:
+            target = self._peers[addr] = net._lookup((str(addr[0]), int(addr[1])))  # noqa: SLF001
+            return target
+        except TypeError:  # an unhashable address (a list): resolve, do not cache
+            return net._lookup((str(addr[0]), int(addr[1])))  # noqa: SLF001
 
     def sendto(self, data, addr=None) -> None:  # type: ignore[override]
         if self._closing:
             return
-        target = addr if addr is not None else self._remote
-        if target is None:
-            raise OSError("sendto on an unconnected virtual endpoint needs an address")
-        self._net._send(self._local, (str(target[0]), int(target[1])), bytes(data))  # noqa: SLF001
+        if addr is None:
+            addr = self._remote
+            if addr is None:
+                raise OSError("sendto on an unconnected virtual endpoint needs an address")
+        self._net._carry(self._src, self._peer(addr), data if type(data) is bytes else bytes(data))  # noqa: SLF001
 
     def reaches(self, addr: tuple[str, int], frames: int = 0) -> bool:
         """Whether an endpoint holds ``addr`` now; if not, ``frames`` are counted as not built (``unheard_frames``).
 
         A sender may ask before encoding what it would send there (the built-in SITL's links do, see
         :class:`sitl.link.Link`): what nobody would receive then costs nothing, as it changes nothing."""
-        if self._net._lookup(addr) is not None:  # noqa: SLF001
+        if self._peer(addr) is not None:
             return True
         self._net.stats.unheard_frames += frames
         return False
@@ -270,6 +291,7 @@ class VirtualNetwork:
         self._queue: list[tuple[_Transport, bytes, tuple[str, int]]] = []  # sent, not yet delivered
         self._endpoints: dict[tuple[str, int], _Transport] = {}
         self._ephemeral = itertools.count(40000)
+        self._gen = 0  # bumped on every bind and unbind: the generation of the transports' peer caches
 
     async def create_datagram_endpoint(self, protocol_factory: Callable[[], asyncio.DatagramProtocol],
                                        local_addr: tuple[str, int] | None = None,
@@ -285,25 +307,26 @@ class VirtualNetwork:
         protocol = protocol_factory()
         transport = _Transport(self, local, protocol, remote_addr)
         self._endpoints[local] = transport
+        self._gen += 1  # the transports' resolved peers are stale
         protocol.connection_made(transport)
         return transport, protocol
 
     def _unbind(self, local: tuple[str, int], transport: _Transport) -> None:
         if self._endpoints.get(local) is transport:
             del self._endpoints[local]
+            self._gen += 1
 
     def _lookup(self, dst: tuple[str, int]) -> _Transport | None:
         endpoints = self._endpoints
         return endpoints.get(dst) or endpoints.get(("0.0.0.0", dst[1]))
 
-    def _send(self, src: tuple[str, int], dst: tuple[str, int], data: bytes) -> None:
-        self.stats.sent += 1
-        target = self._lookup(dst)
+    def _carry(self, src: tuple[str, int], target: _Transport | None, data: bytes) -> None:
+        """Queue ``data`` for ``target`` (None: nobody holds the address; counted and dropped)."""
+        stats = self.stats
+        stats.sent += 1
         if target is None:
-            self.stats.no_endpoint += 1
+            stats.no_endpoint += 1
             return
-        if src[0] == "0.0.0.0":
-            src = ("127.0.0.1", src[1])
         self.in_transit += 1
         queue = self._queue
         queue.append((target, data, src))

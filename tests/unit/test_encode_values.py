@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 
-from mecflight.bridge.codec import MavlinkCodec, mavlink
+from mecflight.bridge.codec import MavlinkCodec, mavlink, pack_rows
 
 
 def _values(rng: random.Random) -> tuple:
@@ -39,3 +40,27 @@ def test_signed_link_frames_decode_on_the_vehicle_side():
 def test_array_messages_are_refused():
     with pytest.raises(ValueError, match="array"):
         MavlinkCodec().encode_values(mavlink.MAVLink_battery_status_message, (0,) * 10)
+
+
+def test_payloads_packed_at_once_are_the_frames_of_one_pack_each():
+    """pack_rows: a timeline's payloads in one numpy pass make, with encode_payload, encode_values' frames (random
+    values, zeros of both signs, tiny floats and an all-zero row among them)."""
+    rng = random.Random(5)
+    cls = mavlink.MAVLink_set_position_target_local_ned_message
+    rows = [_values(rng) for _ in range(300)] + [(0, 0, 0, 0, 0) + (0.0,) * 11]
+    columns = tuple(np.array([r[i] for r in rows]) for i in range(len(rows[0])))
+    buf, size, lengths = pack_rows(cls, columns)
+    a, b = MavlinkCodec(), MavlinkCodec()
+    extra = bytes((cls.crc_extra,))
+    for k, values in enumerate(rows):
+        assert a.encode_payload(cls.id, extra, buf[k * size:k * size + lengths[k]]) == b.encode_values(cls, values)
+    scalars = pack_rows(cls, (np.arange(3), 7, 1, 1, 3000) + (np.linspace(-1, 1, 3),) * 11)  # scalars broadcast
+    assert scalars[2] == [size] * 3
+
+
+def test_values_a_frame_cannot_carry_are_refused_when_packed_at_once():
+    cls = mavlink.MAVLink_set_position_target_local_ned_message
+    with pytest.raises(ValueError, match="float32"):
+        pack_rows(cls, (0, 1, 1, 1, 0, np.array([1e39]), *(0.0,) * 10))
+    with pytest.raises(ValueError, match="uint8"):
+        pack_rows(cls, (0, 256, 1, 1, 0, *(0.0,) * 11))

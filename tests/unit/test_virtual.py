@@ -112,6 +112,37 @@ def test_network_addresses_ephemeral_ports_and_drops():
     assert stats.as_dict() == {"sent": 4, "delivered": 2, "no_endpoint": 2, "unheard_frames": 0}
 
 
+def test_a_sender_sees_every_bind_and_unbind_at_the_address_it_sends_to():
+    """A transport resolves an address once and keeps it until an endpoint binds or unbinds anywhere: a listener
+    that appears, is replaced or goes away is seen by the next datagram (and by ``reaches``), and the sender's
+    wildcard address reaches the receiver as 127.0.0.1."""
+
+    async def main():
+        net = VirtualNetwork()
+        tx, _ = await net.create_datagram_endpoint(asyncio.DatagramProtocol, local_addr=("0.0.0.0", 5000))
+        dst = ("127.0.0.1", 6000)
+        tx.sendto(b"0", dst)  # nobody yet (and that answer is cached)
+        heard = [tx.reaches(dst, frames=3)]
+        first_tr, first = await net.create_datagram_endpoint(_Sink, local_addr=dst)
+        heard.append(tx.reaches(dst))
+        tx.sendto(b"1", dst)
+        tx.sendto(bytearray(b"2"), ["127.0.0.1", 6000])  # an unhashable address, a bytearray: as a socket takes them
+        await asyncio.sleep(0)
+        first_tr.close()
+        tx.sendto(b"3", dst)  # gone
+        await asyncio.sleep(0)
+        second_tr, second = await net.create_datagram_endpoint(_Sink, local_addr=("0.0.0.0", 6000))
+        tx.sendto(b"4", dst)  # its replacement, on the wildcard host
+        await asyncio.sleep(0)
+        return heard, first.got, second.got, net.stats
+
+    heard, first, second, stats = _run(main())
+    assert heard == [False, True]
+    assert [(d, a) for d, a, _t in first] == [(b"1", ("127.0.0.1", 5000)), (b"2", ("127.0.0.1", 5000))]
+    assert type(first[1][0]) is bytes and [d for d, _a, _t in second] == [b"4"]
+    assert stats.as_dict() == {"sent": 5, "delivered": 3, "no_endpoint": 2, "unheard_frames": 3}
+
+
 def test_executor_work_holds_virtual_time():
     """Time does not jump past a thread that is still working: its result arrives at the same virtual instant."""
 
