@@ -230,11 +230,12 @@ def _pieces_from_trajectory(traj: ruckig.Trajectory, start_s: float, reverse: bo
                 if brake.t[i] > 0:
                     pieces.append((t, brake.j[i], brake.p[i], brake.v[i], brake.a[i]))
                     t += brake.t[i]
+        jerk, pos, vel, acc, dur = prof.j, prof.p, prof.v, prof.a, prof.t  # each access copies ruckig's array
         for k in range(7):
-            pieces.append((t, prof.j[k], prof.p[k], prof.v[k], prof.a[k]))
-            t += prof.t[k]
+            pieces.append((t, jerk[k], pos[k], vel[k], acc[k]))
+            t += dur[k]
         # A DoF that finishes early (no synchronisation needed) keeps its final acceleration.
-        pieces.append((t, 0.0, prof.p[7], prof.v[7], prof.a[7]))
+        pieces.append((t, 0.0, pos[7], vel[7], acc[7]))
         if reverse:
             # Piece i covers [s_i, s_{i+1}); reversed it covers [T - s_{i+1}, T - s_i) and starts from its end state.
             ends = [p[0] for p in pieces[1:]] + [max(duration, t)]
@@ -249,12 +250,9 @@ def _pieces_from_trajectory(traj: ruckig.Trajectory, start_s: float, reverse: bo
             pieces = [(max(s, 0.0), j, p, v, a) for (s, j, p, v, a) in rev]
         rows.append(pieces)
     n_piece = max(len(r) for r in rows)
-    arr = np.zeros((5, n_piece, n_axis))
-    for d, pieces in enumerate(rows):
-        # Pad shorter axes (fewer brake pieces) at the front with zero-length copies of their first piece.
-        pad = [pieces[0]] * (n_piece - len(pieces))
-        for i, piece in enumerate(pad + pieces):
-            arr[:, i, d] = piece
+    # Pad shorter axes (fewer brake pieces) at the front with zero-length copies of their first piece.
+    padded = [[pieces[0]] * (n_piece - len(pieces)) + pieces for pieces in rows]
+    arr = np.ascontiguousarray(np.array(padded, dtype=float).transpose(2, 1, 0))  # (n_axis, n_piece, 5) -> (5, ...)
     arr[0] += start_s
     return arr[0], arr[1], arr[2], arr[3], arr[4]
 

@@ -8,6 +8,7 @@ tests may pass their own clock with the same three methods.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Callable
 
@@ -31,6 +32,7 @@ class MissionClock:
         self._epoch = timer()
         self._unix_epoch = time.time()
         self._unix_epoch_us = int(self._unix_epoch * 1e6)
+        self._stamped_s, self._stamp_us = math.nan, 0  # unix_us's last answer
 
     def now(self) -> float:
         """Mission seconds since the clock was made."""
@@ -47,7 +49,11 @@ class MissionClock:
     def unix_us(self, mission_s: float | None = None) -> int:
         """Unix microseconds for a mission time: logs replay in mission time."""
         t = self.now() if mission_s is None else mission_s
-        return self._unix_epoch_us + int(round(t * 1e6))  # epoch + mission µs: same mission stamps, any epoch
+        if t == self._stamped_s:  # a fleet's links stamp each instant's datagrams alike (a virtual batch: all of them)
+            return self._stamp_us
+        us = self._stamp_us = self._unix_epoch_us + int(round(t * 1e6))  # epoch + mission µs: same mission stamps, any epoch
+        self._stamped_s = t
+        return us
 
     async def sleep_until(self, mission_s: float) -> None:
         delay = (mission_s - self.now()) / self.speedup

@@ -149,10 +149,13 @@ class PymavlinkBackend(VehicleBackend):
         what :meth:`_on_message` does for them (MissionProgress reads neither)."""
         tel = self.telemetry
 
+        heard = tel.heard
+
         def reader(add):
             def read(values: tuple, sysid: int, t: float, wall: float) -> None:
-                if self.info is None or sysid == self.info.sysid:
-                    tel.heard(t)
+                info = self.info
+                if info is None or sysid == info.sysid:
+                    heard(t)
                     add(values, t, wall)
             return read
 

@@ -33,6 +33,7 @@ class SetpointStream:
     def __init__(self, flight: "Flight", run: "VehicleRun", sp: Setpoints, t0: float, k0: int = 0) -> None:
         self.flight, self.run, self.t0, self.k = flight, run, t0, k0
         self.clock, self.backend, self.timeouts = flight.clock, run.backend, flight.config.timeouts
+        self._tel, self._now = run.telemetry, flight.clock.now  # the backend's record for good; check's clock
         self._pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
         self._t_s, self._rate, self.n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
         self._in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
@@ -59,11 +60,11 @@ class SetpointStream:
 
     def check(self) -> bool:
         """The link-loss policy before this sample; False when the stream ends here (lost, or left offboard)."""
-        run, tel, b, clock = self.run, self.run.telemetry, self.backend, self.clock
-        resume_task = self.resume_task
+        tel, b, resume_task = self._tel, self.backend, self.resume_task
         resuming = resume_task is not None and not resume_task.done()
-        if self.follower.steady(clock.now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
+        if self.follower.steady(self._now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
             return True
+        run, clock = self.run, self.clock
         flight = self.flight
         heard = flight._heard(run, resume_task)  # noqa: SLF001 - the flight's view of the telemetry
         step = self.follower.step(clock.now(), heard)
