@@ -34,7 +34,7 @@ from sitl import wire
 from sitl.wire import SIGNING_KEY_BYTES, FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
 __all__ = ["FRAMES", "Fields", "GCS_COMPID", "GCS_SYSID", "MavlinkCodec", "RawFrame", "SigningDrops", "mavlink", "pack_rows",
-           "read_signing_key", "signing_timestamp", "split_frames", "unpack_spec"]
+           "read_signing_key", "signing_timestamp", "unpack_spec"]
 
 GCS_SYSID, GCS_COMPID = 255, 190
 FRAMES = _FRAMES = FrameCodec(mavlink)  # the dialect's frame codec, shared (stateless)
@@ -93,31 +93,6 @@ class SigningDrops:
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-_EXTRA = {msgid: bytes((cls.crc_extra,)) for msgid, cls in mavlink.mavlink_map.items()}
-
-
-def split_frames(data: bytes) -> list[tuple[int, int, int, int, int]] | None:
-    """:meth:`sitl.wire.FrameCodec.split` of ``data`` (the same list, or None), faster on what a vehicle sends:
-    unsigned MAVLink 2 frames are checked here, one header unpack each; anything else (MAVLink 1, signed, a
-    bad frame) is left to FrameCodec.split, whose answer it is."""
-    frames = []
-    n, i = len(data), 0
-    extras, crc16, header = _EXTRA, _crc16, _HEADER_V2.unpack_from
-    while i < n:
-        if n - i < 12:
-            return _FRAMES.split(data)
-        stx, plen, incompat, _compat, _seq, _sysid, _compid, low, high = header(data, i)
-        msgid = low | (high << 16)
-        end = i + 10 + plen
-        extra = extras.get(msgid)
-        if stx != 0xFD or incompat or extra is None or end + 2 > n \
-                or crc16(data[i + 1:end] + extra) != data[end] | (data[end + 1] << 8):
-            return _FRAMES.split(data)
-        frames.append((i, 12 + plen, msgid, 10, plen))
-        i = end + 2
-    return frames
 
 
 class MavlinkCodec:

@@ -10,7 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
-from mecflight.bridge.codec import FRAMES, Fields, MavlinkCodec, RawFrame, split_frames, unpack_spec
+from mecflight.bridge.codec import FRAMES, Fields, MavlinkCodec, RawFrame, unpack_spec
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
 
@@ -75,13 +75,13 @@ class MavlinkLink:
     def _on_datagram(self, data: bytes) -> bool:
         """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
         if not self._waiters and self._unsigned:
-            frames = split_frames(data)
+            frames = FRAMES.split(data)
             if frames is not None:
                 return self._on_clean(data, frames)
         return self._on_any(data)
 
     def _on_clean(self, data: bytes, frames: list[tuple[int, int, int, int, int]]) -> bool:
-        """:meth:`_on_any` for a clean datagram (``frames``: :func:`~mecflight.bridge.codec.split_frames`') on an unsigned
+        """:meth:`_on_any` for a clean datagram (``frames``: :meth:`sitl.wire.FrameCodec.split`'s) on an unsigned
         link with no waiter pending: the same calls with the same arguments, in one pass and with the tlog's
         records of the datagram written at once (the receivers send nothing from these calls, so the file's
         order is the same). A virtual flight's telemetry takes this path: ~2 frames a datagram."""

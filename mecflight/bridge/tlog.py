@@ -51,7 +51,7 @@ class TlogWriter:
 
     def write_frames(self, unix_us: int, data: bytes, frames: Sequence[tuple[int, int, int, int, int]]) -> None:
         """:meth:`write` of each frame of a datagram, all at ``unix_us``: ``frames`` are its (start, length, ...)
-        back to back from byte 0 (:func:`~mecflight.bridge.codec.split_frames`), so one frame is the whole datagram."""
+        back to back from byte 0 (:meth:`sitl.wire.FrameCodec.split`), so one frame is the whole datagram."""
         if self._file.closed:
             return
         stamp = _STAMP.pack(unix_us)

@@ -235,7 +235,12 @@ class _Transport(asyncio.DatagramTransport):
             addr = self._remote
             if addr is None:
                 raise OSError("sendto on an unconnected virtual endpoint needs an address")
-        self._net._carry(self._src, self._peer(addr), data if type(data) is bytes else bytes(data))  # noqa: SLF001
+        net = self._net
+        try:  # _peer's cache hit, inline: a fleet's every datagram passes here
+            target = self._peers[addr] if self._gen == net._gen else self._peer(addr)  # noqa: SLF001
+        except (KeyError, TypeError):
+            target = self._peer(addr)
+        net._carry(self._src, target, data if type(data) is bytes else bytes(data))  # noqa: SLF001
 
     def reaches(self, addr: tuple[str, int], frames: int = 0) -> bool:
         """Whether an endpoint holds ``addr`` now; if not, ``frames`` are counted as not built (``unheard_frames``).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import random
 
 from mecflight.bridge.clock import MissionClock
-from mecflight.bridge.codec import FRAMES, mavlink, split_frames
+from mecflight.bridge.codec import mavlink
 from mecflight.bridge.link import MavlinkLink
 from mecflight.bridge.pymavlink_backend import READ_IDS
 from mecflight.bridge.tlog import TlogWriter
@@ -18,7 +18,8 @@ class _Clock(MissionClock):
 
 
 def _datagrams(rng: random.Random) -> list[bytes]:
-    """Datagrams of 1-6 frames as a vehicle sends them (from two senders), MAVLink 1 and signed ones among them."""
+    """Datagrams of 1-6 frames as a vehicle sends them (from two senders), MAVLink 1 and signed ones among them (those
+    take the general path on either link)."""
     mavs = [mavlink.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 2)]
     signed = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     signed.signing.secret_key, signed.signing.sign_outgoing, signed.signing.timestamp = bytes(32), True, 1
@@ -42,19 +43,6 @@ def _datagrams(rng: random.Random) -> list[bytes]:
     return out
 
 
-def test_split_frames_is_frame_codec_split():
-    """Clean datagrams, and each with one bit flipped or cut short: the same answer (frames, or None)."""
-    rng = random.Random(4)
-    cases = _datagrams(rng)
-    for data in list(cases):
-        flipped = bytearray(data)
-        flipped[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
-        cases += [bytes(flipped), data[:rng.randrange(len(data))], data + b"\x00"]
-    answers = [split_frames(d) for d in cases]
-    assert answers == [FRAMES.split(d) for d in cases]
-    assert sum(a is None for a in answers) > 400 and sum(a is not None for a in answers) > 400  # both kinds met
-
-
 def _recorder(tmp_path, name: str, clock: _Clock):
     calls: list = []
     tlog = TlogWriter(tmp_path / f"{name}.tlog")
@@ -73,7 +61,12 @@ def test_clean_datagrams_make_the_same_calls_and_records_as_the_general_path(tmp
     clock = _Clock()  # one clock for both: the same Unix epoch in both tlogs
     fast, fast_tlog, fast_calls = _recorder(tmp_path, "fast", clock)
     slow, slow_tlog, slow_calls = _recorder(tmp_path, "slow", clock)
-    for k, data in enumerate(_datagrams(rng)):
+    datagrams = _datagrams(rng)
+    for data in datagrams[::20]:  # and some a bit off: the robust path for both
+        flipped = bytearray(data)
+        flipped[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+        datagrams.append(bytes(flipped))
+    for k, data in enumerate(datagrams):
         clock.t = 0.01 * (k // 3)  # a few datagrams per instant, as a fleet's batch
         assert fast._on_datagram(data) == slow._on_any(data)  # noqa: SLF001
     fast_tlog.close()
