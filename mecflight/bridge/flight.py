@@ -435,8 +435,8 @@ class Flight:
                 if self._metronome is None:
                     self._metronome = Metronome(clock)
                 fast = stream.timeline_sender()  # the same frames, packed for the whole timeline at once
-                await self._metronome.join(stream, *((fast, stream.index) if fast is not None else (send_now,)))
                 # until it stops or only its tail is left
+                await self._metronome.join(stream, *((fast, stream.index) if fast is not None else (send_now,)))
             while stream.more():  # past the timeline's end: hold its last sample
                 await clock.sleep_until(stream.due_s())
                 if not stream.check():

@@ -148,7 +148,6 @@ class PymavlinkBackend(VehicleBackend):
         """The position streams (30 of a vehicle's 35 read messages a second) straight from their frames' values:
         what :meth:`_on_message` does for them (MissionProgress reads neither)."""
         tel = self.telemetry
-
         heard = tel.heard
 
         def reader(add):
