@@ -33,6 +33,7 @@ class SetpointStream:
     def __init__(self, flight: "Flight", run: "VehicleRun", sp: Setpoints, t0: float, k0: int = 0) -> None:
         self.flight, self.run, self.t0, self.k = flight, run, t0, k0
         self.clock, self.backend, self.timeouts = flight.clock, run.backend, flight.config.timeouts
+        self._tel, self._now = run.telemetry, flight.clock.now  # the backend's record for good; check's clock
         self._pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
         self._t_s, self._rate, self.n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
         self._in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
@@ -59,11 +60,11 @@ class SetpointStream:
 
     def check(self) -> bool:
         """The link-loss policy before this sample; False when the stream ends here (lost, or left offboard)."""
-        run, tel, b, clock = self.run, self.run.telemetry, self.backend, self.clock
-        resume_task = self.resume_task
+        tel, b, resume_task = self._tel, self.backend, self.resume_task
         resuming = resume_task is not None and not resume_task.done()
-        if self.follower.steady(clock.now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
+        if self.follower.steady(self._now(), tel.last_message_t, tel.last_heartbeat_t, b.in_offboard(), resuming):
             return True
+        run, clock = self.run, self.clock
         flight = self.flight
         heard = flight._heard(run, resume_task)  # noqa: SLF001 - the flight's view of the telemetry
         step = self.follower.step(clock.now(), heard)
@@ -80,6 +81,15 @@ class SetpointStream:
         if step.resume:
             self.resume_task = asyncio.create_task(self._resume(step.gap), name=f"{run.name}-resume")
         return True
+
+    def index(self) -> tuple[int]:
+        """The sample :meth:`setpoint` is, as ``(index,)``: the argument of a backend's ``timeline_sender``'s send."""
+        return (min(self.k, self.n - 1),)
+
+    def timeline_sender(self) -> Callable[[int], None] | None:
+        """The backend's ``send(k)`` of this timeline's samples (its ``timeline_sender``), or None."""
+        make = getattr(self.backend, "timeline_sender", None)
+        return None if make is None else make(self._t_s, self._pva)
 
     def setpoint(self) -> tuple[float, int, list[float], list[float], list[float]]:
         """``send_setpoint``'s arguments for this sample: (t, index, pos, vel, acc)."""
@@ -129,15 +139,16 @@ class Metronome:
 
     def __init__(self, clock: Any) -> None:
         self.clock = clock
-        self._entries: list[tuple[SetpointStream, Callable[..., None], asyncio.Future]] = []
+        self._entries: list[tuple[SetpointStream, Callable[..., None], Callable[[], tuple], asyncio.Future]] = []
         self._timer: asyncio.TimerHandle | None = None
         self._due_s = math.inf
 
-    async def join(self, stream: SetpointStream, send: Callable[..., None]) -> None:
-        """``send(*stream.setpoint())`` at each of the stream's samples until it stops or reaches its
-        :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
+    async def join(self, stream: SetpointStream, send: Callable[..., None],
+                   args: Callable[[], tuple] | None = None) -> None:
+        """``send(*args())`` (default ``args``: ``stream.setpoint``) at each of the stream's samples until it stops
+        or reaches its :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
         done = asyncio.get_running_loop().create_future()
-        entry = (stream, send, done)
+        entry = (stream, send, args or stream.setpoint, done)
         self._entries.append(entry)
         self._schedule()
         try:
@@ -147,7 +158,7 @@ class Metronome:
                 self._entries.remove(entry)
 
     def _schedule(self) -> None:
-        due = min((s.due_s() for s, _, _ in self._entries), default=math.inf)
+        due = min((e[0].due_s() for e in self._entries), default=math.inf)
         if self._timer is not None:
             if self._due_s <= due:
                 return
@@ -167,7 +178,7 @@ class Metronome:
             self._timer, self._due_s = None, math.inf
         ended = []
         for entry in list(self._entries):
-            stream, send, done = entry
+            stream, send, args, done = entry
             if done.done() or stream.due_s() > due:
                 continue
             try:
@@ -175,7 +186,7 @@ class Metronome:
                     if not stream.check():
                         ends = True
                         break
-                    send(*stream.setpoint())
+                    send(*args())
                     stream.advance()
                     ends = not stream.more() or stream.tail()
                     if ends or stream.due_s() > due:
