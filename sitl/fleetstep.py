@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 __all__ = ["FleetStep"]
 
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
+_OFFBOARD = Mode.OFFBOARD
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -81,6 +82,13 @@ def _drag(c: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``aero._drag`` on (M, 3) velocities: c·|v|·v."""
     speed = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
     return (c * speed)[:, None] * v
+
+
+def _sub(r, idx, m: int):
+    """Rows ``r`` (an index array, or ``slice(None)``: all ``m``) at positions ``idx`` (a list or an index array)."""
+    if isinstance(r, slice):
+        return r if len(idx) == m else np.asarray(idx, dtype=np.intp)
+    return r[idx]
 
 
 class _Params:
@@ -163,12 +171,13 @@ class FleetStep:
             self._params = _Params(vehicles)
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
-        for v in vehicles:
+        before = []
+        for v in vehicles:  # a vehicle's mission touches only its own state and links
             if v.upload is not None:  # both return at once otherwise
                 services.mission_tick(v)
             if v.run is not None or not v.fence.empty:
                 services.mission_step(v)
-        before = [v.state for v in vehicles]
+            before.append(v.state)
         # one flat list of floats: numpy takes it in a quarter of the time of a list of mixed-type tuples
         x = np.array([c for v, b in zip(vehicles, before)
                       for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
@@ -198,6 +207,21 @@ class FleetStep:
         cache = self._sp_cache
         for k, (v, b) in enumerate(zip(vehicles, before)):
             env = v.env
+            sp = b.setpoint
+            # Following a live offboard setpoint, in good air: _mode_logic and position_failsafe would return the
+            # state itself (no loss to act on, no fix lost), so neither is called (their own tests, in the same order)
+            if (b.mode is _OFFBOARD and b.armed and not b.landed and not b.guided_takeoff and sp is not None
+                    and (b.setpoint_in_mode or not v.inputs.ardupilot)
+                    and not b.t_s - sp.t_s > v.inputs.params.offboard_loss_s
+                    and (env is None or (ok[k] and b.position_lost_since_s is None))):
+                hit = cache.get(id(sp))
+                if hit is None or hit[0] is not sp:
+                    hit = cache[id(sp)] = (sp, _sp_row(sp))
+                sps.append(hit[1])
+                refs.append(None)
+                rows.append(k)
+                states.append(b)
+                continue
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
                 self._finish(v, b, model.step(b, v.inputs, dt_s, None if env is None else env.air), notes[k])
                 continue
@@ -226,7 +250,8 @@ class FleetStep:
             self._sp_cache = {key: hit for key, hit in cache.items() if key in live}
         if not rows:
             return
-        r = np.array(rows)
+        # every row stepping (the usual case): slices, i.e. views, instead of some thirty gathers of the arrays
+        r = slice(None) if len(rows) == n else np.array(rows)
         ref = self._references(r, refs, sps, t[r])
         out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
                             wind[r], off[r], voff[r], dt_s)
@@ -246,9 +271,11 @@ class FleetStep:
             v.state = new
             v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
                                                          (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
-            if notes[k] or before[k].failsafe_count != new.failsafe_count or before[k].mode is not new.mode \
-                    or before[k].position_failsafe != new.position_failsafe or before[k].armed != new.armed:
-                for severity, text in failsafe.announce(before[k], new, list(notes[k])):
+            b = before[k]
+            # s is b and not landed: new differs from b in the numbers only (no failsafe, mode or arming to announce)
+            if notes[k] or ((s is not b or landed) and (b.failsafe_count != new.failsafe_count or b.mode is not new.mode
+                            or b.position_failsafe != new.position_failsafe or b.armed != new.armed)):
+                for severity, text in failsafe.announce(b, new, list(notes[k])):
                     v.statustext(severity, text)
 
     @staticmethod
@@ -261,14 +288,14 @@ class FleetStep:
     def _references(self, r: np.ndarray, refs: list, sps: list, t: np.ndarray) -> np.ndarray:
         """(M, 15) references of rows ``r``: ``refs[j]`` where given, else the offboard setpoint ``sps[j]``
         extrapolated as ``model._reference`` does (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
-        m = len(r)
+        m = len(refs)
         out = np.empty((m, 15))
         slow = [j for j, x in enumerate(refs) if x is not None]
         if slow:
             out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
         fast = [j for j, x in enumerate(sps) if x is not None]
         if fast:
-            P, rr = self._params, r[fast]
+            P, rr = self._params, _sub(r, fast, m)
             sp = np.array([c for j in fast for c in sps[j]], dtype=float).reshape(len(fast), 10)
             p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
             tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
@@ -304,8 +331,11 @@ class FleetStep:
         big = err > 1e-9
         s = np.where(big, _shaper(err, kp, a_corr) / np.where(big, err, 1.0), 0.0)
         both = has[:, 0] & has[:, 1]
-        vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
-        vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
+        if both.all():  # every row has a horizontal position (the usual case): the per-axis shapers go unused
+            vtn, vte = ref[:, 3] + en * s, ref[:, 4] + ee * s
+        else:
+            vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
+            vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
         sp_h = _hypot(vtn, vte)
         xy_limit = ref[:, 12]
         over = sp_h > xy_limit
@@ -318,7 +348,8 @@ class FleetStep:
         # ---- acceleration command, per-axis limits, then jerk limit
         fb = ref[:, 9:12] != 0.0
         vt = np.stack([vtn, vte, vtd], 1)
-        cmd = ref[:, 6:9] + np.where(fb, model.KV * (vt - seen_vel), 0.0)
+        feedback = model.KV * (vt - seen_vel)
+        cmd = ref[:, 6:9] + (feedback if fb.all() else np.where(fb, feedback, 0.0))
         lim = a_lim[:, None]
         cmd = _clip(cmd, -lim, lim)
         dj = (P.jerk_max[r] * dt_s)[:, None]
@@ -327,12 +358,16 @@ class FleetStep:
         pos2, vel2 = np.empty_like(pos), np.empty_like(vel)
         integral2 = integral.copy()  # still air: the integral is not stepped
         w = np.flatnonzero(weather)
-        if len(w):
-            pos2[w], vel2[w], integral2[w] = self._moving_air(r[w], acc2[w], vt[w] - seen_vel[w], seen_vel[w],
-                                                              pos[w], vel[w], wind[w], integral[w], dt_s)
-        c = np.flatnonzero(~weather)
-        if len(c):
-            pos2[c], vel2[c] = self._still_air(r[c], acc[c], acc2[c], pos[c], vel[c], dt_s)
+        m = len(acc)
+        if not len(w):  # all in still air
+            pos2, vel2 = self._still_air(r, acc, acc2, pos, vel, dt_s)
+        elif len(w) == m:  # all in weather
+            pos2, vel2, integral2 = self._moving_air(r, acc2, vt - seen_vel, seen_vel, pos, vel, wind, integral, dt_s)
+        else:
+            pos2[w], vel2[w], integral2[w] = self._moving_air(_sub(r, w, m), acc2[w], vt[w] - seen_vel[w],
+                                                              seen_vel[w], pos[w], vel[w], wind[w], integral[w], dt_s)
+            c = np.flatnonzero(~weather)
+            pos2[c], vel2[c] = self._still_air(_sub(r, c, m), acc[c], acc2[c], pos[c], vel[c], dt_s)
         # ---- touchdown
         down = (pos2[:, 2] >= 0.0) & (vel2[:, 2] >= 0.0)
         pos2[:, 2] = np.where(down | (pos2[:, 2] > 0.0), 0.0, pos2[:, 2])
