@@ -34,7 +34,7 @@ import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
-from .state import AirInputs, Estimate, Mode, updated
+from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -45,6 +45,7 @@ _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _OFFBOARD = Mode.OFFBOARD
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
+_new_state = object.__new__
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -160,6 +161,10 @@ class FleetStep:
         self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
         self._params = _Params(self.vehicles)
         self._sp_cache: dict[int, tuple] = {}  # id(setpoint) -> (setpoint, _sp_row); the stream renews it at 20 Hz
+        # (N, 18) numbers of each row's state (see advance), valid for the rows whose state is still the one
+        # written there last step: most rows most steps, so only the others are read back from their states
+        self._x = np.zeros((len(self.vehicles), 18))
+        self._wrote: list = [None] * len(self.vehicles)
 
     def advance(self, dt_s: float) -> None:
         for v in self.alone:
@@ -178,20 +183,26 @@ class FleetStep:
             if v.run is not None or not v.fence.empty:
                 services.mission_step(v)
             before.append(v.state)
-        # one flat list of floats: numpy takes it in a quarter of the time of a list of mixed-type tuples
-        x = np.array([c for v, b in zip(vehicles, before)
-                      for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                                b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost,
-                                _NAN if v.gcs_heard_s is None else b.t_s - v.gcs_heard_s)], dtype=float).reshape(n, 19)
+        # the rows' numbers: those written last step where the state is still that one, else read from the state
+        # (a setpoint, a command, a mission step replaced it), as one flat list of floats (numpy takes it in a
+        # quarter of the time of a list of mixed-type tuples)
+        x, wrote = self._x, self._wrote
+        dirty = [k for k, b in enumerate(before) if b is not wrote[k]]
+        if dirty:
+            x[dirty] = np.array([c for k in dirty for b in (before[k],)
+                                 for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                                           b.energy_used_j, b.charge_used_c, b.landed, b.battery_level,
+                                           b.datalink_lost)], dtype=float).reshape(len(dirty), 18)
+        heard = np.array([_NAN if v.gcs_heard_s is None else v.gcs_heard_s for v in vehicles], dtype=float)
         notes: list = [()] * n
-        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 18], x[:, 17] != 0.0)).tolist()
+        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 0] - heard, x[:, 17] != 0.0)).tolist()
         for k in act:
             v = vehicles[k]
             silence = None if v.gcs_heard_s is None else before[k].t_s - v.gcs_heard_s
             before[k], notes[k] = failsafe.check(before[k], v.inputs, silence)
             v.state = b = before[k]
-            x[k, :16] = (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                         b.energy_used_j, b.charge_used_c, b.landed)
+            x[k] = (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                    b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost)
         t, pos, vel, acc, integral = x[:, 0], x[:, 1:4], x[:, 4:7], x[:, 7:10], x[:, 10:13]
         energy, charge = x[:, 13], x[:, 14]
         wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
@@ -255,19 +266,35 @@ class FleetStep:
         ref = self._references(r, refs, sps, t[r])
         out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
                             wind[r], off[r], voff[r], dt_s)
-        # ---- 3. per vehicle: the new state
-        new_t = (t[r] + dt_s).tolist()
-        for k, s, o, t2 in zip(rows, states, out.tolist(), new_t):
+        # ---- 3. per vehicle: the new state; its numbers also stay in x for the next step
+        t2_ = t[r] + dt_s
+        new_t = t2_.tolist()
+        x[r, 0] = t2_
+        x[r, 1:15] = out[:, 0:14]  # position, velocity, acceleration, integral, energy, charge
+        x[r, 15] = out[:, 15]  # landed (a landed row is read back from its state: its integral is zeroed there)
+        o_all = out.tolist()
+        pos_t = list(map(tuple, out[:, 0:3].tolist()))
+        vel_t = list(map(tuple, out[:, 3:6].tolist()))
+        acc_t = list(map(tuple, out[:, 6:9].tolist()))
+        int_t = list(map(tuple, out[:, 9:12].tolist()))
+        yaw_step, _new, VehicleState = model.yaw_step, _new_state, _VehicleState
+        for k, s, o, t2, p3, v3, a3, i3 in zip(rows, states, o_all, new_t, pos_t, vel_t, acc_t, int_t):
             v = vehicles[k]
             landed = o[15] != 0.0
-            yaw, yaw_rate = model.yaw_step(s, landed, dt_s)
-            new = updated(s, {"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
-                              "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
-                              "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
-                              "charge_used_c": o[13], "power_w": o[14],
-                              "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
+            yaw, yaw_rate = yaw_step(s, landed, dt_s)
+            new = _new(VehicleState)  # state.updated, inlined (it runs for every row and step)
+            d = new.__dict__
+            d.update(s.__dict__)
+            d.update({"t_s": t2, "pos_ned_m": p3, "vel_ned_m_s": v3, "acc_ned_m_s2": a3, "yaw_rad": yaw,
+                      "yaw_rate_rad_s": yaw_rate, "landed": landed, "landed_since_s": t2 if landed else None,
+                      "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
+                      "vel_integral_ned_m_s2": i3 if not landed else _ZERO3})
+            b = before[k]
             if landed:
                 new = model._auto_disarm(new, v.inputs)
+                wrote[k] = None
+            else:  # x's row is new's numbers (and b's battery level and datalink flag, which the step kept) ...
+                wrote[k] = new if s is b else None  # ... unless the mode logic changed more than the numbers
             v.state = new
             v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
                                                          (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
