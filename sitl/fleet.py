@@ -32,7 +32,7 @@ from .vehicle import GLOBAL_IDS, Vehicle
 __all__ = ["Fleet", "FleetStats", "Clock", "ports_of"]
 
 _GPS_COLUMN = COLUMN[24]  # MAVLINK_MSG_ID_GPS_RAW_INT
-_GEO_COLUMN = [msgid in GLOBAL_IDS for msgid in STREAMABLE]  # the messages that report a geodetic position
+_GEO_COLUMNS = frozenset(COLUMN[msgid] for msgid in GLOBAL_IDS if msgid in COLUMN)  # those reporting a geodetic position
 
 
 class Clock(Protocol):
@@ -263,33 +263,27 @@ class Fleet:
             await clock.sleep(max(wait, clock.min_tick_s))
 
     def _telemetry(self, t_s: float) -> None:
-        rows, columns = self._table.due(t_s)  # row-major: link by link, a vehicle's links side by side
-        if not rows:
+        groups = self._table.due_by_row(t_s)  # row-major: link by link, a vehicle's links side by side
+        if not groups:
             return
-        links, geo_column = self._links, _GEO_COLUMN
+        links, geo_columns = self._links, _GEO_COLUMNS
         work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, msgid) in sending order
         need: list[Vehicle] = []
         gps: list[Vehicle] = []  # one entry per GPS_RAW_INT due from a vehicle in weather, in sending order
-        k, n = 0, len(rows)
-        while k < n:
-            row = rows[k]
-            j = k + 1
-            while j < n and rows[j] == row:
-                j += 1
+        for row, cols in groups:
             link = links[row]
-            if not link.unheard(j - k):
+            if not link.unheard(len(cols)):
                 v = link.vehicle
-                due = [(link, STREAMABLE[c]) for c in columns[k:j]]
+                due = [(link, STREAMABLE[c]) for c in cols]
                 if work and work[-1][0] is v:
                     work[-1][1].extend(due)
                 else:
                     work.append((v, due))
-                if any(geo_column[c] for c in columns[k:j]):
+                if not geo_columns.isdisjoint(cols):
                     if v.needs_geo(due) and (not need or need[-1] is not v):
                         need.append(v)
                     if v.env is not None:
-                        gps.extend(v for c in columns[k:j] if c == _GPS_COLUMN)
-            k = j
+                        gps.extend(v for c in cols if c == _GPS_COLUMN)
         # the receivers' raw fixes for GPS_RAW_INT (weather only), drawn in the order the messages go out
         fixes = [(v, v.env.raw_fix(v.state)) for v in gps]
         if need or fixes:  # every geodetic position of the step in one vectorised call

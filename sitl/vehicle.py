@@ -253,7 +253,7 @@ class Vehicle:
         current = s.power_w / volt if volt > 0 else 0.0
         remaining = 100.0 * (1.0 - s.energy_used_j / max(p.battery_energy_j, 1.0))
         return (min(int(volt * 1000), 65534), min(int(current * 100), 32767),
-                max(0, min(100, int(round(remaining)))))
+                max(0, min(100, round(remaining))))
 
     def _msg_sys_status(self, link):
         mv, ca, rem = self._battery()
@@ -291,7 +291,7 @@ class Vehicle:
         c = self.config
         # lat, lon, alt; local x, y, z; q; approach x, y, z; time_usec
         return (M.MAVLink_home_position_message,
-                (int(round(c.home_lat_deg * 1e7)), int(round(c.home_lon_deg * 1e7)), int(round(c.home_alt_m * 1000)),
+                (round(c.home_lat_deg * 1e7), round(c.home_lon_deg * 1e7), round(c.home_alt_m * 1000),
                  0.0, 0.0, 0.0, _Q_LEVEL, 0.0, 0.0, 0.0, self._t_us()))
 
     def _msg_local_position_ned(self, link):
@@ -307,8 +307,8 @@ class Vehicle:
         lat, lon, alt = self._global()
         vn, ve, vd = s.vel_ned_m_s
         return (M.MAVLink_global_position_int_message,
-                (self._t_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                 int(round(-s.pos_ned_m[2] * 1000)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+                (self._t_ms(), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                 round(-s.pos_ned_m[2] * 1000), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
                  self._heading_cdeg()))
 
     def _msg_attitude(self, link):
@@ -333,7 +333,7 @@ class Vehicle:
                if speed > 0.5 else 65535)
         # time_usec, fix_type 3D, lat, lon, alt, eph, epv, vel, cog, satellites_visible
         return (M.MAVLink_gps_raw_int_message,
-                (self._t_us(), 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), 80, 120,
+                (self._t_us(), 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 80, 120,
                  min(int(speed * 100), 65534), cog, 12))
 
     def _msg_vfr_hud(self, link):
@@ -596,5 +596,5 @@ def _as_int(value: float, lo: int, hi: int) -> Optional[int]:
 
 
 def _i16(x: float) -> int:
-    v = int(round(x))
+    v = round(x)
     return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
