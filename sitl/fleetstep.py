@@ -233,6 +233,9 @@ class FleetStep:
                 rows.append(k)
                 states.append(b)
                 continue
+            if not b.armed and b.landed and env is None and not notes[k]:  # parked: nothing to announce (_finish's)
+                v.state = v.seen = model.step(b, v.inputs, dt_s)
+                continue
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
                 self._finish(v, b, model.step(b, v.inputs, dt_s, None if env is None else env.air), notes[k])
                 continue
