@@ -45,7 +45,7 @@ _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _OFFBOARD = Mode.OFFBOARD
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
-_new_state = object.__new__
+_new_state, _set_dict = object.__new__, object.__setattr__
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -275,23 +275,19 @@ class FleetStep:
         x[r, 0] = t2_
         x[r, 1:15] = out[:, 0:14]  # position, velocity, acceleration, integral, energy, charge
         x[r, 15] = out[:, 15]  # landed (a landed row is read back from its state: its integral is zeroed there)
-        o_all = out.tolist()
-        pos_t = list(map(tuple, out[:, 0:3].tolist()))
-        vel_t = list(map(tuple, out[:, 3:6].tolist()))
-        acc_t = list(map(tuple, out[:, 6:9].tolist()))
-        int_t = list(map(tuple, out[:, 9:12].tolist()))
         yaw_step, _new, VehicleState = model.yaw_step, _new_state, _VehicleState
-        for k, s, o, t2, p3, v3, a3, i3 in zip(rows, states, o_all, new_t, pos_t, vel_t, acc_t, int_t):
+        for k, s, o, t2 in zip(rows, states, out.tolist(), new_t):
             v = vehicles[k]
             landed = o[15] != 0.0
             yaw, yaw_rate = yaw_step(s, landed, dt_s)
-            new = _new(VehicleState)  # state.updated, inlined (it runs for every row and step)
-            d = new.__dict__
-            d.update(s.__dict__)
-            d.update({"t_s": t2, "pos_ned_m": p3, "vel_ned_m_s": v3, "acc_ned_m_s2": a3, "yaw_rad": yaw,
-                      "yaw_rate_rad_s": yaw_rate, "landed": landed, "landed_since_s": t2 if landed else None,
-                      "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
-                      "vel_integral_ned_m_s2": i3 if not landed else _ZERO3})
+            d = s.__dict__.copy()  # state.updated, inlined (it runs for every row and step)
+            d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
+                      "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
+                      "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
+                      "charge_used_c": o[13], "power_w": o[14],
+                      "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
+            new = _new(VehicleState)
+            _set_dict(new, "__dict__", d)
             b = before[k]
             if landed:
                 new = model._auto_disarm(new, v.inputs)
@@ -301,7 +297,6 @@ class FleetStep:
             v.state = new
             v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
                                                          (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
-            b = before[k]
             # s is b and not landed: new differs from b in the numbers only (no failsafe, mode or arming to announce)
             if notes[k] or ((s is not b or landed) and (b.failsafe_count != new.failsafe_count or b.mode is not new.mode
                             or b.position_failsafe != new.position_failsafe or b.armed != new.armed)):
