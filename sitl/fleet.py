@@ -263,14 +263,21 @@ class Fleet:
             await clock.sleep(max(wait, clock.min_tick_s))
 
     def _telemetry(self, t_s: float) -> None:
-        groups = self._table.due_by_row(t_s)  # row-major: link by link, a vehicle's links side by side
-        if not groups:
+        rows, columns = self._table.due(t_s)  # row-major: link by link, a vehicle's links side by side
+        if not rows:
             return
         links, geo_columns = self._links, _GEO_COLUMNS
         work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, msgid) in sending order
         need: list[Vehicle] = []
         gps: list[Vehicle] = []  # one entry per GPS_RAW_INT due from a vehicle in weather, in sending order
-        for row, cols in groups:
+        k, n = 0, len(rows)
+        while k < n:  # (a Python scan: at some 60 due streams a step, faster than numpy's run boundaries)
+            row = rows[k]
+            j = k + 1
+            while j < n and rows[j] == row:
+                j += 1
+            cols = columns[k:j]
+            k = j
             link = links[row]
             if not link.unheard(len(cols)):
                 v = link.vehicle

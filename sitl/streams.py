@@ -85,14 +85,3 @@ class StreamTable:
             nxt[r, c] = np.where(later <= t_s, t_s + interval, later)
         self._soonest_s = nxt.min() if nxt.size else np.inf  # a fleet not started has no links
         return r.tolist(), c.tolist()
-
-    def due_by_row(self, t_s: float) -> list[tuple[int, list[int]]]:
-        """:meth:`due` as ``(row, its columns)`` per row with something due, in row order (found with numpy, not a
-        loop over every due stream)."""
-        rows, columns = self.due(t_s)
-        if not rows:
-            return []
-        r = np.array(rows)
-        starts = np.flatnonzero(np.diff(r, prepend=-1)).tolist()
-        ends = starts[1:] + [len(rows)]
-        return [(rows[a], columns[a:b]) for a, b in zip(starts, ends)]
