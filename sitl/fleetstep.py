@@ -13,8 +13,12 @@ splits each step in three:
    modes' references stay per vehicle), the position and velocity shapers, the acceleration and jerk limits,
    then either the still-air integration of ``model.step`` or the drag and tilt-limited thrust of
    :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle;
-3. per vehicle again: the new state (``state.updated``, not ``dataclasses.replace``, which cost more than the
-   whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+3. per vehicle again: the new state (``state.updated``, inlined; not ``dataclasses.replace``, which cost more than
+   the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+
+The rows' numbers stay in an array between steps; only the rows whose state was replaced since (a setpoint, a
+command, a parked vehicle's step) are read back from their states. A vehicle following a live offboard setpoint
+skips the mode logic's call (it would return the state itself), and a parked one the announcements' check.
 
 A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles in still
 air (:data:`STILL_AIR_MIN`) step alone, where the pass would cost more than it saves. A vehicle's flight
