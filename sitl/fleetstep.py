@@ -13,8 +13,12 @@ splits each step in three:
    modes' references stay per vehicle), the position and velocity shapers, the acceleration and jerk limits,
    then either the still-air integration of ``model.step`` or the drag and tilt-limited thrust of
    :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle;
-3. per vehicle again: the new state (``state.updated``, not ``dataclasses.replace``, which cost more than the
-   whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+3. per vehicle again: the new state (``state.updated``, inlined; not ``dataclasses.replace``, which cost more than
+   the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
+
+The rows' numbers stay in an array between steps; only the rows whose state was replaced since (a setpoint, a
+command, a parked vehicle's step) are read back from their states. A vehicle following a live offboard setpoint
+skips the mode logic's call (it would return the state itself), and a parked one the announcements' check.
 
 A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles in still
 air (:data:`STILL_AIR_MIN`) step alone, where the pass would cost more than it saves. A vehicle's flight
@@ -34,7 +38,7 @@ import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
-from .state import AirInputs, Estimate, Mode, updated
+from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -42,8 +46,10 @@ if TYPE_CHECKING:
 __all__ = ["FleetStep"]
 
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
+_OFFBOARD = Mode.OFFBOARD
 _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose reference reads the (estimated) altitude
 _NAN = math.nan
+_new_state, _set_dict = object.__new__, object.__setattr__
 _ZERO3 = (0.0, 0.0, 0.0)
 
 
@@ -81,6 +87,13 @@ def _drag(c: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``aero._drag`` on (M, 3) velocities: c·|v|·v."""
     speed = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
     return (c * speed)[:, None] * v
+
+
+def _sub(r, idx, m: int):
+    """Rows ``r`` (an index array, or ``slice(None)``: all ``m``) at positions ``idx`` (a list or an index array)."""
+    if isinstance(r, slice):
+        return r if len(idx) == m else np.asarray(idx, dtype=np.intp)
+    return r[idx]
 
 
 class _Params:
@@ -152,6 +165,10 @@ class FleetStep:
         self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
         self._params = _Params(self.vehicles)
         self._sp_cache: dict[int, tuple] = {}  # id(setpoint) -> (setpoint, _sp_row); the stream renews it at 20 Hz
+        # (N, 18) numbers of each row's state (see advance), valid for the rows whose state is still the one
+        # written there last step: most rows most steps, so only the others are read back from their states
+        self._x = np.zeros((len(self.vehicles), 18))
+        self._wrote: list = [None] * len(self.vehicles)
 
     def advance(self, dt_s: float) -> None:
         for v in self.alone:
@@ -163,26 +180,33 @@ class FleetStep:
             self._params = _Params(vehicles)
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
-        for v in vehicles:
+        before = []
+        for v in vehicles:  # a vehicle's mission touches only its own state and links
             if v.upload is not None:  # both return at once otherwise
                 services.mission_tick(v)
             if v.run is not None or not v.fence.empty:
                 services.mission_step(v)
-        before = [v.state for v in vehicles]
-        # one flat list of floats: numpy takes it in a quarter of the time of a list of mixed-type tuples
-        x = np.array([c for v, b in zip(vehicles, before)
-                      for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                                b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost,
-                                _NAN if v.gcs_heard_s is None else b.t_s - v.gcs_heard_s)], dtype=float).reshape(n, 19)
+            before.append(v.state)
+        # the rows' numbers: those written last step where the state is still that one, else read from the state
+        # (a setpoint, a command, a mission step replaced it), as one flat list of floats (numpy takes it in a
+        # quarter of the time of a list of mixed-type tuples)
+        x, wrote = self._x, self._wrote
+        dirty = [k for k, b in enumerate(before) if b is not wrote[k]]
+        if dirty:
+            x[dirty] = np.array([c for k in dirty for b in (before[k],)
+                                 for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                                           b.energy_used_j, b.charge_used_c, b.landed, b.battery_level,
+                                           b.datalink_lost)], dtype=float).reshape(len(dirty), 18)
+        heard = np.array([_NAN if v.gcs_heard_s is None else v.gcs_heard_s for v in vehicles], dtype=float)
         notes: list = [()] * n
-        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 18], x[:, 17] != 0.0)).tolist()
+        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 0] - heard, x[:, 17] != 0.0)).tolist()
         for k in act:
             v = vehicles[k]
             silence = None if v.gcs_heard_s is None else before[k].t_s - v.gcs_heard_s
             before[k], notes[k] = failsafe.check(before[k], v.inputs, silence)
             v.state = b = before[k]
-            x[k, :16] = (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
-                         b.energy_used_j, b.charge_used_c, b.landed)
+            x[k] = (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
+                    b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost)
         t, pos, vel, acc, integral = x[:, 0], x[:, 1:4], x[:, 4:7], x[:, 7:10], x[:, 10:13]
         energy, charge = x[:, 13], x[:, 14]
         wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
@@ -198,6 +222,24 @@ class FleetStep:
         cache = self._sp_cache
         for k, (v, b) in enumerate(zip(vehicles, before)):
             env = v.env
+            sp = b.setpoint
+            # Following a live offboard setpoint, in good air: _mode_logic and position_failsafe would return the
+            # state itself (no loss to act on, no fix lost), so neither is called (their own tests, in the same order)
+            if (b.mode is _OFFBOARD and b.armed and not b.landed and not b.guided_takeoff and sp is not None
+                    and (b.setpoint_in_mode or not v.inputs.ardupilot)
+                    and not b.t_s - sp.t_s > v.inputs.params.offboard_loss_s
+                    and (env is None or (ok[k] and b.position_lost_since_s is None))):
+                hit = cache.get(id(sp))
+                if hit is None or hit[0] is not sp:
+                    hit = cache[id(sp)] = (sp, _sp_row(sp))
+                sps.append(hit[1])
+                refs.append(None)
+                rows.append(k)
+                states.append(b)
+                continue
+            if not b.armed and b.landed and env is None and not notes[k]:  # parked: nothing to announce (_finish's)
+                v.state = v.seen = model.step(b, v.inputs, dt_s)
+                continue
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
                 self._finish(v, b, model.step(b, v.inputs, dt_s, None if env is None else env.air), notes[k])
                 continue
@@ -226,29 +268,43 @@ class FleetStep:
             self._sp_cache = {key: hit for key, hit in cache.items() if key in live}
         if not rows:
             return
-        r = np.array(rows)
+        # every row stepping (the usual case): slices, i.e. views, instead of some thirty gathers of the arrays
+        r = slice(None) if len(rows) == n else np.array(rows)
         ref = self._references(r, refs, sps, t[r])
         out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
                             wind[r], off[r], voff[r], dt_s)
-        # ---- 3. per vehicle: the new state
-        new_t = (t[r] + dt_s).tolist()
+        # ---- 3. per vehicle: the new state; its numbers also stay in x for the next step
+        t2_ = t[r] + dt_s
+        new_t = t2_.tolist()
+        x[r, 0] = t2_
+        x[r, 1:15] = out[:, 0:14]  # position, velocity, acceleration, integral, energy, charge
+        x[r, 15] = out[:, 15]  # landed (a landed row is read back from its state: its integral is zeroed there)
+        yaw_step, _new, VehicleState = model.yaw_step, _new_state, _VehicleState
         for k, s, o, t2 in zip(rows, states, out.tolist(), new_t):
             v = vehicles[k]
             landed = o[15] != 0.0
-            yaw, yaw_rate = model.yaw_step(s, landed, dt_s)
-            new = updated(s, {"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
-                              "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
-                              "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
-                              "charge_used_c": o[13], "power_w": o[14],
-                              "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
+            yaw, yaw_rate = yaw_step(s, landed, dt_s)
+            d = s.__dict__.copy()  # state.updated, inlined (it runs for every row and step)
+            d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
+                      "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
+                      "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
+                      "charge_used_c": o[13], "power_w": o[14],
+                      "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
+            new = _new(VehicleState)
+            _set_dict(new, "__dict__", d)
+            b = before[k]
             if landed:
                 new = model._auto_disarm(new, v.inputs)
+                wrote[k] = None
+            else:  # x's row is new's numbers (and b's battery level and datalink flag, which the step kept) ...
+                wrote[k] = new if s is b else None  # ... unless the mode logic changed more than the numbers
             v.state = new
             v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
                                                          (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
-            if notes[k] or before[k].failsafe_count != new.failsafe_count or before[k].mode is not new.mode \
-                    or before[k].position_failsafe != new.position_failsafe or before[k].armed != new.armed:
-                for severity, text in failsafe.announce(before[k], new, list(notes[k])):
+            # s is b and not landed: new differs from b in the numbers only (no failsafe, mode or arming to announce)
+            if notes[k] or ((s is not b or landed) and (b.failsafe_count != new.failsafe_count or b.mode is not new.mode
+                            or b.position_failsafe != new.position_failsafe or b.armed != new.armed)):
+                for severity, text in failsafe.announce(b, new, list(notes[k])):
                     v.statustext(severity, text)
 
     @staticmethod
@@ -261,14 +317,14 @@ class FleetStep:
     def _references(self, r: np.ndarray, refs: list, sps: list, t: np.ndarray) -> np.ndarray:
         """(M, 15) references of rows ``r``: ``refs[j]`` where given, else the offboard setpoint ``sps[j]``
         extrapolated as ``model._reference`` does (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
-        m = len(r)
+        m = len(refs)
         out = np.empty((m, 15))
         slow = [j for j, x in enumerate(refs) if x is not None]
         if slow:
             out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
         fast = [j for j, x in enumerate(sps) if x is not None]
         if fast:
-            P, rr = self._params, r[fast]
+            P, rr = self._params, _sub(r, fast, m)
             sp = np.array([c for j in fast for c in sps[j]], dtype=float).reshape(len(fast), 10)
             p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
             tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
@@ -304,8 +360,11 @@ class FleetStep:
         big = err > 1e-9
         s = np.where(big, _shaper(err, kp, a_corr) / np.where(big, err, 1.0), 0.0)
         both = has[:, 0] & has[:, 1]
-        vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
-        vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
+        if both.all():  # every row has a horizontal position (the usual case): the per-axis shapers go unused
+            vtn, vte = ref[:, 3] + en * s, ref[:, 4] + ee * s
+        else:
+            vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
+            vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
         sp_h = _hypot(vtn, vte)
         xy_limit = ref[:, 12]
         over = sp_h > xy_limit
@@ -318,7 +377,8 @@ class FleetStep:
         # ---- acceleration command, per-axis limits, then jerk limit
         fb = ref[:, 9:12] != 0.0
         vt = np.stack([vtn, vte, vtd], 1)
-        cmd = ref[:, 6:9] + np.where(fb, model.KV * (vt - seen_vel), 0.0)
+        feedback = model.KV * (vt - seen_vel)
+        cmd = ref[:, 6:9] + (feedback if fb.all() else np.where(fb, feedback, 0.0))
         lim = a_lim[:, None]
         cmd = _clip(cmd, -lim, lim)
         dj = (P.jerk_max[r] * dt_s)[:, None]
@@ -327,12 +387,16 @@ class FleetStep:
         pos2, vel2 = np.empty_like(pos), np.empty_like(vel)
         integral2 = integral.copy()  # still air: the integral is not stepped
         w = np.flatnonzero(weather)
-        if len(w):
-            pos2[w], vel2[w], integral2[w] = self._moving_air(r[w], acc2[w], vt[w] - seen_vel[w], seen_vel[w],
-                                                              pos[w], vel[w], wind[w], integral[w], dt_s)
-        c = np.flatnonzero(~weather)
-        if len(c):
-            pos2[c], vel2[c] = self._still_air(r[c], acc[c], acc2[c], pos[c], vel[c], dt_s)
+        m = len(acc)
+        if not len(w):  # all in still air
+            pos2, vel2 = self._still_air(r, acc, acc2, pos, vel, dt_s)
+        elif len(w) == m:  # all in weather
+            pos2, vel2, integral2 = self._moving_air(r, acc2, vt - seen_vel, seen_vel, pos, vel, wind, integral, dt_s)
+        else:
+            pos2[w], vel2[w], integral2[w] = self._moving_air(_sub(r, w, m), acc2[w], vt[w] - seen_vel[w],
+                                                              seen_vel[w], pos[w], vel[w], wind[w], integral[w], dt_s)
+            c = np.flatnonzero(~weather)
+            pos2[c], vel2[c] = self._still_air(_sub(r, c, m), acc[c], acc2[c], pos[c], vel[c], dt_s)
         # ---- touchdown
         down = (pos2[:, 2] >= 0.0) & (vel2[:, 2] >= 0.0)
         pos2[:, 2] = np.where(down | (pos2[:, 2] > 0.0), 0.0, pos2[:, 2])
