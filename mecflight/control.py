@@ -26,9 +26,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from planner.exact import exact_offloading
 from planner.instance import Instance
+from planner.jtoratc import feasible_allocation, kkt_problem
 from planner.model import Weights, channel_gain, objective_weights, rate_bps, uav_user_distance_m
 from planner.plan import Plan
+from planner.queued import queued_slot_step
 from planner.queueing import QueueState
 from planner.scenario import Scenario
 
@@ -82,12 +85,6 @@ class SlotStep:
                available: np.ndarray) -> SlotDecision:
         """One slot: task_bits, cycles_per_bit, deadline_s (n_user,) (bits 0: no task); uav_pos_m (n_uav, 2);
         servers (n_uav,), devices (n_user,) the queues now; available (n_uav,) servers that may take tasks."""
-        # The solvers are imported here, not with the module: every `fly` imports this one, an open-loop flight
-        # never decides (scipy's optimisers cost a third of a second per command).
-        from planner.exact import exact_offloading
-        from planner.jtoratc import feasible_allocation, kkt_problem
-        from planner.queued import queued_slot_step
-
         t0 = time.perf_counter()
         s = self.scenario
         rate = self.rates_bps(uav_pos_m)

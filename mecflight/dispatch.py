@@ -40,7 +40,9 @@ from typing import TYPE_CHECKING, Awaitable, Callable, Mapping, Protocol
 
 import numpy as np
 
+from planner.jtoratc import feasible_allocation
 from planner.model import channel_gain, evaluate, objective_weights, rate_bps, uav_user_distance_m
+from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
 from planner.instance import Instance
 from planner.plan import Plan
 from planner.queueing import QueueState, admit
@@ -482,10 +484,6 @@ class Dispatcher:
     def _reassign(self, tasks: list[Task], now: float) -> None:
         if not tasks:
             return
-        # The solvers load when a UAV is lost, not with every `fly` (scipy's optimisers cost a third of a second).
-        from planner.jtoratc import feasible_allocation
-        from planner.offloading import Strategy, cpu_estimate, offload_costs, solve_offloading
-
         s, inst, d = self.plan.scenario, self.plan.instance, self.plan.decisions
         slots = sorted({t.slot for t in tasks})
         w = objective_weights(s, inst)

@@ -36,8 +36,10 @@ import numpy as np
 
 from planner.constraints import check_constraints
 from planner.instance import Instance
+from planner.jtoratc import plan_jtoratc
 from planner.model import Decisions, evaluate
 from planner.plan import Plan
+from planner.queued import queued_slot_step
 from planner.queueing import QueueState
 from planner.scenario import Scenario
 
@@ -120,7 +122,6 @@ def carried_backlog(plan: Plan, current: Decisions, snapshot, first: int, surviv
     cycles_per_bit, deadline_s), each (n_user,), of a slot already released, else None and the forecast's — at
     the plan in effect's positions, the lost servers not offered."""
     from mecflight.control import SlotStep
-    from planner.queued import queued_slot_step  # the solvers load with the first replan, not with every `fly`
 
     s = plan.scenario
     k, servers, devices = snapshot if snapshot is not None else (0, (QueueState(),) * s.uav.count,
@@ -168,8 +169,6 @@ def remaining_problem(plan: Plan, current: Decisions, first: int, start_m: np.nd
 def replan_remaining(plan: Plan, current: Decisions, first: int, start_m: np.ndarray, survivors: list[int],
                      deadline_s: np.ndarray, backlog: Backlog | None = None) -> ReplanOutcome:
     """JTORATC on :func:`remaining_problem`, warm-started from the whole plan in effect; timed."""
-    from planner.jtoratc import plan_jtoratc  # the solvers load with the first replan, not with every `fly`
-
     t0 = time.perf_counter()
     sub, inst, warm = remaining_problem(plan, current, first, start_m, survivors, deadline_s, backlog)
     before = evaluate(sub, inst, warm).metrics.objective
