@@ -251,7 +251,8 @@ def pack_rows(cls: type, values: tuple) -> tuple[bytes, int, list[int]]:
         column = np.asarray(values[position])
         target = rows.dtype[i]
         if code in "fd":
-            cast = column.astype(target)
+            with np.errstate(over="ignore"):  # an overflow to inf is what the next line refuses, not a warning
+                cast = column.astype(target)
             if not np.array_equal(np.isfinite(cast), np.isfinite(column)):
                 raise ValueError(f"{cls.__name__}: a value does not fit a float32")
         else:
