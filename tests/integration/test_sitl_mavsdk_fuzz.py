@@ -90,8 +90,10 @@ async def test_two_mavsdk_instances_fly_both_vehicles_after_one_was_fuzzed(port_
         senders = [await mav_client(14540 + port_offset), await mav_client(14540 + port_offset + 37)]
         for k, data in enumerate(hostile_datagrams()):
             senders[k % 2].send_raw(data, to=api)
-            if k % 40 == 39:
-                await asyncio.sleep(0.002)  # paced, so loopback buffers do not drop them
+            if k % 10 == 9:
+                # paced, so loopback buffers do not drop them: the vehicle reads one datagram per loop turn, and on
+                # a slow or loaded machine 40 per 2 ms outran it (1000 frames were never reached)
+                await asyncio.sleep(0.002)
         await senders[0].until(lambda: v0.api_link.frames_received >= 1000, timeout=20)
         await asyncio.sleep(0.3)
         for sender in senders:
