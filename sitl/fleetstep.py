@@ -20,8 +20,8 @@ The rows' numbers stay in an array between steps; only the rows whose state was 
 command, a parked vehicle's step) are read back from their states. A vehicle following a live offboard setpoint
 skips the mode logic's call (it would return the state itself), and a parked one the announcements' check.
 
-A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles in still
-air (:data:`STILL_AIR_MIN`) step alone, where the pass would cost more than it saves. A vehicle's flight
+A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles
+(:data:`PASS_MIN`), in still air or in weather, step alone, where the pass would cost more than it saves. A vehicle's flight
 equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
 hypotenuses are ``math.hypot``'s, since numpy's rounds differently in about 0.5 % of cases), in weather to
 floating-point tolerance (numpy's ``exp``/``log`` in the air's filters) — tests/unit/test_fleet_step.py.
@@ -43,7 +43,7 @@ from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState
 if TYPE_CHECKING:
     from .vehicle import Vehicle
 
-__all__ = ["FleetStep"]
+__all__ = ["FleetStep", "PASS_MIN"]
 
 _OK, _LOST = AirInputs(), AirInputs(position_ok=False)
 _OFFBOARD = Mode.OFFBOARD
@@ -144,20 +144,21 @@ class _Params:
         return self.ardupilot | datalink_lost | (silence_s > self.gcs_timeout_s) | (px4_level > level)
 
 
-STILL_AIR_MIN = 24
-"""Fewer still-air vehicles than this, and none in weather, step alone (``Vehicle.advance``): the numpy pass
-costs about 0.6 ms a step whatever its size, which one vehicle's scalar step (about 30 µs) only repays from
-about 20 vehicles on (measured in-process), and a few vehicles at a high speed-up or in virtual time must stay
-fast. Either way the flight is the same to the bit."""
+PASS_MIN = 24
+"""Fewer vehicles than this step alone (``Vehicle.advance``, each with its own environment): the numpy pass costs
+about 0.6 ms a step in still air and 1-1.7 ms in weather (the air's filters) whatever its size, which one
+vehicle's scalar step (about 30 µs in still air, 60-100 µs in weather) only repays from about 20 vehicles on
+(measured in-process), and a few vehicles at a high speed-up or in virtual time must stay fast. In still air the
+flight is the same to the bit either way, in weather to floating-point tolerance (see the module docstring)."""
 
 
 class FleetStep:
     """Steps ``vehicles`` by ``dt_s``: in one numpy pass (rows with an environment also step their air), or,
-    for a few vehicles in still air only (fewer than ``still_air_min``), each alone."""
+    for a few vehicles (fewer than ``pass_min``), each alone."""
 
-    def __init__(self, vehicles: list["Vehicle"], still_air_min: int = STILL_AIR_MIN) -> None:
+    def __init__(self, vehicles: list["Vehicle"], pass_min: int = PASS_MIN) -> None:
         vehicles = list(vehicles)
-        few = all(v.env is None for v in vehicles) and len(vehicles) < still_air_min
+        few = len(vehicles) < pass_min
         self.alone = vehicles if few else []
         self.vehicles = [] if few else vehicles
         self._weather = np.array([v.env is not None for v in self.vehicles], dtype=bool)

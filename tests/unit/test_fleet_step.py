@@ -95,7 +95,7 @@ def test_the_fleet_step_equals_each_vehicle_stepped_alone_in_any_order():
     configs = _configs()
     alone = _vehicles(configs)
     fleet = _vehicles(configs)
-    stepper = FleetStep(list(reversed(fleet)))
+    stepper = FleetStep(list(reversed(fleet)), pass_min=1)  # in the pass, however few
     steps = int(12.0 / DT)
     _fly(alone, steps, lambda k: [v.advance(DT) for v in alone])
     _fly(fleet, steps, lambda k: stepper.advance(DT))
@@ -114,7 +114,7 @@ def test_a_vehicle_joins_the_fleet_where_it_left_off():
     steps = int(3.0 / DT)
     _fly(alone, 2 * steps, lambda k: [v.advance(DT) for v in alone])
     _fly(both, steps, lambda k: [v.advance(DT) for v in both])
-    stepper = FleetStep(both)
+    stepper = FleetStep(both, pass_min=1)
     _fly(both, steps, lambda k: stepper.advance(DT))
     for a, f in zip(alone, both):
         _compare(a, f)
@@ -122,6 +122,6 @@ def test_a_vehicle_joins_the_fleet_where_it_left_off():
 
 def test_an_attached_environment_refuses_to_step_itself():
     v = _vehicles(_configs()[:1])[0]
-    FleetStep([v])
+    FleetStep([v], pass_min=1)
     with pytest.raises(RuntimeError, match="fleet"):
         v.advance(DT)

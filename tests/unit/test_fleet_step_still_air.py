@@ -93,7 +93,7 @@ def _fly(vehicles: list[Vehicle], seconds: float, stepper) -> None:
 
 def test_still_air_fleet_step_is_the_single_step_to_the_bit():
     alone, fleet = _vehicles(), _vehicles()
-    stepper = FleetStep(list(reversed(fleet)), still_air_min=1)  # in the numpy pass, however few
+    stepper = FleetStep(list(reversed(fleet)), pass_min=1)  # in the numpy pass, however few
     assert not stepper.alone
     _fly(alone, 20.0, lambda: [v.advance(DT) for v in alone])
     _fly(fleet, 20.0, lambda: stepper.advance(DT))
@@ -114,11 +114,17 @@ def test_still_air_fleet_step_is_the_single_step_to_the_bit():
     assert by["circle"].state.mode is Mode.OFFBOARD and by["circle"].state.failsafe_count == 0
 
 
-def test_a_few_vehicles_in_still_air_step_alone_and_many_together():
-    """Below STILL_AIR_MIN still-air vehicles the pass costs more than it saves; the flight is the same."""
-    from sitl.fleetstep import STILL_AIR_MIN
+def test_a_few_vehicles_step_alone_and_many_together():
+    """Below PASS_MIN vehicles the pass costs more than it saves; the flight is the same."""
+    from sitl.fleetstep import PASS_MIN
+    from sitl.weather import WeatherConfig
 
     few = _vehicles()[:3]
     assert FleetStep(few).alone == few
-    many = [Vehicle(VehicleConfig(instance=i), lambda: 0.0) for i in range(STILL_AIR_MIN)]
+    windy = [Vehicle(VehicleConfig(instance=i, weather=WeatherConfig(wind_speed_m_s=5.0)), lambda: 0.0) for i in range(2)]
+    stepper = FleetStep(windy)
+    assert stepper.alone == windy and stepper.air is None  # in weather too: each with its own air
+    stepper.advance(0.02)
+    assert all(v.state.t_s > 0.0 and v.env.truth_log for v in windy)
+    many = [Vehicle(VehicleConfig(instance=i), lambda: 0.0) for i in range(PASS_MIN)]
     assert not FleetStep(many).alone and FleetStep(many).vehicles == many
