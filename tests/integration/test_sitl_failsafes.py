@@ -20,7 +20,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import Fleet, Mode, default_configs
+from sitl import Fleet, Mode, default_configs, model
 from sitl.config import Personality
 from tests.support.processes import stop_process
 
@@ -62,8 +62,9 @@ async def test_px4_gcs_loss_lands_after_com_dl_loss_t(port_offset, mav_client):
             assert time.monotonic() < deadline, v.state
             gcs.send(hb)
             await asyncio.sleep(1.0 / speedup)
-        gcs.send(hb)
-        await _until(v, lambda s: v.gcs_heard_s is not None and s.t_s - v.gcs_heard_s < 0.5, 10)
+        heard_before = v.gcs_heard_s
+        gcs.send(hb)  # the last one: heard when gcs_heard_s moves (a poll for "heard just now" can miss it under load)
+        await _until(v, lambda s: v.gcs_heard_s != heard_before, 10)
         last = v.gcs_heard_s
         mark = gcs.mark()
         await _until(v, lambda s: s.mode is Mode.LAND, (5.0 + 3.0) / speedup + 20)
@@ -89,8 +90,14 @@ async def test_ardupilot_low_battery_by_capacity_returns(port_offset, mav_client
         assert v.command(176, 1, 4).ok and v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 15.0).ok
         mark = gcs.mark()
         await _until(v, lambda s: s.mode is Mode.RTL, 60.0 / speedup + 30)
-        left_mah = 200.0 - v.state.charge_used_c / 3.6
-        assert 149.0 < left_mah < 150.0, left_mah  # at BATT_LOW_MAH
+        # The poll sees the switch up to a catch-up burst of physics late on a loaded machine (1 s of sim at x20):
+        # the charge left at the failsafe is what is left now plus what the current drew since
+        s = v.state
+        since_s = s.t_s - s.failsafe_at_s
+        assert 0.0 <= since_s < 5.0, since_s
+        drawn_mah = since_s * s.power_w / model.pack_voltage_v(s, v.inputs.params) / 3.6
+        left_mah = 200.0 - s.charge_used_c / 3.6 + drawn_mah
+        assert 149.0 < left_mah < 150.5, (left_mah, since_s)  # at BATT_LOW_MAH
         assert v.state.battery_level == 1
         text = await gcs.recv("STATUSTEXT", since=mark, pred=lambda m: "battery low" in m.text)
         assert text.text.endswith("rtl")

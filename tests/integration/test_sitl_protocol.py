@@ -365,11 +365,14 @@ async def test_battery_status_reports_propulsion_energy(port_offset, mav_client)
         assert v.command(400, 1.0).ok and v.command(22).ok
         await asyncio.sleep(1.0)  # ~20 s of sim flight
         mark = client.mark()
+        energy_at_mark_j = v.state.energy_used_j
         bat = await client.recv("BATTERY_STATUS", since=mark)
         energy_j = v.state.energy_used_j
         hover_w = v.config.propulsion.power_w(0.0)
         assert energy_j > 0.5 * 20 * hover_w
-        assert bat.energy_consumed * 100 == pytest.approx(energy_j, abs=2 * hover_w + 100)
+        # built between the mark (less the 1 s stream period: it may have waited in the socket) and its arrival,
+        # however far the physics caught up in between on a loaded machine; 100 J: the field's hJ resolution
+        assert energy_at_mark_j - 2 * hover_w - 100 <= bat.energy_consumed * 100 <= energy_j + 100
         assert bat.current_consumed > 0 and 0 < bat.battery_remaining < 100
         assert bat.voltages[0] > 20000 and bat.voltages[1] == 65535
         assert bat.current_battery == pytest.approx(hover_w / (bat.voltages[0] / 1000) * 100, rel=0.05)
