@@ -178,20 +178,25 @@ def clock_rate(rows: np.ndarray, speedup: float) -> float:
 
 
 async def check_clock(run: VehicleRun, clock, config: FlightConfig) -> float:
-    """The vehicle's time_boot_ms rate in mission seconds per wall second; refuse a mismatch with --speedup."""
+    """The vehicle's time_boot_ms rate in mission seconds per wall second; refuse a mismatch with --speedup.
+
+    A mismatch is measured again over a window three times as long (the first one's samples included) before it is
+    refused: on a loaded machine the SITL's physics stalls and catches up, and one wall second has read 14x on a
+    vehicle at x10. A vehicle that really runs at another rate reads the same again."""
     tel = run.telemetry
     n0 = len(tel.clock)
-    await asyncio.sleep(config.clock_check_wall_s)
-    rows = np.asarray(tel.clock[n0:], dtype=float).reshape(-1, 2)
-    if len(rows) < 5 or rows[-1, 0] - rows[0, 0] < 0.5 * config.clock_check_wall_s:
-        raise FlightError(run.name, "clock", f"too few time-stamped messages ({len(rows)}) in "
-                          f"{config.clock_check_wall_s:g} s wall to check the vehicle's clock")
     k = config.speedup
-    rate = clock_rate(rows, k)
-    if not abs(rate / k - 1.0) <= config.speedup_tolerance:
-        raise InputError("speedup", f"{k:g}", f"{run.name}'s clock (time_boot_ms) runs at {rate:.3g}x wall time; "
-                         f"pass --speedup {rate:.3g} or start the vehicles at {k:g}x")
-    return rate
+    for window_s in (config.clock_check_wall_s, 3.0 * config.clock_check_wall_s):
+        await asyncio.sleep(window_s)
+        rows = np.asarray(tel.clock[n0:], dtype=float).reshape(-1, 2)
+        if len(rows) < 5 or rows[-1, 0] - rows[0, 0] < 0.5 * config.clock_check_wall_s:
+            raise FlightError(run.name, "clock", f"too few time-stamped messages ({len(rows)}) in "
+                              f"{config.clock_check_wall_s:g} s wall to check the vehicle's clock")
+        rate = clock_rate(rows, k)
+        if abs(rate / k - 1.0) <= config.speedup_tolerance:
+            return rate
+    raise InputError("speedup", f"{k:g}", f"{run.name}'s clock (time_boot_ms) runs at {rate:.3g}x wall time; "
+                     f"pass --speedup {rate:.3g} or start the vehicles at {k:g}x")
 
 
 async def fly_fleet(plan: Plan, backends: list[VehicleBackend], clock, config: FlightConfig = FlightConfig(),

@@ -283,3 +283,43 @@ def test_clock_rate_follows_the_least_delayed_messages_not_a_burst():
     rows = np.stack([arrival, sent], axis=1)
     assert clock_rate(rows, 10.0) == pytest.approx(10.0, rel=0.02)
     assert clock_rate(np.stack([wall, 1.0 * wall], axis=1), 10.0) == pytest.approx(1.0)  # a x1 vehicle is seen
+
+
+
+class _GrowingLog(list):
+    """A telemetry clock log that gains ``windows[k]`` when the check reads it the k-th time (no wall clock)."""
+
+    def __init__(self, windows):
+        super().__init__()
+        self._windows = list(windows)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice) and self._windows:
+            self.extend(self._windows.pop(0))
+        return super().__getitem__(index)
+
+
+def _rows(rate: float, wall_s: tuple[float, float], sent0_s: float = 0.0, n: int = 50):
+    """(arrival wall s, vehicle s) of a vehicle at ``rate`` over ``wall_s``, its clock at ``sent0_s`` at the start."""
+    return [(w, sent0_s + rate * (w - wall_s[0])) for w in np.linspace(*wall_s, n)]
+
+
+@pytest.mark.parametrize("windows,expected", [
+    ([_rows(11.0, (0.0, 0.1))], 11.0),  # within the 20 % tolerance of x10: accepted from the first window
+    ([_rows(20.0, (0.0, 0.1)), _rows(20.0, (0.1, 0.4), 2.0, 150)], None),  # x20 in both: refused
+    # the physics catching up after a stall reads x14, then runs at x10: the longer window accepts it
+    ([_rows(14.0, (0.0, 0.1)), _rows(10.0, (0.1, 0.4), 1.4, 150)], 10.0),
+])
+def test_the_clock_check_measures_a_mismatch_again_before_refusing(windows, expected):
+    from types import SimpleNamespace
+
+    from mecflight.bridge.flight import check_clock
+
+    run = SimpleNamespace(name="uav0", telemetry=SimpleNamespace(clock=_GrowingLog(windows)))
+    config = FlightConfig(speedup=10.0, clock_check_wall_s=0.001)
+    if expected is None:
+        with pytest.raises(InputError, match="runs at 20x"):
+            asyncio.run(check_clock(run, None, config))
+    else:
+        assert asyncio.run(check_clock(run, None, config)) == pytest.approx(expected, rel=0.02)
+    assert not run.telemetry.clock._windows  # each window was read
