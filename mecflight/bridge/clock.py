@@ -12,7 +12,29 @@ import math
 import time
 from collections.abc import Callable
 
-__all__ = ["MissionClock", "precise_loop"]
+__all__ = ["MissionClock", "STEP_WAIT_FLOOR_WALL_S", "precise_loop", "step_wait_s"]
+
+# A bridge step's wait (a COMMAND_ACK, the first HEARTBEAT, telemetry after SET_MESSAGE_INTERVAL, a mode in
+# HEARTBEAT ...) lasts at least this many wall seconds: its limit is in mission seconds, and at --speedup 20 an
+# ACK wait of 3 mission s is 0.15 wall s, shorter than a loaded machine's scheduling stall. Below ×1.5 no step's
+# limit is under the floor, so real-time flights wait as before; in virtual time no wall time passes and the
+# mission-second limit stays as it is (VirtualMissionClock's floor is 0).
+STEP_WAIT_FLOOR_WALL_S = 2.0
+
+
+def step_wait_s(clock, mission_s: float, floor_wall_s: float | None = None) -> float:
+    """A step's wait limit in mission seconds: ``mission_s``, raised to the clock's wall floor.
+
+    The floor is the clock's ``step_floor_wall_s`` wall seconds (:data:`STEP_WAIT_FLOOR_WALL_S` on a wall clock,
+    0 on a virtual one; an injected clock without the attribute has none), i.e. ``floor × speedup`` mission
+    seconds; ``floor_wall_s`` replaces a non-zero clock floor (a per-item protocol timer's smaller one).
+    """
+    floor = getattr(clock, "step_floor_wall_s", 0.0)
+    if floor and floor_wall_s is not None:  # a clock without a floor (virtual time) keeps it off
+        floor = floor_wall_s
+    if not floor or not math.isfinite(mission_s):
+        return mission_s
+    return max(mission_s, floor * getattr(clock, "speedup", 1.0))
 
 
 class MissionClock:
@@ -23,6 +45,7 @@ class MissionClock:
     """
 
     kind = "wall"
+    step_floor_wall_s = STEP_WAIT_FLOOR_WALL_S  # see step_wait_s
 
     def __init__(self, speedup: float = 1.0, timer: Callable[[], float] = time.perf_counter) -> None:
         if not speedup > 0:

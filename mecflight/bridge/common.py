@@ -28,6 +28,7 @@ import numpy as np
 from sitl.wire import (APM_MODES, PX4_AUTO_SUBMODES, PX4_MAIN_MODES, apm_mode_name, px4_custom_mode,  # noqa: F401
                        px4_mode_name)
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.frames import Geodetic
 
 __all__ = [
@@ -90,7 +91,14 @@ class VehicleInfo:
 
 @dataclass(frozen=True)
 class Timeouts:
-    """Per-step limits in mission seconds (the vehicle's clock)."""
+    """Per-step limits in mission seconds (the vehicle's clock).
+
+    On a wall clock every step's wait (heartbeat_s … offboard_s, land_s, a command's tries together) lasts at
+    least :data:`~mecflight.bridge.clock.STEP_WAIT_FLOOR_WALL_S` wall seconds (2 s), so a flight at
+    ``--speedup 20`` on a loaded machine does not time out an ACK that is merely late; in virtual time the limits
+    stay in mission seconds. ``link_loss_s``/``give_up_s`` have no floor: they are the flight's link-loss
+    semantics (docs/design.md §8), measured in mission time.
+    """
 
     heartbeat_s: float = 10.0
     command_s: float = 3.0  # one COMMAND_ACK (retried up to ``command_retries`` times)
@@ -313,7 +321,7 @@ class VehicleBackend(abc.ABC):
 
     async def _wait_state(self, pred, timeout_s: float, step: str, what: str) -> None:
         """Poll telemetry until ``pred()`` holds (telemetry arrives by callback; this only looks)."""
-        deadline = self.clock.now() + timeout_s
+        deadline = self.clock.now() + step_wait_s(self.clock, timeout_s)
         while not pred():
             if self.clock.now() >= deadline:
                 text = self.telemetry.last_statustext()
@@ -363,7 +371,7 @@ class VehicleBackend(abc.ABC):
 
     async def wait_landed(self, timeout_s: float, clock) -> None:
         """Wait until EXTENDED_SYS_STATE says on ground or the vehicle disarms."""
-        deadline = clock.now() + timeout_s
+        deadline = clock.now() + step_wait_s(clock, timeout_s)
         tel = self.telemetry
         while clock.now() < deadline:
             if (tel.landed_state is LandedState.ON_GROUND and tel.heartbeats) or (not tel.armed and tel.heartbeats):

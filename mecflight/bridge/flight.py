@@ -44,6 +44,7 @@ import numpy as np
 from planner.errors import InputError
 from planner.plan import Plan
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.bridge.common import FlightError, Timeouts, VehicleBackend, VehicleInfo, mode_name
 from mecflight.bridge.follow import Heard, LinkGap, LinkState, LinkWatch, link_step
 from mecflight.bridge.stream import Metronome, SetpointStream
@@ -463,7 +464,7 @@ class Flight:
         action, command_s, clock = self.config.end_action, self.config.timeouts.command_s, self.clock
         while True:
             try:
-                await asyncio.wait_for(run.backend.end(action, command_s), clock.wall_s(command_s) + 1.0)
+                await asyncio.wait_for(run.backend.end(action, command_s), clock.wall_s(step_wait_s(clock, command_s)) + 1.0)
                 break
             except (FlightError, asyncio.TimeoutError, OSError) as exc:
                 if clock.now() >= until_s:
@@ -483,7 +484,8 @@ class Flight:
         wait until the vehicle is down, bounded by the landing timeout or cut short by :meth:`skip_landing_wait`."""
         action, command_s = self.config.end_action, self.config.timeouts.command_s
         try:
-            await asyncio.wait_for(run.backend.end(action, command_s), self.clock.wall_s(command_s) + 1.0)
+            await asyncio.wait_for(run.backend.end(action, command_s),
+                                   self.clock.wall_s(step_wait_s(self.clock, command_s)) + 1.0)
             self._event(run, action, "commanded on abort")
         except (FlightError, asyncio.TimeoutError, OSError) as exc:
             self._event(run, action, f"could not command on abort: {exc}")

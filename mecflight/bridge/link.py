@@ -10,6 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.bridge.codec import FRAMES, Fields, MavlinkCodec, RawFrame, unpack_spec
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
@@ -172,7 +173,8 @@ class MavlinkLink:
     async def wait(self, fut: asyncio.Future, timeout_s: float, step: str, what: str) -> Any:
         """Await a waiter for at most ``timeout_s`` mission seconds."""
         try:
-            return await asyncio.wait_for(fut, self.clock.wall_s(timeout_s) if math.isfinite(timeout_s) else None)
+            return await asyncio.wait_for(fut, self.clock.wall_s(step_wait_s(self.clock, timeout_s))
+                                          if math.isfinite(timeout_s) else None)
         except asyncio.TimeoutError:
             raise FlightError(self.name, step, f"no {what} within {timeout_s:g} s") from None
 

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.bridge.common import (
     APM_GUIDED,
     PX4_MAIN_OFFBOARD,
@@ -88,7 +89,7 @@ class MavsdkBackend(VehicleBackend):
             self.client_setpoints.append((wall, t))
 
     def _wall(self, mission_s: float) -> float:
-        return self.clock.wall_s(mission_s)
+        return self.clock.wall_s(step_wait_s(self.clock, mission_s))
 
     async def _call(self, step: str, coro, timeout_s: float) -> Any:
         try:

@@ -26,6 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.bridge.codec import mavlink
 from mecflight.bridge.common import FlightError
 from mecflight.export import FRAME_GLOBAL, NAV_WAYPOINT, MissionItem
@@ -36,6 +37,7 @@ __all__ = ["MISSION_TYPES", "MissionClient", "TransferStats", "UploadStatus", "W
 MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
 ITEM_TIMEOUT_S = 1.5  # the protocol's default for the GCS side (the vehicle re-requests after 250 ms)
 RETRIES = 5
+ITEM_FLOOR_WALL_S = 0.5  # an item's wait on a wall clock, at any speed-up (RETRIES of them: 2.5 s); see step_wait_s
 _RESULT = {e: v.name.removeprefix("MAV_MISSION_") for e, v in mavlink.enums["MAV_MISSION_RESULT"].items()}
 _NON_POSITIONAL_FRAME = 2  # MAV_FRAME_MISSION: params 5-7 are not a position
 
@@ -120,7 +122,7 @@ class MissionClient:
         """The next message ``pred`` accepts within the item timeout, or None."""
         fut = self.link.waiter(lambda m: self._from_vehicle(m) and pred(m))
         try:
-            return await asyncio.wait_for(fut, self.clock.wall_s(self.item_timeout_s))
+            return await asyncio.wait_for(fut, self.clock.wall_s(step_wait_s(self.clock, self.item_timeout_s, ITEM_FLOOR_WALL_S)))
         except asyncio.TimeoutError:
             return None
 

@@ -36,6 +36,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from mecflight.bridge.clock import step_wait_s
 from mecflight.bridge.common import (
     APM_GUIDED,
     APM_MODES,
@@ -202,7 +203,7 @@ class PymavlinkBackend(VehicleBackend):
         """COMMAND_LONG with retries (``confirmation`` counts them); returns the MAV_RESULT, raises if refused."""
         sysid, compid = self._target()
         p = (list(params) + [0.0] * 7)[:7]
-        per_try = timeout_s / self.command_retries
+        per_try = step_wait_s(self.clock, timeout_s) / self.command_retries  # the floor covers the tries together
         name = _CMD.get(command, str(command))
         for attempt in range(self.command_retries):
             fut = self.link.waiter(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and self._from_vehicle(m))
@@ -379,7 +380,7 @@ class PymavlinkBackend(VehicleBackend):
     async def read_param(self, name: str, timeout_s: float) -> float | None:
         """A parameter's value by PARAM_REQUEST_READ (retried), None when the vehicle does not answer for it."""
         sysid, compid = self._target()
-        per_try = timeout_s / self.command_retries
+        per_try = step_wait_s(self.clock, timeout_s) / self.command_retries  # the floor covers the tries together
 
         def match(m: Any) -> bool:
             if m.get_type() != "PARAM_VALUE" or not self._from_vehicle(m):

@@ -132,6 +132,7 @@ class VirtualMissionClock(MissionClock):
     """
 
     kind = "virtual"
+    step_floor_wall_s = 0.0  # no wall time passes: a step's mission-second limit stays as it is
 
     def __init__(self, loop: asyncio.AbstractEventLoop | None = None, unix_epoch_s: float | None = None) -> None:
         self._loop = loop or asyncio.get_running_loop()
