@@ -50,6 +50,8 @@ from mecflight.bridge.common import (
     Autopilot,
     ConnectionFactory,
     FlightError,
+    GlobalPosition,
+    PositionVelocityNed,
     Telemetry,
     VehicleBackend,
     VehicleInfo,
@@ -147,21 +149,51 @@ class PymavlinkBackend(VehicleBackend):
 
     def _readers(self) -> dict:
         """The position streams (30 of a vehicle's 35 read messages a second) straight from their frames' values:
-        what :meth:`_on_message` does for them (MissionProgress reads neither)."""
+        what :meth:`_on_message` does for them (MissionProgress reads neither), i.e. :meth:`Telemetry.heard` and
+        ``add_local``/``add_global``/``add_clock`` in one call each (a fleet's bridge takes ~200 000 of them a
+        flight: the calls between were a fifth of its receive path)."""
         tel = self.telemetry
-        heard = tel.heard
+        silence_s, silences, local, glob, stamps = tel.SILENCE_S, tel.silences, tel.local, tel.glob, tel.clock
+        new, pvn, gp = tuple.__new__, PositionVelocityNed, GlobalPosition
+        inf = -math.inf
 
-        def reader(add):
-            def read(values: tuple, sysid: int, t: float, wall: float) -> None:
-                info = self.info
-                if info is None or sysid == info.sysid:
-                    heard(t)
-                    add(values, t, wall)
-            return read
+        def read_local(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                boot = v[0] / 1000.0
+                local.append(new(pvn, (t, boot, v[1], v[2], v[3], v[4], v[5], v[6])))
+                stamps.append((wall, boot))
 
-        return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: reader(tel.add_local),
-                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: reader(tel.add_global),
-                mavlink.MAVLINK_MSG_ID_ATTITUDE: reader(tel.add_clock)}
+        def read_global(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                boot = v[0] / 1000.0
+                glob.append(new(gp, (t, boot, v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[4] * 1e-3)))
+                stamps.append((wall, boot))
+
+        def read_clock(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                stamps.append((wall, v[0] / 1000.0))
+
+        return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: read_local,
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: read_global,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: read_clock}
 
     def _on_heard(self, sysid: int, t: float) -> None:
         if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
@@ -317,13 +349,20 @@ class PymavlinkBackend(VehicleBackend):
         except ValueError:
             return None
         msgid, extra = cls.id, bytes((cls.crc_extra,))
-        setpoints, wall_now, encode, send = (self.telemetry.setpoints, self.clock.wall_now,
-                                             self.link.codec.encode_payload, self.link.send_frame)
+        link = self.link
+        setpoints, wall_now, encode, tlog, unix_us = (self.telemetry.setpoints, self.clock.wall_now,
+                                                      link.codec.encode_payload, link.tlog, self.clock.unix_us)
 
         def send_sample(k: int) -> None:
             setpoints.append((wall_now(), times[k], k))
             first = k * size
-            send(encode(msgid, extra, buf[first:first + lengths[k]]))
+            frame = encode(msgid, extra, buf[first:first + lengths[k]])
+            link.tx += 1  # link.send_frame(frame), inline: a fleet sends ~100 000 of these a flight
+            if tlog is not None:
+                tlog.write(unix_us(), frame)
+            pipe = link.pipe
+            if pipe is not None:
+                pipe.send(frame)
 
         return send_sample
 

@@ -108,6 +108,39 @@ class SetpointStream:
                 self.flight._event(run, "mission", f"slot 0 at t = {self._t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
         self.k = k + 1
 
+    def run_due(self, due_s: float, send: Callable[..., None], args: Callable[[], tuple]) -> bool:
+        """The samples due by clock time ``due_s``, each :meth:`check` → ``send(*args())`` → :meth:`advance`, as
+        :class:`Metronome` steps a stream; True when the stream ends here (stopped, or only its :meth:`tail` is
+        left). The same calls in the same order, with the common case (the link up, the vehicle in OFFBOARD, a
+        timeline sample) in one pass: a fleet's bridge sends ~20 setpoints a second per vehicle, and the method
+        calls between them were a third of the cost of sending one. ``args`` :meth:`index` (a backend's
+        ``timeline_sender``) is called as ``send(k)``."""
+        n, t_s, t0, follower, tel, run = self.n, self._t_s, self.t0, self.follower, self._tel, self.run
+        now, in_offboard, steady = self._now, self.backend.in_offboard, follower.steady
+        on_setpoint, in_mission = self.flight.observer.on_setpoint, self._in_mission
+        by_index = args == self.index
+        while True:
+            resume_task = self.resume_task
+            if not steady(now(), tel.last_message_t, tel.last_heartbeat_t, in_offboard(),
+                          resume_task is not None and not resume_task.done()) and not self.check():
+                return True  # check() after steady() said no: steady changed nothing, check asks Follower.step
+            k = self.k
+            if by_index:
+                send(k if k < n else n - 1)
+            else:
+                send(*args())
+            if k < n:  # advance()
+                run.sent += 1
+                on_setpoint(run, k, t_s[k])
+                if not self._mission_logged and in_mission[k]:
+                    self._mission_logged = True
+                    self.flight._event(run, "mission", f"slot 0 at t = {t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
+            self.k = k = k + 1
+            if self.stopped or k >= n - 1:  # not more() or tail(): past n - 1 the vehicle's task holds the last
+                return True
+            if t0 + t_s[k] > due_s:
+                return False
+
     def close(self) -> None:
         if self.resume_task is not None and not self.resume_task.done():
             self.resume_task.cancel()
@@ -139,7 +172,9 @@ class Metronome:
 
     def __init__(self, clock: Any) -> None:
         self.clock = clock
-        self._entries: list[tuple[SetpointStream, Callable[..., None], Callable[[], tuple], asyncio.Future]] = []
+        # [next due (clock s), stream, send, args, done]: the due is kept, not asked, between the ticks that
+        # step the stream (only they move it)
+        self._entries: list[list] = []
         self._timer: asyncio.TimerHandle | None = None
         self._due_s = math.inf
 
@@ -148,7 +183,7 @@ class Metronome:
         """``send(*args())`` (default ``args``: ``stream.setpoint``) at each of the stream's samples until it stops
         or reaches its :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
         done = asyncio.get_running_loop().create_future()
-        entry = (stream, send, args or stream.setpoint, done)
+        entry = [stream.due_s(), stream, send, args or stream.setpoint, done]
         self._entries.append(entry)
         self._schedule()
         try:
@@ -158,7 +193,7 @@ class Metronome:
                 self._entries.remove(entry)
 
     def _schedule(self) -> None:
-        due = min((e[0].due_s() for e in self._entries), default=math.inf)
+        due = min((e[0] for e in self._entries), default=math.inf)
         if self._timer is not None:
             if self._due_s <= due:
                 return
@@ -178,20 +213,16 @@ class Metronome:
             self._timer, self._due_s = None, math.inf
         ended = []
         for entry in list(self._entries):
-            stream, send, args, done = entry
-            if done.done() or stream.due_s() > due:
+            if entry[0] > due:
+                continue
+            _, stream, send, args, done = entry
+            if done.done():
                 continue
             try:
-                while True:
-                    if not stream.check():
-                        ends = True
-                        break
-                    send(*args())
-                    stream.advance()
-                    ends = not stream.more() or stream.tail()
-                    if ends or stream.due_s() > due:
-                        break
+                run_due = getattr(stream, "run_due", None)
+                ends = run_due(due, send, args) if run_due is not None else _run_due(stream, due, send, args)
                 if not ends:
+                    entry[0] = stream.due_s()
                     continue
                 done.set_result(None)
             except Exception as exc:  # noqa: BLE001 - the vehicle's task raises it, as its own loop would have
@@ -200,3 +231,16 @@ class Metronome:
         for entry in ended:
             self._entries.remove(entry)
         self._schedule()
+
+
+def _run_due(stream: Any, due_s: float, send: Callable[..., None], args: Callable[[], tuple]) -> bool:
+    """:meth:`SetpointStream.run_due` for any stream with its step methods (check, advance, more, tail, due_s)."""
+    while True:
+        if not stream.check():
+            return True
+        send(*args())
+        stream.advance()
+        if not stream.more() or stream.tail():
+            return True
+        if stream.due_s() > due_s:
+            return False

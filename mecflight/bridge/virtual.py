@@ -207,6 +207,7 @@ class _Transport(asyncio.DatagramTransport):
                  remote: tuple[str, int] | None) -> None:
         super().__init__()
         self._net, self._local, self._protocol, self._remote = net, local, protocol, remote
+        self._receive = protocol.datagram_received  # bound once: the network calls it for every datagram
         self._closing = False
         self._src = ("127.0.0.1", local[1]) if local[0] == "0.0.0.0" else local  # what receivers see as the sender
         # The endpoint each address sent to resolved to, valid while the network's bindings are those of
@@ -241,14 +242,28 @@ class _Transport(asyncio.DatagramTransport):
             target = self._peers[addr] if self._gen == net._gen else self._peer(addr)  # noqa: SLF001
         except (KeyError, TypeError):
             target = self._peer(addr)
-        net._carry(self._src, target, data if type(data) is bytes else bytes(data))  # noqa: SLF001
+        # net._carry(...), inline
+        stats = net.stats
+        stats.sent += 1
+        if target is None:
+            stats.no_endpoint += 1
+            return
+        net.in_transit += 1
+        queue = net._queue  # noqa: SLF001
+        queue.append((target, data if type(data) is bytes else bytes(data), self._src))
+        if len(queue) == 1:
+            net.loop.call_soon(net._deliver)  # noqa: SLF001
 
     def reaches(self, addr: tuple[str, int], frames: int = 0) -> bool:
         """Whether an endpoint holds ``addr`` now; if not, ``frames`` are counted as not built (``unheard_frames``).
 
         A sender may ask before encoding what it would send there (the built-in SITL's links do, see
         :class:`sitl.link.Link`): what nobody would receive then costs nothing, as it changes nothing."""
-        if self._peer(addr) is not None:
+        try:  # _peer's cache hit, inline: the SITL's links ask before every telemetry batch
+            target = self._peers[addr] if self._gen == self._net._gen else self._peer(addr)  # noqa: SLF001
+        except (KeyError, TypeError):
+            target = self._peer(addr)
+        if target is not None:
             return True
         self._net.stats.unheard_frames += frames
         return False
@@ -276,6 +291,7 @@ class _Transport(asyncio.DatagramTransport):
 
     def set_protocol(self, protocol) -> None:
         self._protocol = protocol
+        self._receive = protocol.datagram_received
 
     def get_write_buffer_size(self) -> int:
         return 0
@@ -351,7 +367,7 @@ class VirtualNetwork:
                 continue
             stats.delivered += 1
             try:
-                target._protocol.datagram_received(data, src)  # noqa: SLF001
+                target._receive(data, src)  # noqa: SLF001
             except Exception as exc:  # noqa: BLE001 - as the loop treats a failing callback: report, go on
                 self.loop.call_exception_handler({"message": "virtual datagram delivery failed", "exception": exc,
                                                   "protocol": target._protocol})  # noqa: SLF001
