@@ -51,6 +51,7 @@ from mecflight.bridge.common import (
     ConnectionFactory,
     FlightError,
     GlobalPosition,
+    LandedState,
     PositionVelocityNed,
     Telemetry,
     VehicleBackend,
@@ -148,9 +149,10 @@ class PymavlinkBackend(VehicleBackend):
             self.progress.update(msg, t)
 
     def _readers(self) -> dict:
-        """The position streams (30 of a vehicle's 35 read messages a second) straight from their frames' values:
-        what :meth:`_on_message` does for them (MissionProgress reads neither), i.e. :meth:`Telemetry.heard` and
-        ``add_local``/``add_global``/``add_clock`` in one call each (a fleet's bridge takes ~200 000 of them a
+        """The position streams (30 of a vehicle's 35 read messages a second), HEARTBEAT and EXTENDED_SYS_STATE
+        straight from their frames' values: what :meth:`_on_message` does for them (MissionProgress reads none of
+        them), i.e. :meth:`Telemetry.heard` and ``add_local``/``add_global``/``add_clock`` or the state fields of
+        :meth:`Telemetry.update` in one call each (a fleet's bridge takes ~200 000 of them a
         flight: the calls between were a fifth of its receive path)."""
         tel = self.telemetry
         silence_s, silences, local, glob, stamps = tel.SILENCE_S, tel.silences, tel.local, tel.glob, tel.clock
@@ -191,9 +193,37 @@ class PymavlinkBackend(VehicleBackend):
                     tel.last_message_t = t
                 stamps.append((wall, v[0] / 1000.0))
 
+        def read_heartbeat(v: tuple, sysid: int, t: float, wall: float) -> None:
+            # (custom_mode, type, autopilot, base_mode, system_status, mavlink_version): Telemetry.update's
+            info = self.info
+            if (info is None or sysid == info.sysid) and v[2] != 8:  # MAV_AUTOPILOT_INVALID: a GCS, not the vehicle
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                tel.last_heartbeat_t = t
+                tel.heartbeats += 1
+                tel.autopilot, tel.base_mode, tel.custom_mode, tel.system_status = v[2], v[3], v[0], v[4]
+
+        def read_extended_state(v: tuple, sysid: int, t: float, wall: float) -> None:
+            # (vtol_state, landed_state): Telemetry.update's
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                state = landed.get(v[1])
+                tel.landed_state = LandedState.UNKNOWN if state is None else state
+
+        landed = {int(s): s for s in LandedState}
         return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: read_local,
                 mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: read_global,
-                mavlink.MAVLINK_MSG_ID_ATTITUDE: read_clock}
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: read_clock,
+                mavlink.MAVLINK_MSG_ID_HEARTBEAT: read_heartbeat,
+                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: read_extended_state}
 
     def _on_heard(self, sysid: int, t: float) -> None:
         if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
