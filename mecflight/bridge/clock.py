@@ -12,7 +12,7 @@ import math
 import time
 from collections.abc import Callable
 
-__all__ = ["MissionClock", "STEP_WAIT_FLOOR_WALL_S", "precise_loop", "step_wait_s"]
+__all__ = ["MissionClock", "STEP_WAIT_FLOOR_WALL_S", "arrival_stamps", "precise_loop", "step_wait_s"]
 
 # A bridge step's wait (a COMMAND_ACK, the first HEARTBEAT, telemetry after SET_MESSAGE_INTERVAL, a mode in
 # HEARTBEAT ...) lasts at least this many wall seconds: its limit is in mission seconds, and at --speedup 20 an
@@ -78,6 +78,16 @@ class MissionClock:
         self._stamped_s = t
         return us
 
+    def stamps(self) -> tuple[float, float, int]:
+        """``(now(), wall_now(), unix_us(now()))`` from one timer reading: a datagram's arrival, in one call."""
+        w = self._timer()
+        t = (w - self._epoch) * self.speedup
+        if t == self._stamped_s:
+            return t, w, self._stamp_us
+        us = self._stamp_us = self._unix_epoch_us + int(round(t * 1e6))
+        self._stamped_s = t
+        return t, w, us
+
     async def sleep_until(self, mission_s: float) -> None:
         delay = (mission_s - self.now()) / self.speedup
         if delay > 0:
@@ -86,6 +96,21 @@ class MissionClock:
     async def sleep(self, mission_s: float) -> None:
         if mission_s > 0:
             await asyncio.sleep(mission_s / self.speedup)
+
+
+def arrival_stamps(clock) -> Callable[[], tuple[float, float, int]]:
+    """``() -> (now(), wall_now(), unix_us(now()))`` of ``clock``: :meth:`MissionClock.stamps` when the clock's
+    three readings are MissionClock's own, else the three calls (an injected clock, or one that shifts ``now``)."""
+    kind = type(clock)
+    if isinstance(clock, MissionClock) and (kind.now, kind.wall_now, kind.unix_us) == (
+            MissionClock.now, MissionClock.wall_now, MissionClock.unix_us):
+        return clock.stamps
+
+    def stamps() -> tuple[float, float, int]:
+        t = clock.now()
+        return t, clock.wall_now(), clock.unix_us(t)
+
+    return stamps
 
 
 def precise_loop() -> asyncio.AbstractEventLoop:

@@ -10,7 +10,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
-from mecflight.bridge.clock import step_wait_s
+from mecflight.bridge.clock import arrival_stamps, step_wait_s
 from mecflight.bridge.codec import FRAMES, Fields, MavlinkCodec, RawFrame, unpack_spec
 from mecflight.bridge.common import ConnectionFactory, Datagrams, FlightError
 from mecflight.bridge.tlog import TlogWriter
@@ -53,6 +53,8 @@ class MavlinkLink:
         self.readers = dict(readers) if readers else None
         # The clean-datagram path (_on_clean): each reader with its type's unpack, looked up once per type.
         self._value_readers = {msgid: (reader, *unpack_spec(msgid)) for msgid, reader in (readers or {}).items()}
+        # (now, wall_now, unix_us(now)) of an arrival in one call, when the clock offers it (MissionClock's stamps)
+        self._stamps = arrival_stamps(clock)
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self.rx = self.tx = 0
@@ -74,22 +76,22 @@ class MavlinkLink:
         self._waiters.clear()
 
     def _on_datagram(self, data: bytes) -> bool:
-        """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer)."""
-        if not self._waiters and self._unsigned:
-            frames = FRAMES.split(data)
-            if frames is not None:
-                return self._on_clean(data, frames)
-        return self._on_any(data)
+        """Handle one datagram; False when nothing in it was acceptable (the pipe then keeps its peer).
 
-    def _on_clean(self, data: bytes, frames: list[tuple[int, int, int, int, int]]) -> bool:
-        """:meth:`_on_any` for a clean datagram (``frames``: :meth:`sitl.wire.FrameCodec.split`'s) on an unsigned
-        link with no waiter pending: the same calls with the same arguments, in one pass and with the tlog's
-        records of the datagram written at once (the receivers send nothing from these calls, so the file's
-        order is the same). A virtual flight's telemetry takes this path: ~2 frames a datagram."""
-        clock, tlog = self.clock, self.tlog
-        t, wall = clock.now(), clock.wall_now()
+        A clean datagram (``frames``: :meth:`sitl.wire.FrameCodec.split`'s) on an unsigned link with no waiter
+        pending is handled here, as :meth:`_on_any` would: the same calls with the same arguments, in one pass
+        and with the tlog's records of the datagram written at once (the receivers send nothing from these
+        calls, so the file's order is the same). A virtual flight's telemetry takes this path: ~2 frames a
+        datagram, ~170 000 datagrams in a 39-vehicle flight."""
+        if self._waiters or not self._unsigned:
+            return self._on_any(data)
+        frames = FRAMES.split(data)
+        if frames is None:
+            return self._on_any(data)
+        t, wall, stamp_us = self._stamps()
+        tlog = self.tlog
         if tlog is not None:
-            tlog.write_frames(clock.unix_us(t), data, frames)
+            tlog.write_frames(stamp_us, data, frames)
         self.rx += len(frames)
         readers, reads, on_heard, on_message = self._value_readers, self.reads, self.on_heard, self.on_message
         for f in frames:

@@ -125,7 +125,7 @@ class PymavlinkBackend(VehicleBackend):
         self.info: VehicleInfo | None = None
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message,
-                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._on_heard,
+                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._heard_reader(),
                                 readers=self._readers())
         self.command_retries = max(1, command_retries)
         self._heartbeat_task: asyncio.Task | None = None
@@ -225,9 +225,22 @@ class PymavlinkBackend(VehicleBackend):
                 mavlink.MAVLINK_MSG_ID_HEARTBEAT: read_heartbeat,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: read_extended_state}
 
-    def _on_heard(self, sysid: int, t: float) -> None:
-        if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
-            self.telemetry.heard(t)
+    def _heard_reader(self) -> Callable[[int, float], None]:
+        """The link's ``on_heard``: :meth:`Telemetry.heard` for the vehicle's frames nobody reads (SYS_STATUS,
+        GPS_RAW_INT, VFR_HUD: ~100 000 in a 39-vehicle flight), filtered as Telemetry.update filters a message."""
+        tel = self.telemetry
+        silence_s, silences, inf = tel.SILENCE_S, tel.silences, -math.inf
+
+        def on_heard(sysid: int, t: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+
+        return on_heard
 
     async def open(self) -> None:
         await self.link.open()

@@ -1,4 +1,5 @@
-"""The backend's readers (positions, ATTITUDE, HEARTBEAT, EXTENDED_SYS_STATE from their frames' values) leave the
+"""The backend's readers (positions, ATTITUDE, HEARTBEAT, EXTENDED_SYS_STATE from their frames' values, and
+the frames nobody reads) leave the
 telemetry as the decoded messages do."""
 
 from __future__ import annotations
@@ -37,9 +38,10 @@ def _datagrams(rng: random.Random, n: int) -> list[bytes]:
                 mavlink.MAVLink_global_position_int_message(k * 50, rng.randrange(-900000000, 900000000),
                                                             rng.randrange(-1800000000, 1800000000), 500000, 20000,
                                                             0, 0, 0, 0),
-                mavlink.MAVLink_attitude_message(k * 50 + 7, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+                mavlink.MAVLink_attitude_message(k * 50 + 7, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                mavlink.MAVLink_sys_status_message(1, 1, 1, 200, 12000, 100, 80, 0, 0, 0, 0, 0, 0)]
         rng.shuffle(msgs)
-        out.append(b"".join(bytes(m.pack(mavs[rng.choice([1, 1, 2])])) for m in msgs[:rng.randrange(1, 6)]))
+        out.append(b"".join(bytes(m.pack(mavs[rng.choice([1, 1, 2])])) for m in msgs[:rng.randrange(1, 7)]))
     return out
 
 
@@ -48,12 +50,14 @@ def test_state_readers_record_what_the_messages_would(vehicle_sysid):
     fast, slow = (PymavlinkBackend("uav0", "fake:0", _Clock(), factory=_no_factory) for _ in range(2))
     slow.link.readers, slow.link._value_readers = None, {}  # noqa: SLF001 - every read type through on_message
     assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in fast.link._value_readers  # noqa: SLF001
+    # a frame nobody reads: Telemetry.heard, filtered as Telemetry.update filters a message
+    slow.link.on_heard = lambda sysid, t: (slow.info is None or sysid == slow.info.sysid) and slow.telemetry.heard(t)
     if vehicle_sysid is not None:
         fast.info = slow.info = type("Info", (), {"sysid": vehicle_sysid})()
     seen = set()
     for k, data in enumerate(_datagrams(random.Random(11), 400)):
         for b in (fast, slow):
-            b.clock.t = 0.05 * k + (0.9 if k > 200 else 0.0)  # one silence
+            b.clock.t = 0.05 * k + (0.9 if k > 200 else 0.0) + (0.7 if k > 300 else 0.0)  # two silences
             b.link._on_datagram(data)  # noqa: SLF001 - the pipe's callback
         seen.add(fast.telemetry.landed_state)
         assert dataclasses.asdict(fast.telemetry) == dataclasses.asdict(slow.telemetry), k
