@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import itertools
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
@@ -33,7 +34,8 @@ __all__ = ["build_report", "clock_record", "jobs_records", "link_record"]
 
 
 def _setpoint_timing(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
-    rows = np.asarray(run.telemetry.setpoints, dtype=float).reshape(-1, 3)
+    sent = run.telemetry.setpoints  # (wall_s, t, index) tuples: fromiter over them, not asarray (a tenth of its time)
+    rows = np.fromiter(itertools.chain.from_iterable(sent), dtype=float, count=3 * len(sent)).reshape(-1, 3)
     timeline = rows[rows[:, 2] >= 0]
     out: dict[str, Any] = {"setpoint_rate_hz": None, "setpoint_jitter_p99_ms": None, "setpoint_jitter_p50_ms": None,
                            "setpoints_sent": int(len(rows)), "timeline_setpoints": int(len(timeline)),
@@ -46,8 +48,9 @@ def _setpoint_timing(run: VehicleRun, result: FlightResult) -> dict[str, Any]:
     if span > 0:
         out["setpoint_rate_hz"] = _num((len(wall) - 1) / (span * k), 4)
     jitter = np.abs(np.diff(wall) - 1.0 / (result.setpoints.rate_hz * k)) * 1e3
-    out["setpoint_jitter_p50_ms"] = _num(float(np.percentile(jitter, 50)), 4)
-    out["setpoint_jitter_p99_ms"] = _num(float(np.percentile(jitter, 99)), 4)
+    p50, p99 = np.percentile(jitter, [50, 99]).tolist()
+    out["setpoint_jitter_p50_ms"] = _num(p50, 4)
+    out["setpoint_jitter_p99_ms"] = _num(p99, 4)
     return out
 
 

@@ -36,7 +36,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from mecflight.bridge.clock import step_wait_s
+from mecflight.bridge.clock import arrival_stamps, step_wait_s
 from mecflight.bridge.common import (
     APM_GUIDED,
     APM_MODES,
@@ -393,16 +393,17 @@ class PymavlinkBackend(VehicleBackend):
             return None
         msgid, extra = cls.id, bytes((cls.crc_extra,))
         link = self.link
-        setpoints, wall_now, encode, tlog, unix_us = (self.telemetry.setpoints, self.clock.wall_now,
-                                                      link.codec.encode_payload, link.tlog, self.clock.unix_us)
+        setpoints, stamps, encode, tlog = (self.telemetry.setpoints, arrival_stamps(self.clock),
+                                           link.codec.encode_payload, link.tlog)
 
         def send_sample(k: int) -> None:
-            setpoints.append((wall_now(), times[k], k))
+            _, wall, stamp_us = stamps()  # wall_now() and unix_us() from one reading (the sender runs in virtual time)
+            setpoints.append((wall, times[k], k))
             first = k * size
             frame = encode(msgid, extra, buf[first:first + lengths[k]])
             link.tx += 1  # link.send_frame(frame), inline: a fleet sends ~100 000 of these a flight
             if tlog is not None:
-                tlog.write(unix_us(), frame)
+                tlog.write(stamp_us, frame)
             pipe = link.pipe
             if pipe is not None:
                 pipe.send(frame)
