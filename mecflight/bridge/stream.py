@@ -40,6 +40,9 @@ class SetpointStream:
         is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
         self.what = "GUIDED" if is_ardupilot else "OFFBOARD"
         self.follower = Follower(self.timeouts, self.clock.now(), run.link_gaps, self.what)
+        # run_due's calls, bound once (a fleet's streams step ~20 times a second each)
+        self._steady, self._in_offboard = self.follower.steady, self.backend.in_offboard
+        self._on_setpoint = flight.observer.on_setpoint
         self.resume_task: asyncio.Task | None = None
         self._mission_logged = False
         self.stopped = False  # check() ended it: lost, or left offboard
@@ -108,17 +111,16 @@ class SetpointStream:
                 self.flight._event(run, "mission", f"slot 0 at t = {self._t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
         self.k = k + 1
 
-    def run_due(self, due_s: float, send: Callable[..., None], args: Callable[[], tuple]) -> bool:
+    def run_due(self, due_s: float, send: Callable[..., None], args: Callable[[], tuple] | None) -> bool:
         """The samples due by clock time ``due_s``, each :meth:`check` → ``send(*args())`` → :meth:`advance`, as
         :class:`Metronome` steps a stream; True when the stream ends here (stopped, or only its :meth:`tail` is
         left). The same calls in the same order, with the common case (the link up, the vehicle in OFFBOARD, a
         timeline sample) in one pass: a fleet's bridge sends ~20 setpoints a second per vehicle, and the method
-        calls between them were a third of the cost of sending one. ``args`` :meth:`index` (a backend's
-        ``timeline_sender``) is called as ``send(k)``."""
-        n, t_s, t0, follower, tel, run = self.n, self._t_s, self.t0, self.follower, self._tel, self.run
-        now, in_offboard, steady = self._now, self.backend.in_offboard, follower.steady
-        on_setpoint, in_mission = self.flight.observer.on_setpoint, self._in_mission
-        by_index = args == self.index
+        calls between them were a third of the cost of sending one. ``args`` None (or :meth:`index`, a backend's
+        ``timeline_sender``): ``send(k)`` with the sample's index."""
+        n, t_s, t0, tel, run, in_mission = self.n, self._t_s, self.t0, self._tel, self.run, self._in_mission
+        now, in_offboard, steady, on_setpoint = self._now, self._in_offboard, self._steady, self._on_setpoint
+        by_index = args is None or args == self.index
         while True:
             resume_task = self.resume_task
             if not steady(now(), tel.last_message_t, tel.last_heartbeat_t, in_offboard(),
@@ -183,7 +185,11 @@ class Metronome:
         """``send(*args())`` (default ``args``: ``stream.setpoint``) at each of the stream's samples until it stops
         or reaches its :meth:`~SetpointStream.tail` (the caller streams that); raises what a step raised."""
         done = asyncio.get_running_loop().create_future()
-        entry = [stream.due_s(), stream, send, args or stream.setpoint, done]
+        if args is not None and args == getattr(stream, "index", None) and hasattr(stream, "run_due"):
+            args = None  # run_due's send(k)
+        elif args is None:
+            args = stream.setpoint
+        entry = [stream.due_s(), stream, send, args, done]
         self._entries.append(entry)
         self._schedule()
         try:
