@@ -115,8 +115,8 @@ class SetpointStream:
         """The samples due by clock time ``due_s``, each :meth:`check` → ``send(*args())`` → :meth:`advance`, as
         :class:`Metronome` steps a stream; True when the stream ends here (stopped, or only its :meth:`tail` is
         left). The same calls in the same order, with the common case (the link up, the vehicle in OFFBOARD, a
-        timeline sample) in one pass: a fleet's bridge sends ~20 setpoints a second per vehicle, and the method
-        calls between them were a third of the cost of sending one. ``args`` None (or :meth:`index`, a backend's
+        timeline sample) in one pass: a fleet's bridge sends ~20 setpoints a second per vehicle, and in a
+        39-vehicle flight's profile the step calls around the send were over a third of the metronome's time. ``args`` None (or :meth:`index`, a backend's
         ``timeline_sender``): ``send(k)`` with the sample's index."""
         n, t_s, t0, tel, run, in_mission = self.n, self._t_s, self.t0, self._tel, self.run, self._in_mission
         now, in_offboard, steady, on_setpoint = self._now, self._in_offboard, self._steady, self._on_setpoint
