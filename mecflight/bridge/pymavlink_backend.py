@@ -36,6 +36,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from mecflight.bridge.clock import arrival_stamps, step_wait_s
 from mecflight.bridge.common import (
     APM_GUIDED,
     APM_MODES,
@@ -49,6 +50,9 @@ from mecflight.bridge.common import (
     Autopilot,
     ConnectionFactory,
     FlightError,
+    GlobalPosition,
+    LandedState,
+    PositionVelocityNed,
     Telemetry,
     VehicleBackend,
     VehicleInfo,
@@ -121,7 +125,7 @@ class PymavlinkBackend(VehicleBackend):
         self.info: VehicleInfo | None = None
         self.tlog = TlogWriter(tlog_path) if tlog_path else None
         self.link = MavlinkLink(name, url, factory, clock, self.tlog, on_message=self._on_message,
-                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._on_heard,
+                                signing_key=signing_key, link_id=link_id, reads=READ_IDS, on_heard=self._heard_reader(),
                                 readers=self._readers())
         self.command_retries = max(1, command_retries)
         self._heartbeat_task: asyncio.Task | None = None
@@ -145,26 +149,98 @@ class PymavlinkBackend(VehicleBackend):
             self.progress.update(msg, t)
 
     def _readers(self) -> dict:
-        """The position streams (30 of a vehicle's 35 read messages a second) straight from their frames' values:
-        what :meth:`_on_message` does for them (MissionProgress reads neither)."""
+        """The position streams (30 of a vehicle's 35 read messages a second), HEARTBEAT and EXTENDED_SYS_STATE
+        straight from their frames' values: what :meth:`_on_message` does for them (MissionProgress reads none of
+        them), i.e. :meth:`Telemetry.heard` and ``add_local``/``add_global``/``add_clock`` or the state fields of
+        :meth:`Telemetry.update` in one call each (a fleet's bridge takes ~200 000 of them a
+        flight: the calls between were a fifth of its receive path)."""
         tel = self.telemetry
-        heard = tel.heard
+        silence_s, silences, local, glob, stamps = tel.SILENCE_S, tel.silences, tel.local, tel.glob, tel.clock
+        new, pvn, gp = tuple.__new__, PositionVelocityNed, GlobalPosition
+        inf = -math.inf
 
-        def reader(add):
-            def read(values: tuple, sysid: int, t: float, wall: float) -> None:
-                info = self.info
-                if info is None or sysid == info.sysid:
-                    heard(t)
-                    add(values, t, wall)
-            return read
+        def read_local(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                boot = v[0] / 1000.0
+                local.append(new(pvn, (t, boot, v[1], v[2], v[3], v[4], v[5], v[6])))
+                stamps.append((wall, boot))
 
-        return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: reader(tel.add_local),
-                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: reader(tel.add_global),
-                mavlink.MAVLINK_MSG_ID_ATTITUDE: reader(tel.add_clock)}
+        def read_global(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                boot = v[0] / 1000.0
+                glob.append(new(gp, (t, boot, v[1] * 1e-7, v[2] * 1e-7, v[3] * 1e-3, v[4] * 1e-3)))
+                stamps.append((wall, boot))
 
-    def _on_heard(self, sysid: int, t: float) -> None:
-        if self.info is None or sysid == self.info.sysid:  # as Telemetry.update filters a decoded message
-            self.telemetry.heard(t)
+        def read_clock(v: tuple, sysid: int, t: float, wall: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                stamps.append((wall, v[0] / 1000.0))
+
+        def read_heartbeat(v: tuple, sysid: int, t: float, wall: float) -> None:
+            # (custom_mode, type, autopilot, base_mode, system_status, mavlink_version): Telemetry.update's
+            info = self.info
+            if (info is None or sysid == info.sysid) and v[2] != 8:  # MAV_AUTOPILOT_INVALID: a GCS, not the vehicle
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                tel.last_heartbeat_t = t
+                tel.heartbeats += 1
+                tel.autopilot, tel.base_mode, tel.custom_mode, tel.system_status = v[2], v[3], v[0], v[4]
+
+        def read_extended_state(v: tuple, sysid: int, t: float, wall: float) -> None:
+            # (vtol_state, landed_state): Telemetry.update's
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+                state = landed.get(v[1])
+                tel.landed_state = LandedState.UNKNOWN if state is None else state
+
+        landed = {int(s): s for s in LandedState}
+        return {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: read_local,
+                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: read_global,
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: read_clock,
+                mavlink.MAVLINK_MSG_ID_HEARTBEAT: read_heartbeat,
+                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: read_extended_state}
+
+    def _heard_reader(self) -> Callable[[int, float], None]:
+        """The link's ``on_heard``: :meth:`Telemetry.heard` for the vehicle's frames nobody reads (SYS_STATUS,
+        GPS_RAW_INT, VFR_HUD: ~100 000 in a 39-vehicle flight), filtered as Telemetry.update filters a message."""
+        tel = self.telemetry
+        silence_s, silences, inf = tel.SILENCE_S, tel.silences, -math.inf
+
+        def on_heard(sysid: int, t: float) -> None:
+            info = self.info
+            if info is None or sysid == info.sysid:
+                last = tel.last_message_t
+                if t > last:
+                    if t - last > silence_s and last != inf:
+                        silences.append((last, t))
+                    tel.last_message_t = t
+
+        return on_heard
 
     async def open(self) -> None:
         await self.link.open()
@@ -202,7 +278,7 @@ class PymavlinkBackend(VehicleBackend):
         """COMMAND_LONG with retries (``confirmation`` counts them); returns the MAV_RESULT, raises if refused."""
         sysid, compid = self._target()
         p = (list(params) + [0.0] * 7)[:7]
-        per_try = timeout_s / self.command_retries
+        per_try = step_wait_s(self.clock, timeout_s) / self.command_retries  # the floor covers the tries together
         name = _CMD.get(command, str(command))
         for attempt in range(self.command_retries):
             fut = self.link.waiter(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and self._from_vehicle(m))
@@ -316,13 +392,21 @@ class PymavlinkBackend(VehicleBackend):
         except ValueError:
             return None
         msgid, extra = cls.id, bytes((cls.crc_extra,))
-        setpoints, wall_now, encode, send = (self.telemetry.setpoints, self.clock.wall_now,
-                                             self.link.codec.encode_payload, self.link.send_frame)
+        link = self.link
+        setpoints, stamps, encode, tlog = (self.telemetry.setpoints, arrival_stamps(self.clock),
+                                           link.codec.encode_payload, link.tlog)
 
         def send_sample(k: int) -> None:
-            setpoints.append((wall_now(), times[k], k))
+            _, wall, stamp_us = stamps()  # wall_now() and unix_us() from one reading (the sender runs in virtual time)
+            setpoints.append((wall, times[k], k))
             first = k * size
-            send(encode(msgid, extra, buf[first:first + lengths[k]]))
+            frame = encode(msgid, extra, buf[first:first + lengths[k]])
+            link.tx += 1  # link.send_frame(frame), inline: a fleet sends ~100 000 of these a flight
+            if tlog is not None:
+                tlog.write(stamp_us, frame)
+            pipe = link.pipe
+            if pipe is not None:
+                pipe.send(frame)
 
         return send_sample
 
@@ -379,7 +463,7 @@ class PymavlinkBackend(VehicleBackend):
     async def read_param(self, name: str, timeout_s: float) -> float | None:
         """A parameter's value by PARAM_REQUEST_READ (retried), None when the vehicle does not answer for it."""
         sysid, compid = self._target()
-        per_try = timeout_s / self.command_retries
+        per_try = step_wait_s(self.clock, timeout_s) / self.command_retries  # the floor covers the tries together
 
         def match(m: Any) -> bool:
             if m.get_type() != "PARAM_VALUE" or not self._from_vehicle(m):
