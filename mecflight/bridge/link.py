@@ -50,14 +50,23 @@ class MavlinkLink:
         self.on_message = on_message
         self.reads = reads
         self.on_heard = on_heard
-        self.readers = dict(readers) if readers else None
-        # The clean-datagram path (_on_clean): each reader with its type's unpack, looked up once per type.
-        self._value_readers = {msgid: (reader, *unpack_spec(msgid)) for msgid, reader in (readers or {}).items()}
+        self.readers = readers
         # (now, wall_now, unix_us(now)) of an arrival in one call, when the clock offers it (MissionClock's stamps)
         self._stamps = arrival_stamps(clock)
         self.pipe: Datagrams | None = None
         self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future]] = []
         self.rx = self.tx = 0
+
+    @property
+    def readers(self) -> dict[int, Callable[[tuple, int, float, float], None]] | None:
+        return self._readers
+
+    @readers.setter
+    def readers(self, readers: dict[int, Callable[[tuple, int, float, float], None]] | None) -> None:
+        self._readers = dict(readers) if readers else None
+        # The clean-datagram path: each reader with its type's unpack, looked up once per type (set with the
+        # readers, so a link whose readers are taken away reads every frame through on_message on both paths)
+        self._value_readers = {msgid: (reader, *unpack_spec(msgid)) for msgid, reader in (readers or {}).items()}
 
     @property
     def mav(self):
