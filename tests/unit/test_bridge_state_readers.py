@@ -48,7 +48,7 @@ def _datagrams(rng: random.Random, n: int) -> list[bytes]:
 @pytest.mark.parametrize("vehicle_sysid", [None, 1])
 def test_state_readers_record_what_the_messages_would(vehicle_sysid):
     fast, slow = (PymavlinkBackend("uav0", "fake:0", _Clock(), factory=_no_factory) for _ in range(2))
-    slow.link.readers, slow.link._value_readers = None, {}  # noqa: SLF001 - every read type through on_message
+    slow.link.readers = None  # every read type through on_message (the clean path too)
     assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in fast.link._value_readers  # noqa: SLF001
     # a frame nobody reads: Telemetry.heard, filtered as Telemetry.update filters a message
     slow.link.on_heard = lambda sysid, t: (slow.info is None or sysid == slow.info.sysid) and slow.telemetry.heard(t)
