@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Callable
 from functools import partial
 from typing import Optional
@@ -28,22 +27,19 @@ import pymap3d
 from . import model
 from .aero import estimated
 from .codec import DropCounters, mavlink
-from .environment import Environment, gps_raw_int
+from .environment import Environment
 from . import failsafe, mission, services
 from .link import Link
 from .streams import API_RATES_HZ, GCS_RATES_HZ
+from .telemetry import BUILDERS
 from .config import Personality, VehicleConfig
 from .wire import PortLayout, ports_of
 from .model import Mode, Outcome, Result, StepInputs, VehicleState
 from .params import INT32, default_values, param_table
 from .personality import (
     autopilot_id,
-    base_mode_flags,
     boot_mode,
-    capabilities,
     decode_mode,
-    encode_mode,
-    flight_sw_version,
 )
 
 __all__ = ["Vehicle", "Link", "API_RATES_HZ", "GCS_RATES_HZ"]  # Link lives in sitl.link
@@ -53,13 +49,11 @@ log = logging.getLogger("sitl")
 M = mavlink
 GLOBAL_IDS = frozenset({M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_GPS_RAW_INT,
                          M.MAVLINK_MSG_ID_VFR_HUD})  # the telemetry that reports a geodetic position
-_SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
-            | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
 _LOCAL_NED = 1
 _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
-_ZERO4, _Q_LEVEL, _GPS_RAW_INT = (0, 0, 0, 0), (1.0, 0.0, 0.0, 0.0), M.MAVLINK_MSG_ID_GPS_RAW_INT
+_GPS_RAW_INT = M.MAVLINK_MSG_ID_GPS_RAW_INT
 # SET_MESSAGE_INTERVAL's longest interval: one message an hour. Beyond that (1e38 from
 # a fuzzer) a stream would be silenced by a value that merely claims to be a rate.
 _MAX_INTERVAL_US = 3.6e9
@@ -132,22 +126,8 @@ class Vehicle:
             M.MAVLINK_MSG_ID_TIMESYNC: partial(services.timesync, self),
             M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: partial(services.ftp, self),
         }
-        self._builders: dict[int, Callable] = {
-            M.MAVLINK_MSG_ID_HEARTBEAT: self._msg_heartbeat,
-            M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
-            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._msg_extended_sys_state,
-            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._msg_battery_status,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self._msg_home_position,
-            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._msg_local_position_ned,
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._msg_global_position_int,
-            M.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
-            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._msg_attitude_quaternion,
-            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._msg_gps_raw_int,
-            M.MAVLINK_MSG_ID_VFR_HUD: self._msg_vfr_hud,
-            M.MAVLINK_MSG_ID_SYSTEM_TIME: self._msg_system_time,
-            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._msg_autopilot_version,
-            M.MAVLINK_MSG_ID_MISSION_CURRENT: partial(services.msg_mission_current, self),
-        }
+        self._builders: dict[int, Callable] = {msgid: partial(build, self) for msgid, build in BUILDERS.items()}
+        self._builders[M.MAVLINK_MSG_ID_MISSION_CURRENT] = partial(services.msg_mission_current, self)
 
     # ------------------------------------------------------------ links
     def make_links(self, bind: str, port_offset: int, learn_partner: bool = False, layout=PortLayout.PX4) -> list[Link]:
@@ -204,7 +184,7 @@ class Vehicle:
         self.geo = (lat_deg, lon_deg, alt_m)
         self._geo_t = self.state.t_s
 
-    def _global(self) -> tuple[float, float, float]:
+    def geodetic(self) -> tuple[float, float, float]:
         if self._geo_t != self.state.t_s or self.geo is None:
             n, e, d = self.seen.pos_ned_m
             c = self.config
@@ -233,128 +213,6 @@ class Vehicle:
         raw = text.encode("ascii", "replace")[:50]
         for link in self.links:
             link.emit(M.MAVLink_statustext_message(severity, raw))
-
-    def _t_ms(self) -> int:
-        return int(self.state.t_s * 1000.0) & 0xFFFFFFFF
-
-    def _t_us(self) -> int:
-        return int(self.state.t_s * 1e6)
-
-    def _msg_heartbeat(self, link):
-        s = self.state
-        status = (5 if failsafe.active(s) else 4) if s.armed else 3  # MAV_STATE_CRITICAL / ACTIVE / STANDBY
-        return (M.MAVLink_heartbeat_message,
-                (2, self._ap, base_mode_flags(s.mode, s.armed), encode_mode(self.personality, s.mode), status, 3))
-
-    def _battery(self) -> tuple[int, int, int]:
-        """(voltage mV, current cA, remaining %)."""
-        s, p = self.state, self.inputs.params
-        volt = model.pack_voltage_v(s, p)
-        current = s.power_w / volt if volt > 0 else 0.0
-        remaining = 100.0 * (1.0 - s.energy_used_j / max(p.battery_energy_j, 1.0))
-        return (min(int(volt * 1000), 65534), min(int(current * 100), 32767),
-                max(0, min(100, round(remaining))))
-
-    def _msg_sys_status(self, link):
-        mv, ca, rem = self._battery()
-        errors = min(self.drops.total(), 65535)
-        # sensors present, enabled, healthy; load 20 %; battery; drop rate; errors_comm, errors_count1..4
-        return (M.MAVLink_sys_status_message, (_SENSORS, _SENSORS, _SENSORS, 200, mv, ca, rem, 0, errors, 0, 0, 0, 0))
-
-    def _landed_state(self) -> int:
-        s = self.state
-        if s.landed:
-            return 1  # ON_GROUND
-        if s.mode is Mode.TAKEOFF or s.guided_takeoff:
-            return 3  # TAKEOFF
-        if s.mode is Mode.LAND or (s.mode is Mode.RTL and s.rtl_phase is model.RtlPhase.DESCEND):
-            return 4  # LANDING
-        return 2  # IN_AIR
-
-    def _msg_extended_sys_state(self, link):
-        return (M.MAVLink_extended_sys_state_message, (0, self._landed_state()))
-
-    def _msg_battery_status(self, link):
-        s, p = self.state, self.inputs.params
-        mv, ca, rem = self._battery()
-        consumed_mah = int(s.charge_used_c / 3.6)
-        energy_hj = int(s.energy_used_j / 100.0)
-        left_j = max(p.battery_energy_j - s.energy_used_j, 0.0)
-        time_left = int(left_j / s.power_w) if s.power_w > 1.0 else 0
-        state = 1 if rem > 20 else 2 if rem > 10 else 3 if rem > 5 else 4
-        voltages = [mv] + [65535] * 9
-        # id, function, type, temperature (unknown), cells, current, consumed, energy, remaining, time left, state, …
-        return (M.MAVLink_battery_status_message, (0, 1, 1, 32767, voltages, ca, consumed_mah, energy_hj, rem,
-                                                   min(time_left, 2**31 - 1), state, _ZERO4, 0, 0))
-
-    def _msg_home_position(self, link):
-        c = self.config
-        # lat, lon, alt; local x, y, z; q; approach x, y, z; time_usec
-        return (M.MAVLink_home_position_message,
-                (round(c.home_lat_deg * 1e7), round(c.home_lon_deg * 1e7), round(c.home_alt_m * 1000),
-                 0.0, 0.0, 0.0, _Q_LEVEL, 0.0, 0.0, 0.0, self._t_us()))
-
-    def _msg_local_position_ned(self, link):
-        s = self.seen
-        (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_m_s
-        return (M.MAVLink_local_position_ned_message, (self._t_ms(), n, e, d, vn, ve, vd))
-
-    def _heading_cdeg(self) -> int:
-        return int(math.degrees(self.state.yaw_rad) * 100.0) % 36000
-
-    def _msg_global_position_int(self, link):
-        s = self.seen
-        lat, lon, alt = self._global()
-        vn, ve, vd = s.vel_ned_m_s
-        return (M.MAVLink_global_position_int_message,
-                (self._t_ms(), round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
-                 round(-s.pos_ned_m[2] * 1000), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
-                 self._heading_cdeg()))
-
-    def _msg_attitude(self, link):
-        roll, pitch, yaw = model.attitude_rad(self.state)
-        return (M.MAVLink_attitude_message, (self._t_ms(), roll, pitch, yaw, 0.0, 0.0, self.state.yaw_rate_rad_s))
-
-    def _msg_attitude_quaternion(self, link):
-        q = model.attitude_quaternion(self.state)
-        return M.MAVLink_attitude_quaternion_message(self._t_ms(), *q, 0.0, 0.0, self.state.yaw_rate_rad_s,
-                                                     [0.0, 0.0, 0.0, 0.0])
-
-    def _msg_gps_raw_int(self, link):
-        if self.env is not None:
-            if self.raw_fixes:  # drawn and converted by the fleet for this step's GPS_RAW_INTs, in order
-                fix, geodetic = self.raw_fixes.pop(0)
-                return gps_raw_int(fix, self.config, self._t_us(), geodetic)
-            return gps_raw_int(self.env.raw_fix(self.state), self.config, self._t_us())
-        s = self.state
-        lat, lon, alt = self._global()
-        speed = s.horizontal_speed_m_s
-        cog = (int(math.degrees(math.atan2(s.vel_ned_m_s[1], s.vel_ned_m_s[0])) * 100) % 36000
-               if speed > 0.5 else 65535)
-        # time_usec, fix_type 3D, lat, lon, alt, eph, epv, vel, cog, satellites_visible
-        return (M.MAVLink_gps_raw_int_message,
-                (self._t_us(), 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 80, 120,
-                 min(int(speed * 100), 65534), cog, 12))
-
-    def _msg_vfr_hud(self, link):
-        s = self.state
-        _lat, _lon, alt = self._global()
-        speed = s.horizontal_speed_m_s
-        hover = self.config.propulsion.power_w(0.0)
-        throttle = 0 if s.landed else max(0, min(100, int(50.0 * s.power_w / hover)))
-        return (M.MAVLink_vfr_hud_message,
-                (speed, speed, int(math.degrees(s.yaw_rad)) % 360, throttle, alt, -s.vel_ned_m_s[2]))
-
-    def _msg_system_time(self, link):
-        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._t_ms())
-
-    def _msg_autopilot_version(self, link):
-        uid = (0x5349544C << 16) | self.sysid  # "SITL" + sysid
-        return M.MAVLink_autopilot_version_message(
-            capabilities=capabilities(self.personality), flight_sw_version=flight_sw_version(self.personality),
-            middleware_sw_version=0, os_sw_version=0, board_version=0, flight_custom_version=[0] * 8,
-            middleware_custom_version=[0] * 8, os_custom_version=[0] * 8, vendor_id=0, product_id=0,
-            uid=uid, uid2=[0] * 18)
 
     # ------------------------------------------------------------ inbound
     def for_me(self, target_system: int, target_component: int) -> bool:
@@ -526,7 +384,7 @@ class Vehicle:
         return model.ACCEPTED, [builder]
 
     def _cmd_capabilities(self, p, frame):
-        return model.ACCEPTED, [self._msg_autopilot_version]
+        return model.ACCEPTED, [self._builders[M.MAVLINK_MSG_ID_AUTOPILOT_VERSION]]
 
     # setpoints & modes --------------------------------------------------
     def _on_setpoint_local(self, link: Link, msg) -> None:
@@ -594,7 +452,3 @@ def _as_int(value: float, lo: int, hi: int) -> Optional[int]:
         return None
     return int(value)
 
-
-def _i16(x: float) -> int:
-    v = round(x)
-    return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
