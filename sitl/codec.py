@@ -148,6 +148,12 @@ class FrameParser:
             out.append(msg)
         return out
 
+    def only(self, data: bytes, msgid: int) -> tuple | None:
+        """Without signing, :meth:`sitl.wire.FrameCodec.only`: the payload values of a datagram that is one clean
+        frame of ``msgid`` (what :meth:`parse` would accept and unpack), else None (signing: always None, the
+        signature is checked by :meth:`parse`)."""
+        return _FRAMES.only(data, msgid) if self.key is None else None
+
     def _unpack(self, data: bytes, frames: list) -> list:
         out = []
         for f in frames:

@@ -192,6 +192,9 @@ class FleetStep:
         # quarter of the time of a list of mixed-type tuples)
         x, wrote = self._x, self._wrote
         dirty = [k for k, b in enumerate(before) if b is not wrote[k]]
+        if dirty:  # a state that differs from the one written only in its setpoints (Vehicle.setpoint_local) keeps its row
+            dirty = [k for k in dirty if wrote[k] is None or vehicles[k].sp_from is not wrote[k]
+                     or vehicles[k].sp_to is not before[k]]
         if dirty:
             x[dirty] = np.array([c for k in dirty for b in (before[k],)
                                  for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,

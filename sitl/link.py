@@ -21,6 +21,7 @@ __all__ = ["Link"]
 log = logging.getLogger("sitl")
 
 _MAX_DATAGRAM = 1400
+_SETPOINT_LOCAL = 84  # MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _MIN_INTERVAL_S = 0.001
 
 
@@ -69,6 +70,18 @@ class Link(asyncio.DatagramProtocol):
         if self.silent:
             return
         vehicle = self.vehicle
+        values = self.parser.only(data, _SETPOINT_LOCAL)
+        if values is not None:  # one offboard setpoint, unsigned: as below, without the message object
+            if self.remote is None:
+                self.remote = (addr[0], addr[1])
+            self.frames_received += 1
+            try:
+                vehicle.setpoint_local(*values)
+            except Exception:
+                vehicle.drops.internal_error += 1
+                log.debug("sitl: handler failure on SET_POSITION_TARGET_LOCAL_NED", exc_info=True)
+            self.flush()
+            return
         try:
             msgs = self.parser.parse(data)
         except Exception:  # pragma: no cover - the parser is written not to raise

@@ -388,18 +388,30 @@ class Vehicle:
 
     # setpoints & modes --------------------------------------------------
     def _on_setpoint_local(self, link: Link, msg) -> None:
-        if not self.for_me(msg.target_system, msg.target_component):
+        self.setpoint_local(msg.time_boot_ms, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy,
+                            msg.afz, msg.yaw, msg.yaw_rate, msg.type_mask, msg.target_system, msg.target_component,
+                            msg.coordinate_frame)
+
+    def setpoint_local(self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float,
+                       afx: float, afy: float, afz: float, yaw: float, yaw_rate: float, type_mask: int,
+                       target_system: int, target_component: int, coordinate_frame: int) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED's fields in wire order (``sitl.link``'s fast path passes the payload)."""
+        if not self.for_me(target_system, target_component):
             return
-        if msg.coordinate_frame != _LOCAL_NED:
+        if coordinate_frame != _LOCAL_NED:
             self.drops.unsupported_frame += 1
             return
-        sp, _why = model.make_setpoint(
-            self.stamp_s(), msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
-            (msg.afx, msg.afy, msg.afz), msg.yaw, msg.yaw_rate)
+        sp, _why = model.make_setpoint(self.stamp_s(), type_mask, (x, y, z), (vx, vy, vz), (afx, afy, afz), yaw,
+                                       yaw_rate)
         if sp is None:
             self.drops.bad_setpoint += 1
             return
-        self.state = model.accept_setpoint(self.state, sp)
+        old = self.state
+        self.state = model.accept_setpoint(old, sp)
+        # the new state's numbers are old's (only the setpoint changed): sitl.fleetstep need not read them back
+        if old is not self.sp_to:
+            self.sp_from = old
+        self.sp_to = self.state
 
     def _on_setpoint_unsupported(self, link: Link, msg) -> None:
         if self.for_me(msg.target_system, getattr(msg, "target_component", 0)):
@@ -444,6 +456,8 @@ class Vehicle:
         return self._link_in_use or self.links[0]
 
     _link_in_use: Optional[Link] = None
+    sp_from: Optional[VehicleState] = None  # sp_to's numbers (time, position, ...) are sp_from's: ...
+    sp_to: Optional[VehicleState] = None  # ... it is sp_from with new setpoints only (setpoint_local)
     gcs_heard_s: Optional[float] = None  # sim time of the last ground-station HEARTBEAT (sitl.failsafe.heard)
 
 

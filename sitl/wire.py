@@ -338,6 +338,21 @@ class FrameCodec:
             i += total
         return frames
 
+    def only(self, data: bytes, msgid: int) -> tuple | None:
+        """The payload values (wire order, as ``cls.unpacker`` gives them) when ``data`` is exactly one clean
+        unsigned MAVLink 2 frame of ``msgid`` (the checks of :meth:`split`), else None. The vehicles' offboard
+        setpoints come one per datagram at 20 Hz each: those skip the frame list and the message object."""
+        n = len(data)
+        if (n < 12 or data[0] != 0xFD or data[2] or n != 12 + data[1] or data[7] != msgid & 0xFF
+                or data[8] != (msgid >> 8) & 0xFF or data[9] != msgid >> 16):
+            return None
+        end = n - 2
+        if self._crc16(data[1:end] + self._extra[msgid]) != data[end] | (data[end + 1] << 8):
+            return None
+        unpacker, size, zeros, _build = self._unpackers.get(msgid) or self._unpacker(msgid)
+        plen = n - 12
+        return unpacker.unpack(data[10:end] + zeros[plen:]) if plen < size else unpacker.unpack(data[10:10 + size])
+
     def _unpacker(self, msgid: int) -> tuple[Any, int, bytes, Callable[..., Any]]:
         cls = self._map[msgid]
         orders, lengths = cls.orders, cls.lengths
