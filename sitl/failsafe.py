@@ -100,6 +100,11 @@ def _gcs_loss(state: VehicleState, inputs: StepInputs) -> tuple[Action, float]:
     return _AP_GCS.get(f.gcs_enable, A.NONE), f.gcs_timeout_s
 
 
+def gcs_loss_acts_px4(inputs: StepInputs) -> bool:
+    """PX4: whether a GCS loss does anything (NAV_DLL_ACT not Disabled; ``check`` then marks the datalink lost)."""
+    return _PX4_DLL.get(inputs.failsafe.dll_action, A.NONE) is not A.NONE
+
+
 def _apply(state: VehicleState, inputs: StepInputs, action: Action) -> VehicleState:
     """Carry out a mode or motor action (armed, in the air); the failsafe counters mark it."""
     if action in (A.TERMINATE, A.DISARM):

@@ -51,6 +51,7 @@ _ESTIMATED_ALTITUDE = frozenset({Mode.LAND, Mode.RTL})  # the only modes whose r
 _NAN = math.nan
 _new_state, _set_dict = object.__new__, object.__setattr__
 _ZERO3 = (0.0, 0.0, 0.0)
+_TWO_PI, _YAW_MAX = 2.0 * math.pi, model.YAW_RATE_MAX_RAD_S
 
 
 def _ref_row(ref) -> tuple:
@@ -62,9 +63,8 @@ def _ref_row(ref) -> tuple:
 
 def _sp_row(sp) -> tuple:
     """An offboard setpoint as one row: its time, position, velocity, acceleration (NaN where ignored)."""
-    p, v, a = sp.pos_ned_m, sp.vel_ned_m_s, sp.acc_ned_m_s2
-    return (sp.t_s, *(_NAN if x is None else x for x in p), *(_NAN if x is None else x for x in v),
-            *(_NAN if x is None else x for x in a))
+    row = (sp.t_s, *sp.pos_ned_m, *sp.vel_ned_m_s, *sp.acc_ned_m_s2)
+    return tuple(_NAN if x is None else x for x in row) if None in row else row
 
 
 def _hypot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -111,13 +111,14 @@ class _Params:
                          q.fuselage_drag_ratio, q.air_density_kg_m3, q.rotor_solidity, q.rotor_disc_area_m2,
                          p.xy_vel_max_m_s, p.z_vel_up_m_s, p.z_vel_dn_m_s, max(p.z_vel_up_m_s, p.takeoff_speed_m_s),
                          max(p.z_vel_dn_m_s, p.land_speed_m_s), float(i.ardupilot),
-                         f.gcs_timeout_s if i.ardupilot else f.dl_loss_s, f.bat_low, f.bat_crit, f.bat_emergency))
-        a = np.array(rows).reshape(len(vehicles), 25).T
+                         f.gcs_timeout_s if i.ardupilot else f.dl_loss_s, f.bat_low, f.bat_crit, f.bat_emergency,
+                         float(i.ardupilot or failsafe.gcs_loss_acts_px4(i)), p.offboard_loss_s))
+        a = np.array(rows).reshape(len(vehicles), 27).T
         (self.acc_max, self.jerk_max, self.tilt_lim, self.ki, self.drag, self.energy_j, self.cells,
          self.p0, self.pi, self.tip, self.v0, self.d0, self.rho, self.sol, self.area,
          self.xy_max, self.z_up, self.z_dn, self.z_up_abs, self.z_dn_abs, ardupilot,
-         self.gcs_timeout_s, self.bat_low, self.bat_crit, self.bat_emergency) = a
-        self.ardupilot = ardupilot != 0.0
+         self.gcs_timeout_s, self.bat_low, self.bat_crit, self.bat_emergency, gcs_acts, self.offboard_loss_s) = a
+        self.ardupilot, self.gcs_acts = ardupilot != 0.0, gcs_acts != 0.0
 
     def power_w(self, speed: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``Propulsion.power_w`` on arrays, for ``rows``."""
@@ -134,14 +135,17 @@ class _Params:
 
     def failsafe_may_act(self, energy_j: np.ndarray, level: np.ndarray, silence_s: np.ndarray,
                          datalink_lost: np.ndarray) -> np.ndarray:
-        """(N,) rows where ``failsafe.check`` may change the state or speak: the GCS silent past its timeout
-        (``silence_s`` NaN: none heard), the datalink marked lost, a PX4 battery past its recorded ``level``
-        (its arithmetic, so the gate and the check agree), and every ArduPilot row (its battery levels come
-        from the pack voltage and the charge; those rows ask the check itself)."""
+        """(N,) rows where ``failsafe.check`` may change the state or speak, as it decides: the GCS silent past its
+        timeout (``silence_s`` NaN: none heard) where that is not yet marked and the loss has an action
+        (NAV_DLL_ACT; a PX4 vehicle parked after its flight, silent for good, would otherwise ask every step), the
+        datalink marked lost and the GCS heard again, a PX4 battery past its recorded ``level`` (its arithmetic, so
+        the gate and the check agree), and every ArduPilot row (its GCS action depends on the mode, its battery
+        levels on the pack voltage and the charge; those rows ask the check itself)."""
         left = 1.0 - energy_j / self.energy_j
         px4_level = np.where(left < self.bat_emergency, 3, np.where(left < self.bat_crit, 2,
                                                                      np.where(left < self.bat_low, 1, 0)))
-        return self.ardupilot | datalink_lost | (silence_s > self.gcs_timeout_s) | (px4_level > level)
+        lost = silence_s > self.gcs_timeout_s
+        return self.ardupilot | (lost & ~datalink_lost & self.gcs_acts) | (datalink_lost & ~lost) | (px4_level > level)
 
 
 STILL_AIR_MIN = 24
@@ -164,7 +168,12 @@ class FleetStep:
         self._wrows = np.flatnonzero(self._weather)
         self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
         self._params = _Params(self.vehicles)
-        self._sp_cache: dict[int, tuple] = {}  # id(setpoint) -> (setpoint, _sp_row); the stream renews it at 20 Hz
+        # (N, 10) each row's offboard setpoint (_sp_row) where spobj[k] is not None: the setpoint it holds
+        self._sp = np.full((len(self.vehicles), 10), np.nan)
+        self._spobj: list = [None] * len(self.vehicles)
+        # (N,) rows that followed their live setpoint last step (no mode logic, not landed): while their state is
+        # the one written then, or it with new setpoints, they skip the per-vehicle questions of part 1b
+        self._follow = np.zeros(len(self.vehicles), dtype=bool)
         # (N, 18) numbers of each row's state (see advance), valid for the rows whose state is still the one
         # written there last step: most rows most steps, so only the others are read back from their states
         self._x = np.zeros((len(self.vehicles), 18))
@@ -180,22 +189,30 @@ class FleetStep:
             self._params = _Params(vehicles)
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
-        before = []
         for v in vehicles:  # a vehicle's mission touches only its own state and links
             if v.upload is not None:  # both return at once otherwise
                 services.mission_tick(v)
             if v.run is not None or not v.fence.empty:
                 services.mission_step(v)
-            before.append(v.state)
-        # the rows' numbers: those written last step where the state is still that one, else read from the state
-        # (a setpoint, a command, a mission step replaced it), as one flat list of floats (numpy takes it in a
-        # quarter of the time of a list of mixed-type tuples)
-        x, wrote = self._x, self._wrote
+        before = [v.state for v in vehicles]
+        # the rows' numbers: those written last step where the state is still that one (or that one with new
+        # setpoints only, Vehicle.setpoint_local: the setpoint's row is updated), else read from the state (a
+        # command, a mission step replaced it), as one flat list of floats (numpy takes it in a quarter of the
+        # time of a list of mixed-type tuples)
+        x, wrote, follow = self._x, self._wrote, self._follow
         dirty = [k for k, b in enumerate(before) if b is not wrote[k]]
-        if dirty:  # a state that differs from the one written only in its setpoints (Vehicle.setpoint_local) keeps its row
-            dirty = [k for k in dirty if wrote[k] is None or vehicles[k].sp_from is not wrote[k]
-                     or vehicles[k].sp_to is not before[k]]
         if dirty:
+            kept = [k for k in dirty if wrote[k] is not None and vehicles[k].sp_from is wrote[k]
+                    and vehicles[k].sp_to is before[k]]
+            if kept:
+                self._set_sp(kept, [before[k].setpoint for k in kept])
+                if len(kept) < len(dirty):
+                    kept_set = set(kept)
+                    dirty = [k for k in dirty if k not in kept_set]
+                else:
+                    dirty = []
+        if dirty:
+            follow[dirty] = False
             x[dirty] = np.array([c for k in dirty for b in (before[k],)
                                  for c in (b.t_s, *b.pos_ned_m, *b.vel_ned_m_s, *b.acc_ned_m_s2, *b.vel_integral_ned_m_s2,
                                            b.energy_used_j, b.charge_used_c, b.landed, b.battery_level,
@@ -203,6 +220,8 @@ class FleetStep:
         heard = np.array([_NAN if v.gcs_heard_s is None else v.gcs_heard_s for v in vehicles], dtype=float)
         notes: list = [()] * n
         act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 0] - heard, x[:, 17] != 0.0)).tolist()
+        if act:
+            follow[act] = False
         for k in act:
             v = vehicles[k]
             silence = None if v.gcs_heard_s is None else before[k].t_s - v.gcs_heard_s
@@ -214,16 +233,29 @@ class FleetStep:
         energy, charge = x[:, 13], x[:, 14]
         wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
         ok = [True] * n
+        # the rows that followed a live setpoint last step and still do: their state is the one written then
+        # (or it with new setpoints), so the questions below would have the same answers, but the setpoint's age
+        quick = follow & ~(t - self._sp[:, 0] > P.offboard_loss_s)
         if air is not None:
             w = self._wrows
             air.advance(t[w], pos[w], vel[w], energy[w], x[w, 15] == 0.0, dt_s)
             wind[w], off[w], voff[w] = air.wind, air.offset, air.vel_offset
-            for k, good in zip(w.tolist(), air.position_ok.tolist()):
-                ok[k] = good
+            good = air.position_ok
+            quick[w] &= good  # a fix lost: the position failsafe's question
+            for k, g in zip(w.tolist(), good.tolist()):
+                ok[k] = g
+        quick_l = quick.tolist()
+        follow[:] = False  # set again for the rows that follow this step (part 3)
         # ---- 1b. per vehicle: mode logic, position failsafe, the reference (offboard's below); the rest alone
-        rows, states, refs, sps = [], [], [], []
-        cache = self._sp_cache
+        rows, states, refs, fol, parked = [], [], [], [], []
+        spobj = self._spobj
         for k, (v, b) in enumerate(zip(vehicles, before)):
+            if quick_l[k]:
+                fol.append(len(rows))
+                rows.append(k)
+                states.append(b)
+                refs.append(None)
+                continue
             env = v.env
             sp = b.setpoint
             # Following a live offboard setpoint, in good air: _mode_logic and position_failsafe would return the
@@ -232,16 +264,16 @@ class FleetStep:
                     and (b.setpoint_in_mode or not v.inputs.ardupilot)
                     and not b.t_s - sp.t_s > v.inputs.params.offboard_loss_s
                     and (env is None or (ok[k] and b.position_lost_since_s is None))):
-                hit = cache.get(id(sp))
-                if hit is None or hit[0] is not sp:
-                    hit = cache[id(sp)] = (sp, _sp_row(sp))
-                sps.append(hit[1])
-                refs.append(None)
+                if spobj[k] is not sp:
+                    self._set_sp([k], [sp])
+                fol.append(len(rows))
                 rows.append(k)
                 states.append(b)
+                refs.append(None)
                 continue
             if not b.armed and b.landed and env is None and not notes[k]:  # parked: nothing to announce (_finish's)
-                v.state = v.seen = model.step(b, v.inputs, dt_s)
+                v.state = v.seen = wrote[k] = model.step(b, v.inputs, dt_s)
+                parked.append(k)  # its row follows below, so it is not read back next step
                 continue
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
                 self._finish(v, b, model.step(b, v.inputs, dt_s, None if env is None else env.air), notes[k])
@@ -255,25 +287,22 @@ class FleetStep:
             sp = s.setpoint
             if (s.mode is Mode.OFFBOARD and not s.guided_takeoff and sp is not None
                     and (s.setpoint_in_mode or not v.inputs.ardupilot)):
-                hit = cache.get(id(sp))
-                if hit is None or hit[0] is not sp:
-                    hit = cache[id(sp)] = (sp, _sp_row(sp))
-                sps.append(hit[1])
+                if spobj[k] is not sp:
+                    self._set_sp([k], [sp])
                 refs.append(None)
             else:
                 seen = aero.estimated(s, env.air) if env is not None and s.mode in _ESTIMATED_ALTITUDE else s
                 refs.append(_ref_row(model._reference(seen, v.inputs)))
-                sps.append(None)
             rows.append(k)
             states.append(s)
-        if len(cache) > 4 * n:  # forget the setpoints no vehicle flies any more
-            live = {id(s.setpoint) for s in states}
-            self._sp_cache = {key: hit for key, hit in cache.items() if key in live}
+        if parked:  # model.step on the ground, disarmed: the time on, velocity and acceleration zero, the rest kept
+            x[parked, 0] += dt_s
+            x[parked, 4:10] = 0.0
         if not rows:
             return
         # every row stepping (the usual case): slices, i.e. views, instead of some thirty gathers of the arrays
         r = slice(None) if len(rows) == n else np.array(rows)
-        ref = self._references(r, refs, sps, t[r])
+        ref = self._references(r, rows, refs, t[r])
         out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
                             wind[r], off[r], voff[r], dt_s)
         # ---- 3. per vehicle: the new state; its numbers also stay in x for the next step
@@ -282,12 +311,42 @@ class FleetStep:
         x[r, 0] = t2_
         x[r, 1:15] = out[:, 0:14]  # position, velocity, acceleration, integral, energy, charge
         x[r, 15] = out[:, 15]  # landed (a landed row is read back from its state: its integral is zeroed there)
-        yaw_step, _new, VehicleState = model.yaw_step, _new_state, _VehicleState
-        for k, s, o, t2 in zip(rows, states, out.tolist(), new_t):
+        on = np.zeros(len(rows), dtype=bool)
+        on[fol] = True
+        on &= out[:, 15] == 0.0  # following, not landed: the new state differs from the old in the numbers only
+        follow[np.asarray(rows)[on]] = True
+        yaw_step, _new, VehicleState, rem = model.yaw_step, _new_state, _VehicleState, math.remainder
+        for k, s, o, t2, same in zip(rows, states, out.tolist(), new_t, on.tolist()):
             v = vehicles[k]
+            if same:  # model.yaw_step for OFFBOARD with a setpoint, not landed, inlined
+                sp = s.setpoint
+                yaw, sy = s.yaw_rad, sp.yaw_rad
+                if sy is not None:
+                    yaw_rate = rem(sy - yaw, _TWO_PI) / dt_s
+                    yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
+                elif sp.yaw_rate_rad_s is not None:
+                    yaw_rate = sp.yaw_rate_rad_s
+                    yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
+                else:
+                    yaw_rate = 0.0
+                d = s.__dict__.copy()  # state.updated, inlined (it runs for every row and step)
+                d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
+                          "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": rem(yaw + yaw_rate * dt_s, _TWO_PI),
+                          "yaw_rate_rad_s": yaw_rate, "landed": False, "landed_since_s": None,
+                          "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
+                          "vel_integral_ned_m_s2": (o[9], o[10], o[11])})
+                new = _new(VehicleState)
+                _set_dict(new, "__dict__", d)
+                v.state = wrote[k] = new  # s is before[k]: x's row is new's numbers
+                v.seen = new if v.env is None else Estimate((o[0] + o[16], o[1] + o[17], o[2] + o[18]),
+                                                             (o[3] + o[19], o[4] + o[20], o[5] + o[21]))
+                if notes[k]:
+                    for severity, text in failsafe.announce(s, new, list(notes[k])):
+                        v.statustext(severity, text)
+                continue
             landed = o[15] != 0.0
             yaw, yaw_rate = yaw_step(s, landed, dt_s)
-            d = s.__dict__.copy()  # state.updated, inlined (it runs for every row and step)
+            d = s.__dict__.copy()
             d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
                       "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
                       "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
@@ -310,6 +369,12 @@ class FleetStep:
                 for severity, text in failsafe.announce(b, new, list(notes[k])):
                     v.statustext(severity, text)
 
+    def _set_sp(self, ks: list, sps: list) -> None:
+        """Rows ``ks`` of the setpoint array become the setpoints ``sps`` (:func:`_sp_row`)."""
+        self._sp[ks] = np.array([c for sp in sps for c in _sp_row(sp)], dtype=float).reshape(len(ks), 10)
+        for k, sp in zip(ks, sps):
+            self._spobj[k] = sp
+
     @staticmethod
     def _finish(v: "Vehicle", before, after, notes) -> None:
         v.state = after
@@ -317,29 +382,32 @@ class FleetStep:
         for severity, text in failsafe.announce(before, after, list(notes)):
             v.statustext(severity, text)
 
-    def _references(self, r: np.ndarray, refs: list, sps: list, t: np.ndarray) -> np.ndarray:
-        """(M, 15) references of rows ``r``: ``refs[j]`` where given, else the offboard setpoint ``sps[j]``
-        extrapolated as ``model._reference`` does (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
+    def _references(self, r, rows: list, refs: list, t: np.ndarray) -> np.ndarray:
+        """(M, 15) references of rows ``r`` (the vehicles ``rows``): ``refs[j]`` where given, else the offboard
+        setpoint of row ``rows[j]`` (the setpoint array) extrapolated as ``model._reference`` does
+        (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
         m = len(refs)
         out = np.empty((m, 15))
         slow = [j for j, x in enumerate(refs) if x is not None]
         if slow:
             out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
-        fast = [j for j, x in enumerate(sps) if x is not None]
-        if fast:
-            P, rr = self._params, _sub(r, fast, m)
-            sp = np.array([c for j in fast for c in sps[j]], dtype=float).reshape(len(fast), 10)
-            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
-            tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
-            has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
-            a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
-            block = np.empty((len(fast), 15))
-            block[:, 0:3] = p + v0 * tau + 0.5 * a0 * tau * tau  # NaN where the position is free, as _ref_row's
-            block[:, 3:6] = np.where(has_p | has_v, v0 + a0 * tau, 0.0)
-            block[:, 6:9] = a0
-            block[:, 9:12] = np.where(~has_p & ~has_v & has_a, 0.0, 1.0)  # acceleration only: open loop
-            block[:, 12], block[:, 13], block[:, 14] = P.xy_max[rr], P.z_up[rr], P.z_dn[rr]
-            out[fast] = block
+        fast = slice(None) if not slow else [j for j, x in enumerate(refs) if x is None]
+        if slow and not fast:
+            return out
+        P = self._params
+        rr = r if not slow else _sub(r, fast, m)
+        sp = self._sp[rr]
+        p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
+        tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
+        has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
+        a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
+        block = np.empty((len(sp), 15))
+        block[:, 0:3] = p + v0 * tau + 0.5 * a0 * tau * tau  # NaN where the position is free, as _ref_row's
+        block[:, 3:6] = np.where(has_p | has_v, v0 + a0 * tau, 0.0)
+        block[:, 6:9] = a0
+        block[:, 9:12] = np.where(~has_p & ~has_v & has_a, 0.0, 1.0)  # acceleration only: open loop
+        block[:, 12], block[:, 13], block[:, 14] = P.xy_max[rr], P.z_up[rr], P.z_dn[rr]
+        out[fast] = block
         return out
 
     def _numeric(self, r: np.ndarray, ref: np.ndarray, t: np.ndarray, pos: np.ndarray, vel: np.ndarray,

@@ -202,6 +202,9 @@ try:  # pymavlink's own fast CRC (a pymavlink dependency); its pure-Python one o
 except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
     _mcrf4xx = None
 
+# fastcrc's mcrf4xx starts at 0xFFFF, X.25's start, unless told otherwise: called as it is, without a wrapper (one
+# Python call less per frame packed or checked, some 800 000 in a 39-vehicle flight)
+_MCRF4XX_STARTS_AT_FFFF = _mcrf4xx is not None and _mcrf4xx(b"123456789") == _mcrf4xx(b"123456789", 0xFFFF)
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _STX_V1 = 0xFE
@@ -223,7 +226,8 @@ class FrameCodec:
         self._header_cls = dialect.MAVLink_header
         x25 = dialect.x25crc
         self._crc16: Callable[[bytes], int] = (
-            (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None else (lambda b: x25(b).crc))
+            _mcrf4xx if _MCRF4XX_STARTS_AT_FFFF else (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None
+            else (lambda b: x25(b).crc))
         self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
         self._framers: dict[type, Callable[..., bytes]] = {}
         self._unpackers: dict[int, tuple[Any, int, bytes, Callable[..., Any]]] = {}
