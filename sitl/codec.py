@@ -37,6 +37,7 @@ _IFLAG_SIGNED = 0x01
 _SIG_LEN = 13
 _UNSIGNED_OK = frozenset({0, 109})  # HEARTBEAT, RADIO_STATUS
 _FRAMES = FrameCodec(mavlink)
+_FRAMERS = _FRAMES.framers  # class -> frame(seq, sysid, compid, *args), filled by _FRAMES.framer
 
 
 @dataclass(slots=True)
@@ -206,7 +207,8 @@ class Encoder:
             if not self._signing:
                 seq = mav.seq
                 mav.seq = (seq + 1) & 0xFF
-                return _FRAMES.framer(cls)(seq, self._sysid, self._compid, *args)
+                frame = _FRAMERS.get(cls) or _FRAMES.framer(cls)  # the dict first: a call less per frame
+                return frame(seq, self._sysid, self._compid, *args)
             msg = cls(*args)  # signing: pymavlink makes the signature
         if mav.signing.sign_outgoing:
             now = signing_timestamp()

@@ -286,8 +286,8 @@ class Fleet:
                     work[-1][1].extend(due)
                 else:
                     work.append((v, due))
-                if not geo_columns.isdisjoint(cols):
-                    if v.needs_geo(due) and (not need or need[-1] is not v):
+                if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
+                    if (not need or need[-1] is not v) and v.geo_stale():
                         need.append(v)
                     if v.env is not None:
                         gps.extend(v for c in cols if c == _GPS_COLUMN)

@@ -177,8 +177,9 @@ class Vehicle:
         )
 
     # ------------------------------------------------------------ geodesy
-    def needs_geo(self, due: list) -> bool:
-        return self._geo_t != self.state.t_s and any(m in GLOBAL_IDS for _link, m in due)
+    def geo_stale(self) -> bool:
+        """Whether the geodetic position is not this step's (a GLOBAL_IDS message due needs :meth:`set_geo`)."""
+        return self._geo_t != self.state.t_s
 
     def set_geo(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         self.geo = (lat_deg, lon_deg, alt_m)

@@ -229,7 +229,7 @@ class FrameCodec:
             _mcrf4xx if _MCRF4XX_STARTS_AT_FFFF else (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None
             else (lambda b: x25(b).crc))
         self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
-        self._framers: dict[type, Callable[..., bytes]] = {}
+        self.framers: dict[type, Callable[..., bytes]] = {}  # what framer() made, by class (read it first)
         self._unpackers: dict[int, tuple[Any, int, bytes, Callable[..., Any]]] = {}
         self._extra: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in self._map.items()}
 
@@ -271,7 +271,7 @@ class FrameCodec:
         the telemetry is most of the SITL's frames, and building a pymavlink message only to read its fields
         back cost as much as packing it. Classes with a char field are refused (ValueError): their constructor
         encodes the text, so those go through :meth:`pack`."""
-        frame = self._framers.get(cls)
+        frame = self.framers.get(cls)
         if frame is not None:
             return frame
         ftype = dict(zip(cls.fieldnames, cls.fieldtypes))
@@ -302,7 +302,7 @@ class FrameCodec:
                 f"    b = HEAD(0xFD, len(p), 0, 0, seq, sysid, compid, {msgid & 0xFFFF}, {msgid >> 16}) + p\n"
                 "    return b + CRC(crc16(b[1:] + EXTRA))\n")
         exec(code, env)  # noqa: S102 - trusted, from the dialect module
-        frame = self._framers[cls] = env["frame"]
+        frame = self.framers[cls] = env["frame"]
         return frame
 
     # ------------------------------------------------------------ decode
