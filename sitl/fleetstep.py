@@ -16,9 +16,14 @@ splits each step in three:
 3. per vehicle again: the new state (``state.updated``, inlined; not ``dataclasses.replace``, which cost more than
    the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
 
-The rows' numbers stay in an array between steps; only the rows whose state was replaced since (a setpoint, a
-command, a parked vehicle's step) are read back from their states. A vehicle following a live offboard setpoint
-skips the mode logic's call (it would return the state itself), and a parked one the announcements' check.
+The rows' numbers stay in an array between steps; only the rows whose state was replaced since (a command, a
+mission step) are read back from their states: a new setpoint (``Vehicle.setpoint_local``, which notes that the
+state changed in its setpoints only) updates the row's setpoint in an array of their own, and a parked vehicle's
+step (time on, motion zero) is written to the array. A vehicle following a live offboard setpoint skips the mode
+logic's call (it would return the state itself), and a parked one the announcements' check. A row that followed
+its setpoint last step, with its state unchanged since but for new setpoints, asks none of the per-vehicle
+questions again: their answers are the same but the setpoint's age (and, in weather, the fix), which are
+checked for all such rows at once; the others ask them in full.
 
 A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles in still
 air (:data:`STILL_AIR_MIN`) step alone, where the pass would cost more than it saves. A vehicle's flight
