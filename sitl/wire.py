@@ -202,6 +202,9 @@ try:  # pymavlink's own fast CRC (a pymavlink dependency); its pure-Python one o
 except ImportError:  # pragma: no cover - fastcrc ships with pymavlink >= 2.4.41
     _mcrf4xx = None
 
+# fastcrc's mcrf4xx starts at 0xFFFF, X.25's start, unless told otherwise: called as it is, without a wrapper (one
+# Python call less per frame packed or checked, some 800 000 in a 39-vehicle flight)
+_MCRF4XX_STARTS_AT_FFFF = _mcrf4xx is not None and _mcrf4xx(b"123456789") == _mcrf4xx(b"123456789", 0xFFFF)
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _STX_V1 = 0xFE
@@ -223,9 +226,10 @@ class FrameCodec:
         self._header_cls = dialect.MAVLink_header
         x25 = dialect.x25crc
         self._crc16: Callable[[bytes], int] = (
-            (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None else (lambda b: x25(b).crc))
+            _mcrf4xx if _MCRF4XX_STARTS_AT_FFFF else (lambda b: _mcrf4xx(b, 0xFFFF)) if _mcrf4xx is not None
+            else (lambda b: x25(b).crc))
         self._packers: dict[type, tuple[Any, Callable[[Any], tuple], int, int]] = {}
-        self._framers: dict[type, Callable[..., bytes]] = {}
+        self.framers: dict[type, Callable[..., bytes]] = {}  # what framer() made, by class (read it first)
         self._unpackers: dict[int, tuple[Any, int, bytes, Callable[..., Any]]] = {}
         self._extra: dict[int, bytes] = {msgid: bytes((cls.crc_extra,)) for msgid, cls in self._map.items()}
 
@@ -267,7 +271,7 @@ class FrameCodec:
         the telemetry is most of the SITL's frames, and building a pymavlink message only to read its fields
         back cost as much as packing it. Classes with a char field are refused (ValueError): their constructor
         encodes the text, so those go through :meth:`pack`."""
-        frame = self._framers.get(cls)
+        frame = self.framers.get(cls)
         if frame is not None:
             return frame
         ftype = dict(zip(cls.fieldnames, cls.fieldtypes))
@@ -298,7 +302,7 @@ class FrameCodec:
                 f"    b = HEAD(0xFD, len(p), 0, 0, seq, sysid, compid, {msgid & 0xFFFF}, {msgid >> 16}) + p\n"
                 "    return b + CRC(crc16(b[1:] + EXTRA))\n")
         exec(code, env)  # noqa: S102 - trusted, from the dialect module
-        frame = self._framers[cls] = env["frame"]
+        frame = self.framers[cls] = env["frame"]
         return frame
 
     # ------------------------------------------------------------ decode
@@ -337,6 +341,21 @@ class FrameCodec:
             frames.append((i, total, msgid, hlen, plen))
             i += total
         return frames
+
+    def only(self, data: bytes, msgid: int) -> tuple | None:
+        """The payload values (wire order, as ``cls.unpacker`` gives them) when ``data`` is exactly one clean
+        unsigned MAVLink 2 frame of ``msgid`` (the checks of :meth:`split`), else None. The vehicles' offboard
+        setpoints come one per datagram at 20 Hz each: those skip the frame list and the message object."""
+        n = len(data)
+        if (n < 12 or data[0] != 0xFD or data[2] or n != 12 + data[1] or data[7] != msgid & 0xFF
+                or data[8] != (msgid >> 8) & 0xFF or data[9] != msgid >> 16):
+            return None
+        end = n - 2
+        if self._crc16(data[1:end] + self._extra[msgid]) != data[end] | (data[end + 1] << 8):
+            return None
+        unpacker, size, zeros, _build = self._unpackers.get(msgid) or self._unpacker(msgid)
+        plen = n - 12
+        return unpacker.unpack(data[10:end] + zeros[plen:]) if plen < size else unpacker.unpack(data[10:10 + size])
 
     def _unpacker(self, msgid: int) -> tuple[Any, int, bytes, Callable[..., Any]]:
         cls = self._map[msgid]
