@@ -26,8 +26,8 @@ questions again: their answers are the same but the setpoint's age (and, in weat
 checked for all such rows at once; the others ask them in full.
 
 A vehicle on the ground or falling takes ``model.step`` with the air its row computed; a few vehicles
-(:data:`PASS_MIN`), in still air or in weather, step alone, where the pass would cost more than it saves. A vehicle's flight
-equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
+(:data:`PASS_MIN`), in still air or in weather, step alone, where the pass would cost more than it saves. A
+vehicle's flight equals the one it flies stepped alone: in still air to the bit (the same arithmetic in the same order; the
 hypotenuses are ``math.hypot``'s, since numpy's rounds differently in about 0.5 % of cases), in weather to
 floating-point tolerance (numpy's ``exp``/``log`` in the air's filters) — tests/unit/test_fleet_step.py.
 

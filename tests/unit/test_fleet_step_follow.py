@@ -56,7 +56,7 @@ def _fly(vehicles: list[Vehicle], seconds: float, stepper, probe=None) -> None:
 
 def test_following_rows_fly_as_each_vehicle_alone():
     alone, fleet = _prepare(_vehicles()), _prepare(_vehicles())
-    stepper = FleetStep(list(reversed(fleet)), still_air_min=1)
+    stepper = FleetStep(list(reversed(fleet)), pass_min=1)
     following = []
     _fly(alone, 16.0, lambda: [v.advance(DT) for v in alone])
     _fly(fleet, 16.0, lambda: stepper.advance(DT), lambda: following.append(int(stepper._follow.sum())))
