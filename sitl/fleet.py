@@ -136,6 +136,7 @@ class Fleet:
         self.vehicles: list[Vehicle] = [Vehicle(c, self.clock.now, self.signing_key) for c in configs]
         for v in self.vehicles:
             v.step_s = self.dt_s
+            v.speedup = float(getattr(self.clock, "speedup", 1.0))
         self._step = FleetStep(self.vehicles)  # the vehicles in weather step together, in one numpy pass
         self.stats = FleetStats()
         self._t_phys = 0.0

@@ -3,8 +3,10 @@ flying the stored mission through :mod:`sitl.mission`), TIMESYNC, MAVLink FTP,
 the parameter protocol.
 
 Uploads follow the MAVLink mission protocol: MISSION_COUNT, then the vehicle
-requests each item with MISSION_REQUEST_INT (re-requested after 250 ms of
-vehicle time, at most 5 times, then MAV_MISSION_OPERATION_CANCELLED), checks
+requests each item with MISSION_REQUEST_INT (re-requested after 250 ms, at
+most 5 times, then MAV_MISSION_OPERATION_CANCELLED; 250 ms of wall time on a
+sped-up clock, since the partner answers on its wall clock: at x10, 2.5 s of
+vehicle time, not the 25 ms wall a loaded ground station missed), checks
 it, and only after the last one replaces the stored plan and ACKs; an error
 or a cancelled upload leaves the old plan. The deprecated MISSION_ITEM and
 MISSION_REQUEST are accepted; downloads always answer with MISSION_ITEM_INT.
@@ -64,7 +66,7 @@ def _ack(link: "Link", sysid: int, compid: int, result: int, mission_type: int) 
 
 def _request(vehicle: "Vehicle", up: Upload) -> None:
     up.link.emit(M.MAVLink_mission_request_int_message(up.sysid, up.compid, len(up.items), up.mission_type))
-    up.deadline_s = vehicle.now_s() + ITEM_TIMEOUT_S
+    up.deadline_s = vehicle.now_s() + ITEM_TIMEOUT_S * vehicle.speedup
 
 
 def mission_request_list(vehicle: "Vehicle", link: "Link", msg) -> None:

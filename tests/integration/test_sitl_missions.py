@@ -100,7 +100,7 @@ async def test_partial_and_bad_uploads_keep_the_old_mission(port_offset, mav_cli
         assert [m.seq for m in requests] == [0] + [1] * 6
         gaps = [b - a for (a, m1), (b, m2) in zip(client.messages[mark:], client.messages[mark + 1:])
                 if m1.get_type() == m2.get_type() == "MISSION_REQUEST_INT" and m1.seq == m2.seq == 1]
-        assert all(g > 0.25 / 5 * 0.8 for g in gaps)  # 250 ms of vehicle time at speed-up 5
+        assert all(g > 0.25 * 0.8 for g in gaps)  # 250 ms of the partner's wall clock, at speed-up 5 too
         assert len(await download(client)) == len(old)
         # an out-of-sequence item is dropped and the expected one re-requested
         mark = client.mark()
