@@ -130,9 +130,12 @@ def test_mavlink_table_names_existing_handlers():
 
     rows = _mavlink_rows()
     sitl_names = {n for r in rows for n in re.findall(r"`(_\w+|run_command|statustext)`", r[2])}
-    assert len(sitl_names) > 20
+    from sitl import services, telemetry
+
+    builders = {n for r in rows for n in re.findall(r"`telemetry\.(\w+)`", r[2])}
+    assert len(sitl_names) > 10 and len(builders) >= 8
     missing = sorted(f"Vehicle.{n}" for n in sitl_names if not hasattr(Vehicle, n))
-    from sitl import services
+    missing += sorted(f"sitl.telemetry.{n}" for n in builders if not hasattr(telemetry, n))
 
     service_names = {n for r in rows for n in re.findall(r"`services\.(\w+)`", r[2])}
     assert len(service_names) >= 6
