@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from mecflight.bridge import Autopilot, Flight, FlightConfig, PymavlinkBackend, Timeouts
+from mecflight.bridge.clock import STEP_WAIT_FLOOR_WALL_S
 from mecflight.bridge.common import PX4_MAIN_AUTO, PX4_SUB_LOITER, px4_custom_mode
 from tests.support.fake_vehicle import FakeNetwork, FakeVehicle
 from mecflight.bridge.flight import LinkState, LinkWatch, link_step
@@ -240,7 +241,9 @@ def test_outage_is_ridden_out_and_offboard_retaken(plan):  # noqa: F811
 
 def test_outage_past_give_up_is_lost_and_the_other_lands(plan):  # noqa: F811
     timeouts = dataclasses.replace(TIMEOUTS, link_loss_s=1.5, give_up_s=3.0)
-    result, _, _ = _fly_blackout(plan, 60.0, timeouts)
+    # dark past the timeline's end and past the last end-action attempt's wait, which lasts at least
+    # STEP_WAIT_FLOOR_WALL_S (2 wall s: 50 mission s at x25) on this x25 wall clock
+    result, _, _ = _fly_blackout(plan, 60.0 + STEP_WAIT_FLOOR_WALL_S * SPEEDUP, timeouts)
     assert result.error is None
     steady, hit = result.vehicles
     assert steady.landed and not steady.lost
