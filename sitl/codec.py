@@ -28,7 +28,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .wire import FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["DropCounters", "FrameParser", "Encoder", "Fields", "signing_timestamp", "CRC_EXTRA", "mavlink"]
+__all__ = ["DropCounters", "FrameParser", "Encoder", "Fields", "frame_parts", "signing_timestamp", "CRC_EXTRA",
+           "mavlink"]
 
 CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
 _X25 = mavlink.x25crc
@@ -177,6 +178,11 @@ class FrameParser:
         return False
 
 
+def frame_parts(msgid: int):
+    """:meth:`sitl.wire.FrameCodec.frame_parts` of the SITL's dialect."""
+    return _FRAMES.frame_parts(msgid)
+
+
 Fields = tuple
 """A message as ``(pymavlink class, constructor arguments)``, e.g. ``(MAVLink_attitude_message, (t_ms, roll, …))``:
 what the vehicle's telemetry builders return, so an unsigned link packs it without making the message object
@@ -193,6 +199,7 @@ class Encoder:
                  link_id: int = 0) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._signing = signing_key is not None
+        self.plain = not self._signing  # frames go out unsigned: a packer may frame them itself (frame_parts)
         self._sysid, self._compid = sysid, compid
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key

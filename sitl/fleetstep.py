@@ -43,6 +43,7 @@ import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
+from .mission import NO_FENCE as _NO_FENCE
 from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState
 
 if TYPE_CHECKING:
@@ -198,7 +199,7 @@ class FleetStep:
         for v in vehicles:  # a vehicle's mission touches only its own state and links
             if v.upload is not None:  # both return at once otherwise
                 services.mission_tick(v)
-            if v.run is not None or not v.fence.empty:
+            if v.run is not None or (v.fence is not _NO_FENCE and not v.fence.empty):
                 services.mission_step(v)
         before = [v.state for v in vehicles]
         # the rows' numbers: those written last step where the state is still that one (or that one with new
@@ -255,7 +256,10 @@ class FleetStep:
         # ---- 1b. per vehicle: mode logic, position failsafe, the reference (offboard's below); the rest alone
         rows, states, refs, fol, parked = [], [], [], [], []
         spobj = self._spobj
-        for k, (v, b) in enumerate(zip(vehicles, before)):
+        if quick.all():  # every row follows its setpoint still (the usual step in flight): the loop's quick branch
+            rows, states, refs, fol = list(range(n)), before, [None] * n, list(range(n))
+            quick_l = ()
+        for k, (v, b) in enumerate(zip(vehicles, before) if quick_l else ()):
             if quick_l[k]:
                 fol.append(len(rows))
                 rows.append(k)
@@ -335,12 +339,12 @@ class FleetStep:
                     yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
                 else:
                     yaw_rate = 0.0
-                d = s.__dict__.copy()  # state.updated, inlined (it runs for every row and step)
-                d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
-                          "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": rem(yaw + yaw_rate * dt_s, _TWO_PI),
-                          "yaw_rate_rad_s": yaw_rate, "landed": False, "landed_since_s": None,
-                          "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
-                          "vel_integral_ned_m_s2": (o[9], o[10], o[11])})
+                # state.updated, inlined (it runs for every row and step): one dict display, no temporary dict
+                d = {**s.__dict__, "t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
+                     "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": rem(yaw + yaw_rate * dt_s, _TWO_PI),
+                     "yaw_rate_rad_s": yaw_rate, "landed": False, "landed_since_s": None,
+                     "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
+                     "vel_integral_ned_m_s2": (o[9], o[10], o[11])}
                 new = _new(VehicleState)
                 _set_dict(new, "__dict__", d)
                 v.state = wrote[k] = new  # s is before[k]: x's row is new's numbers

@@ -51,7 +51,8 @@ from . import model
 from .state import Mode, Vec3, VehicleState
 
 __all__ = ["Cmd", "Fence", "Item", "MissionType", "Plans", "Run", "breached", "check_item", "check_plan", "follow",
-           "on_breach", "resolve_fence", "resolve_rally", "start", "DEFAULT_ACCEPT_RADIUS_M", "MAX_ITEMS"]
+           "on_breach", "resolve_fence", "resolve_rally", "start", "DEFAULT_ACCEPT_RADIUS_M", "MAX_ITEMS",
+           "NO_FENCE"]
 
 MAX_ITEMS = 1000  # per plan type; a larger MISSION_COUNT is answered MAV_MISSION_NO_SPACE
 DEFAULT_ACCEPT_RADIUS_M = 2.0  # PX4 NAV_ACC_RAD, ArduPilot WPNAV_RADIUS (200 cm)
@@ -395,6 +396,11 @@ class Fence:
     def empty(self) -> bool:
         return not (self.inclusion_polygons or self.exclusion_polygons or self.inclusion_circles
                     or self.exclusion_circles)
+
+
+NO_FENCE = Fence()
+"""A vehicle's fence before any is uploaded (``Fence().empty``; asking costs a property call, checking this an
+identity test)."""
 
 
 def resolve_rally(items: tuple[Item, ...], home: tuple[float, float, float]) -> tuple[tuple[float, float], ...]:

@@ -13,11 +13,11 @@ import math
 import time
 
 from . import environment, failsafe, model
-from .codec import mavlink as M
+from .codec import frame_parts, mavlink as M
 from .model import Mode
 from .personality import base_mode_flags, capabilities, encode_mode, flight_sw_version
 
-__all__ = ["BUILDERS"]
+__all__ = ["BUILDERS", "direct"]
 
 _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
             | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
@@ -162,6 +162,61 @@ def autopilot_version(v, link):
         middleware_sw_version=0, os_sw_version=0, board_version=0, flight_custom_version=[0] * 8,
         middleware_custom_version=[0] * 8, os_custom_version=[0] * 8, vendor_id=0, product_id=0,
         uid=uid, uid2=[0] * 18)
+
+
+def direct(v) -> dict:
+    """msgid -> ``frame(mav)``: the frame of the three messages sent most (LOCAL_POSITION_NED, ATTITUDE,
+    GLOBAL_POSITION_INT: some 60 % of a fleet's frames), made for vehicle ``v`` on an unsigned link whose
+    pymavlink ``mav`` holds the sequence number, in one call: the builder's values packed and framed as
+    :meth:`sitl.wire.FrameCodec.framer` frames them, byte for byte, without the builder's, the encoder's and the
+    framer's calls (each a few hundred ns, on some 500 000 frames of a 100-vehicle flight)."""
+    sysid, compid = v.sysid, 1
+    out = {}
+
+    def parts(cls):
+        head, crc, crc16, extra = frame_parts(cls.id)
+        return cls.unpacker.pack, head, crc, crc16, extra, cls.id & 0xFFFF, cls.id >> 16
+
+    lpn, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_local_position_ned_message)
+
+    def local_position_ned_frame(mav, _p=lpn, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.seen
+        (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_m_s
+        p = _p(int(v.state.t_s * 1000.0) & 0xFFFFFFFF, n, e, d, vn, ve, vd).rstrip(b"\x00") or b"\x00"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    att, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_attitude_message)
+
+    def attitude_frame(mav, _p=att, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.state
+        roll, pitch, yaw = model.attitude_rad(s)
+        p = (_p(int(s.t_s * 1000.0) & 0xFFFFFFFF, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate_rad_s).rstrip(b"\x00")
+             or b"\x00")
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    gpi, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_global_position_int_message)
+
+    def global_position_int_frame(mav, _p=gpi, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.seen
+        lat, lon, alt = v.geodetic()
+        vn, ve, vd = s.vel_ned_m_s
+        p = _p(_t_ms(v), round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(-s.pos_ned_m[2] * 1000),
+               _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), _heading_cdeg(v)).rstrip(b"\x00") or b"\x00"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    out[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = local_position_ned_frame
+    out[M.MAVLINK_MSG_ID_ATTITUDE] = attitude_frame
+    out[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = global_position_int_frame
+    return out
 
 
 def _i16(x: float) -> int:

@@ -31,7 +31,7 @@ from .environment import Environment
 from . import failsafe, mission, services
 from .link import Link
 from .streams import API_RATES_HZ, GCS_RATES_HZ
-from .telemetry import BUILDERS
+from .telemetry import BUILDERS, direct
 from .config import Personality, VehicleConfig
 from .wire import PortLayout, ports_of
 from .model import Mode, Outcome, Result, StepInputs, VehicleState
@@ -92,7 +92,7 @@ class Vehicle:
         self.plans = mission.Plans()  # stored mission, fence, rally (sitl.services runs the protocol)
         self.upload: Optional[services.Upload] = None
         self.run: Optional[mission.Run] = None  # the mission being flown
-        self.fence = mission.Fence()  # the stored fence in local NED, and whether we are outside it
+        self.fence = mission.NO_FENCE  # the stored fence in local NED, and whether we are outside it
         self.fence_breached = False
         self._commands: dict[int, Callable] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -131,6 +131,7 @@ class Vehicle:
         }
         self._builders: dict[int, Callable] = {msgid: partial(build, self) for msgid, build in BUILDERS.items()}
         self._builders[M.MAVLINK_MSG_ID_MISSION_CURRENT] = partial(services.msg_mission_current, self)
+        self._direct: dict[int, Callable] = direct(self)  # the hottest builders and their framing in one call
 
     # ------------------------------------------------------------ links
     def make_links(self, bind: str, port_offset: int, learn_partner: bool = False, layout=PortLayout.PX4) -> list[Link]:
@@ -200,8 +201,14 @@ class Vehicle:
     def emit_due(self, due: list) -> None:
         """Build and pack the ``(link, msgid)`` due this step; one due on both links is built once (builders do
         not depend on the link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``)."""
-        builders, made = self._builders, {}
+        builders, direct, made = self._builders, self._direct, {}
         for link, msgid in due:
+            enc = link.encoder
+            if enc.plain:
+                frame = direct.get(msgid)
+                if frame is not None:  # built and packed in one call (telemetry.direct)
+                    link.out.append(frame(enc.mav))
+                    continue
             fields = made.get(msgid)
             if fields is None:
                 builder = builders.get(msgid)
@@ -210,7 +217,7 @@ class Vehicle:
                 fields = builder(link)
                 if msgid != _GPS_RAW_INT:
                     made[msgid] = fields
-            link.out.append(link.encoder.pack(fields))  # Link.emit, one call less per frame
+            link.out.append(enc.pack(fields))  # Link.emit, one call less per frame
         self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:

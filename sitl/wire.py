@@ -305,6 +305,12 @@ class FrameCodec:
         frame = self.framers[cls] = env["frame"]
         return frame
 
+    def frame_parts(self, msgid: int) -> tuple[Callable[..., bytes], Callable[..., bytes], Callable[..., int], bytes]:
+        """``(head, crc, crc16, extra)``, what a hand-written packer of ``msgid`` needs to frame a payload ``p``
+        (its trailing zeros trimmed) as :meth:`pack` does: ``b = head(0xFD, len(p), 0, 0, seq, sysid, compid,
+        msgid & 0xFFFF, msgid >> 16) + p``, then ``b + crc(crc16(b[1:] + extra))``."""
+        return _HEADER_V2.pack, _CRC.pack, self._crc16, self._extra[msgid]
+
     # ------------------------------------------------------------ decode
     def split(self, data: bytes) -> list[tuple[int, int, int, int, int]] | None:
         """``(start, length, msgid, header_len, payload_len)`` of every frame of a clean datagram, else None.
