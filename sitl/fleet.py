@@ -25,7 +25,7 @@ import pymap3d
 from .clock import ScaledClock
 from .config import VehicleConfig
 from .fleetstep import FleetStep
-from .streams import COLUMN, STREAMABLE, StreamTable
+from .streams import COLUMN, StreamTable
 from .wire import MAX_WIDE_INSTANCE, PortLayout, ports_of
 from .vehicle import GLOBAL_IDS, Vehicle
 
@@ -268,7 +268,7 @@ class Fleet:
         if not rows:
             return
         links, geo_columns = self._links, _GEO_COLUMNS
-        work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, msgid) in sending order
+        work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, columns) in sending order
         need: list[Vehicle] = []
         gps: list[Vehicle] = []  # one entry per GPS_RAW_INT due from a vehicle in weather, in sending order
         k, n = 0, len(rows)
@@ -282,11 +282,10 @@ class Fleet:
             link = links[row]
             if not link.unheard(len(cols)):
                 v = link.vehicle
-                due = [(link, STREAMABLE[c]) for c in cols]
                 if work and work[-1][0] is v:
-                    work[-1][1].extend(due)
+                    work[-1][1].append((link, cols))
                 else:
-                    work.append((v, due))
+                    work.append((v, [(link, cols)]))
                 if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
                     if (not need or need[-1] is not v) and v.geo_stale():
                         need.append(v)

@@ -246,20 +246,23 @@ def make_setpoint(
     8/16/32 velocity, 64/128/256 acceleration, 512 force (unsupported),
     1024 yaw, 2048 yaw rate. Used fields must be finite and plausible.
     """
-    if type_mask & 512:
-        return None, "force setpoints unsupported"
-
-    p = _pick(pos, type_mask, 1, 1.0e6)
-    if p is None:
-        return None, "position not finite or out of range"
-    v = _pick(vel, type_mask, 8, 500.0)
-    if v is None:
-        return None, "velocity not finite or out of range"
-    a = _pick(acc, type_mask, 64, 200.0)
-    if a is None:
-        return None, "acceleration not finite or out of range"
-    if p == _NONE3 and v == _NONE3 and a == _NONE3:
-        return None, "setpoint ignores every axis"
+    if not type_mask & 0x3FF:  # position, velocity and acceleration all used (the bridge's stream): _pick unrolled
+        px, py, pz = float(pos[0]), float(pos[1]), float(pos[2])
+        if not (abs(px) <= 1.0e6 and abs(py) <= 1.0e6 and abs(pz) <= 1.0e6):
+            return None, "position not finite or out of range"
+        vx, vy, vz = float(vel[0]), float(vel[1]), float(vel[2])
+        if not (abs(vx) <= 500.0 and abs(vy) <= 500.0 and abs(vz) <= 500.0):
+            return None, "velocity not finite or out of range"
+        ax, ay, az = float(acc[0]), float(acc[1]), float(acc[2])
+        if not (abs(ax) <= 200.0 and abs(ay) <= 200.0 and abs(az) <= 200.0):
+            return None, "acceleration not finite or out of range"
+        p, v, a = (px, py, pz), (vx, vy, vz), (ax, ay, az)
+    else:
+        if type_mask & 512:
+            return None, "force setpoints unsupported"
+        p, v, a, why = _pick_all(type_mask, pos, vel, acc)
+        if why:
+            return None, why
     yaw = None
     if not type_mask & 1024:
         if not math.isfinite(yaw_rad) or abs(yaw_rad) > 100.0:
@@ -271,6 +274,22 @@ def make_setpoint(
             return None, "yaw rate not finite"
         yaw_rate = float(yaw_rate_rad_s)
     return Setpoint(t_s, p, v, a, yaw, yaw_rate), ""
+
+
+def _pick_all(type_mask: int, pos: Vec3, vel: Vec3, acc: Vec3) -> tuple:
+    """``(p, v, a, "")`` of a setpoint that ignores some field, or ``(None, None, None, why)``."""
+    p = _pick(pos, type_mask, 1, 1.0e6)
+    if p is None:
+        return None, None, None, "position not finite or out of range"
+    v = _pick(vel, type_mask, 8, 500.0)
+    if v is None:
+        return None, None, None, "velocity not finite or out of range"
+    a = _pick(acc, type_mask, 64, 200.0)
+    if a is None:
+        return None, None, None, "acceleration not finite or out of range"
+    if p == _NONE3 and v == _NONE3 and a == _NONE3:
+        return None, None, None, "setpoint ignores every axis"
+    return p, v, a, ""
 
 
 # ---------------------------------------------------------------- reference

@@ -30,7 +30,7 @@ from .codec import DropCounters, mavlink
 from .environment import Environment
 from . import failsafe, mission, services
 from .link import Link
-from .streams import API_RATES_HZ, GCS_RATES_HZ
+from .streams import API_RATES_HZ, GCS_RATES_HZ, STREAMABLE
 from .telemetry import BUILDERS, direct
 from .config import Personality, VehicleConfig
 from .wire import PortLayout, ports_of
@@ -54,6 +54,7 @@ _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
 _GPS_RAW_INT = M.MAVLINK_MSG_ID_GPS_RAW_INT
+_NO_DIRECT: dict = {}  # a signed link's: every message through its builder and the encoder (pymavlink signs)
 # SET_MESSAGE_INTERVAL's longest interval: one message an hour. Beyond that (1e38 from
 # a fuzzer) a stream would be silenced by a value that merely claims to be a rate.
 _MAX_INTERVAL_US = 3.6e9
@@ -199,25 +200,30 @@ class Vehicle:
 
     # ------------------------------------------------------------ telemetry
     def emit_due(self, due: list) -> None:
-        """Build and pack the ``(link, msgid)`` due this step; one due on both links is built once (builders do
-        not depend on the link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``)."""
-        builders, direct, made = self._builders, self._direct, {}
-        for link, msgid in due:
-            enc = link.encoder
-            if enc.plain:
+        """Build and pack the streams due this step, ``due`` a list of ``(link, columns)`` (``sitl.streams``
+        columns, in sending order); one message due on both links is built once (builders do not depend on the
+        link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``). On an unsigned link the
+        messages of :func:`sitl.telemetry.direct` are built and framed in one call."""
+        builders, made, msgids = self._builders, {}, STREAMABLE
+        for link, cols in due:
+            enc, out = link.encoder, link.out
+            direct = self._direct if enc.plain else _NO_DIRECT
+            mav = enc.mav
+            for c in cols:
+                msgid = msgids[c]
                 frame = direct.get(msgid)
-                if frame is not None:  # built and packed in one call (telemetry.direct)
-                    link.out.append(frame(enc.mav))
+                if frame is not None:
+                    out.append(frame(mav))
                     continue
-            fields = made.get(msgid)
-            if fields is None:
-                builder = builders.get(msgid)
-                if builder is None:
-                    continue
-                fields = builder(link)
-                if msgid != _GPS_RAW_INT:
-                    made[msgid] = fields
-            link.out.append(enc.pack(fields))  # Link.emit, one call less per frame
+                fields = made.get(msgid)
+                if fields is None:
+                    builder = builders.get(msgid)
+                    if builder is None:
+                        continue
+                    fields = builder(link)
+                    if msgid != _GPS_RAW_INT:
+                        made[msgid] = fields
+                out.append(enc.pack(fields))  # Link.emit, one call less per frame
         self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:
