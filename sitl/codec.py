@@ -28,8 +28,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .wire import FrameCodec, SignatureCheck, Verdict, signing_timestamp
 
-__all__ = ["DropCounters", "FrameParser", "Encoder", "Fields", "frame_parts", "signing_timestamp", "CRC_EXTRA",
-           "mavlink"]
+__all__ = ["DropCounters", "FrameParser", "Encoder", "Fields", "frame_parts", "framer", "signing_timestamp",
+           "CRC_EXTRA", "mavlink"]
 
 CRC_EXTRA: dict[int, int] = {msgid: cls.crc_extra for msgid, cls in mavlink.mavlink_map.items()}
 _X25 = mavlink.x25crc
@@ -176,6 +176,11 @@ class FrameParser:
             return True
         setattr(self.drops, verdict.value, getattr(self.drops, verdict.value) + 1)
         return False
+
+
+def framer(cls: type):
+    """:meth:`sitl.wire.FrameCodec.framer` of the SITL's dialect: ``frame(seq, sysid, compid, *args)``."""
+    return _FRAMES.framer(cls)
 
 
 def frame_parts(msgid: int):

@@ -280,17 +280,23 @@ class Fleet:
             cols = columns[k:j]
             k = j
             link = links[row]
-            if not link.unheard(len(cols)):
-                v = link.vehicle
-                if work and work[-1][0] is v:
-                    work[-1][1].append((link, cols))
-                else:
-                    work.append((v, [(link, cols)]))
-                if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
-                    if (not need or need[-1] is not v) and v.geo_stale():
-                        need.append(v)
-                    if v.env is not None:
-                        gps.extend(v for c in cols if c == _GPS_COLUMN)
+            # Link.unheard, inlined (asked for every link with streams due: some 90 a step at 100 vehicles)
+            if link.silent:
+                continue
+            reaches, remote = link._reaches, link.remote  # noqa: SLF001
+            if reaches is not None and remote is not None and not reaches(remote, len(cols)):
+                link.frames_unheard += len(cols)
+                continue
+            v = link.vehicle
+            if work and work[-1][0] is v:
+                work[-1][1].append((link, cols))
+            else:
+                work.append((v, [(link, cols)]))
+            if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
+                if (not need or need[-1] is not v) and v.geo_stale():
+                    need.append(v)
+                if v.env is not None:
+                    gps.extend(v for c in cols if c == _GPS_COLUMN)
         # the receivers' raw fixes for GPS_RAW_INT (weather only), drawn in the order the messages go out
         fixes = [(v, v.env.raw_fix(v.state)) for v in gps]
         if need or fixes:  # every geodetic position of the step in one vectorised call

@@ -37,6 +37,7 @@ The MAVLink side stays per vehicle: services, streams, failsafe announcements an
 from __future__ import annotations
 
 import math
+from operator import attrgetter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -44,7 +45,7 @@ import numpy as np
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
 from .mission import NO_FENCE as _NO_FENCE
-from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState
+from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState, updated as _updated
 
 if TYPE_CHECKING:
     from .vehicle import Vehicle
@@ -58,6 +59,7 @@ _NAN = math.nan
 _new_state, _set_dict = object.__new__, object.__setattr__
 _ZERO3 = (0.0, 0.0, 0.0)
 _TWO_PI, _YAW_MAX = 2.0 * math.pi, model.YAW_RATE_MAX_RAD_S
+_inputs_of, _state_of = attrgetter("inputs"), attrgetter("state")
 
 
 def _ref_row(ref) -> tuple:
@@ -106,7 +108,7 @@ class _Params:
     """Per-row parameters (N,) of the vehicles' current inputs, rebuilt when any vehicle's inputs change."""
 
     def __init__(self, vehicles: list["Vehicle"]) -> None:
-        self.key = [id(v.inputs) for v in vehicles]
+        self.key = list(map(_inputs_of, vehicles))  # compared element by element: identity first, then value
         rows = []
         for v in vehicles:
             i = v.inputs
@@ -125,18 +127,19 @@ class _Params:
          self.xy_max, self.z_up, self.z_dn, self.z_up_abs, self.z_dn_abs, ardupilot,
          self.gcs_timeout_s, self.bat_low, self.bat_crit, self.bat_emergency, gcs_acts, self.offboard_loss_s) = a
         self.ardupilot, self.gcs_acts = ardupilot != 0.0, gcs_acts != 0.0
+        # power_w's per-row constants, in its order of operations (so its values are unchanged to the bit)
+        v0_2 = self.v0 * self.v0
+        self.u2, self.v0_4x, self.v0_2x = self.tip * self.tip, 4.0 * v0_2 * v0_2, 2.0 * v0_2
+        self.parasite = 0.5 * self.d0 * self.rho * self.sol * self.area
+        self.limits_positive = bool((self.acc_max > 0.0).all() and (self.jerk_max > 0.0).all())
 
     def power_w(self, speed: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``Propulsion.power_w`` on arrays, for ``rows``."""
         v2 = speed * speed
-        v0 = self.v0[rows]
-        v0_2 = v0 * v0
-        tip = self.tip[rows]
-        u2 = tip * tip
-        blade = self.p0[rows] * (1.0 + 3.0 * v2 / u2)
-        inner = np.sqrt(1.0 + v2 * v2 / (4.0 * v0_2 * v0_2)) - v2 / (2.0 * v0_2)
+        blade = self.p0[rows] * (1.0 + 3.0 * v2 / self.u2[rows])
+        inner = np.sqrt(1.0 + v2 * v2 / self.v0_4x[rows]) - v2 / self.v0_2x[rows]
         induced = self.pi[rows] * np.sqrt(np.maximum(inner, 0.0))
-        parasite = 0.5 * self.d0[rows] * self.rho[rows] * self.sol[rows] * self.area[rows] * v2 * np.abs(speed)
+        parasite = self.parasite[rows] * v2 * np.abs(speed)
         return blade + induced + parasite
 
     def failsafe_may_act(self, energy_j: np.ndarray, level: np.ndarray, silence_s: np.ndarray,
@@ -192,7 +195,7 @@ class FleetStep:
         vehicles, air, n = self.vehicles, self.air, len(self.vehicles)
         if not n:
             return
-        if self._params.key != [id(v.inputs) for v in vehicles]:
+        if self._params.key != list(map(_inputs_of, vehicles)):  # inputs equal in value give the same parameters
             self._params = _Params(vehicles)
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
@@ -201,7 +204,7 @@ class FleetStep:
                 services.mission_tick(v)
             if v.run is not None or (v.fence is not _NO_FENCE and not v.fence.empty):
                 services.mission_step(v)
-        before = [v.state for v in vehicles]
+        before = list(map(_state_of, vehicles))
         # the rows' numbers: those written last step where the state is still that one (or that one with new
         # setpoints only, Vehicle.setpoint_local: the setpoint's row is updated), else read from the state (a
         # command, a mission step replaced it), as one flat list of floats (numpy takes it in a quarter of the
@@ -282,7 +285,9 @@ class FleetStep:
                 refs.append(None)
                 continue
             if not b.armed and b.landed and env is None and not notes[k]:  # parked: nothing to announce (_finish's)
-                v.state = v.seen = wrote[k] = model.step(b, v.inputs, dt_s)
+                t2 = b.t_s + dt_s  # model.step's first branch (on the ground, disarmed), inlined
+                v.state = v.seen = wrote[k] = b if t2 == b.t_s else _updated(
+                    b, {"t_s": t2, "vel_ned_m_s": _ZERO3, "acc_ned_m_s2": _ZERO3, "power_w": 0.0})
                 parked.append(k)  # its row follows below, so it is not read back next step
                 continue
             if not b.armed or b.landed:  # on the ground or falling: the single step, in this row's air
@@ -436,10 +441,13 @@ class FleetStep:
         has = ~np.isnan(ref[:, 0:3])
         target = np.where(has, ref[:, 0:3], 0.0)
         # ---- horizontal velocity target: a joint shaper when both axes have a position, else per axis
-        en, ee = target[:, 0] - n, target[:, 1] - e
+        en, ee, ed = target[:, 0] - n, target[:, 1] - e, target[:, 2] - d
         err = _hypot(en, ee)
+        m = len(err)
+        # the joint horizontal and the vertical shaper in one pass (each element's arithmetic is unchanged)
+        shaped = _shaper(np.concatenate((err, np.abs(ed))), kp, np.concatenate((a_corr, a_corr)))
         big = err > 1e-9
-        s = np.where(big, _shaper(err, kp, a_corr) / np.where(big, err, 1.0), 0.0)
+        s = np.where(big, shaped[:m] / np.where(big, err, 1.0), 0.0)
         both = has[:, 0] & has[:, 1]
         if both.all():  # every row has a horizontal position (the usual case): the per-axis shapers go unused
             vtn, vte = ref[:, 3] + en * s, ref[:, 4] + ee * s
@@ -452,8 +460,7 @@ class FleetStep:
         k = xy_limit / np.where(over, sp_h, 1.0)
         vtn, vte = np.where(over, vtn * k, vtn), np.where(over, vte * k, vte)
         # ---- vertical velocity target (down positive)
-        ed = target[:, 2] - d
-        vtd = ref[:, 5] + np.where(has[:, 2], np.copysign(_shaper(np.abs(ed), kp, a_corr), ed), 0.0)
+        vtd = ref[:, 5] + np.where(has[:, 2], np.copysign(shaped[m:], ed), 0.0)
         vtd = _clip(vtd, -ref[:, 13], ref[:, 14])
         # ---- acceleration command, per-axis limits, then jerk limit
         fb = ref[:, 9:12] != 0.0
@@ -461,14 +468,17 @@ class FleetStep:
         feedback = model.KV * (vt - seen_vel)
         cmd = ref[:, 6:9] + (feedback if fb.all() else np.where(fb, feedback, 0.0))
         lim = a_lim[:, None]
-        cmd = _clip(cmd, -lim, lim)
         dj = (P.jerk_max[r] * dt_s)[:, None]
-        acc2 = acc + _clip(cmd - acc, -dj, dj)
+        if P.limits_positive and dt_s > 0.0:  # -lim < 0 < lim: min/max is _clip to the bit (ties are equal values)
+            cmd = np.minimum(np.maximum(cmd, -lim), lim)
+            acc2 = acc + np.minimum(np.maximum(cmd - acc, -dj), dj)
+        else:
+            cmd = _clip(cmd, -lim, lim)
+            acc2 = acc + _clip(cmd - acc, -dj, dj)
         weather = self._weather[r]
         pos2, vel2 = np.empty_like(pos), np.empty_like(vel)
         integral2 = integral.copy()  # still air: the integral is not stepped
         w = np.flatnonzero(weather)
-        m = len(acc)
         if not len(w):  # all in still air
             pos2, vel2 = self._still_air(r, acc, acc2, pos, vel, dt_s)
         elif len(w) == m:  # all in weather
@@ -501,8 +511,8 @@ class FleetStep:
         xy_max = P.xy_max[r]
         over = sp2 > xy_max
         k = xy_max / np.where(over, sp2, 1.0)
-        vel2[:, 0] = np.where(over, vel2[:, 0] * k, vel2[:, 0])
-        vel2[:, 1] = np.where(over, vel2[:, 1] * k, vel2[:, 1])
+        vh = vel2[:, 0:2]
+        vel2[:, 0:2] = np.where(over[:, None], vh * k[:, None], vh)
         vel2[:, 2] = _clip(vel2[:, 2], -P.z_up_abs[r], P.z_dn_abs[r])
         return pos + 0.5 * (vel + vel2) * dt_s, vel2
 

@@ -165,8 +165,8 @@ class Link(asyncio.DatagramProtocol):
     def unheard(self, frames: int) -> bool:
         """Whether ``frames`` due frames would reach no one, and are then not to be built (counted in
         ``frames_unheard``, and by the transport): a silent link, or a transport that can tell nobody listens
-        at the partner's address. Their streams are rescheduled as if sent, so they go on in phase when a
-        listener appears."""
+        at the partner's address (``sitl.fleet`` asks the same, inlined). Their streams are rescheduled as if
+        sent, so they go on in phase when a listener appears."""
         if self.silent:
             return True
         reaches, remote = self._reaches, self.remote

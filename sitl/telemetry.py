@@ -13,7 +13,7 @@ import math
 import time
 
 from . import environment, failsafe, model
-from .codec import frame_parts, mavlink as M
+from .codec import frame_parts, framer, mavlink as M
 from .model import Mode
 from .personality import base_mode_flags, capabilities, encode_mode, flight_sw_version
 
@@ -213,6 +213,18 @@ def direct(v) -> dict:
         b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
         return b + _c(_x(b[1:] + _e))
 
+    framers = _FIELDS_FRAMERS
+    for msgid, build in BUILDERS.items():  # the other Fields builders: built and framed without partial or encoder
+        cls = framers.get(msgid)
+        if cls is None or (msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT and v.env is not None):  # in weather: raw_fixes
+            continue
+
+        def fields_frame(mav, _b=build, _f=framer(cls)):
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+            return _f(seq, sysid, compid, *_b(v, None)[1])
+
+        out[msgid] = fields_frame
     out[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = local_position_ned_frame
     out[M.MAVLINK_MSG_ID_ATTITUDE] = attitude_frame
     out[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = global_position_int_frame
@@ -240,3 +252,12 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
 }
 """msgid -> builder of every message a vehicle streams or sends on request (MISSION_CURRENT: sitl.services)."""
+
+_FIELDS_FRAMERS = {msgid: cls for msgid, cls in (
+    (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLink_heartbeat_message),
+    (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLink_sys_status_message),
+    (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLink_extended_sys_state_message),
+    (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLink_battery_status_message),
+    (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLink_gps_raw_int_message),
+    (M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLink_vfr_hud_message))}
+"""msgid -> class of the builders that return :data:`sitl.codec.Fields` of that class (``direct`` frames them)."""

@@ -1,7 +1,8 @@
-"""``sitl.telemetry.direct``: the hottest messages framed in one call, byte for byte the builder's frame.
+"""``sitl.telemetry.direct``: the streamed messages framed in one call, byte for byte the builder's frame.
 
 A vehicle's LOCAL_POSITION_NED, ATTITUDE and GLOBAL_POSITION_INT skip their builder and the encoder on an
-unsigned link; the frame must be the one the builder's ``Fields`` pack to (``sitl.codec.Encoder``), at states
+unsigned link, the other Fields builders the encoder (GPS_RAW_INT in weather, which draws a fix, excepted);
+the frame must be the one the builder's ``Fields`` pack to (``sitl.codec.Encoder``), at states
 that reach every branch of the values (negative and large velocities, saturated int16, wrapped time, a
 payload with trailing zeros trimmed), with the encoder's sequence number advanced as by ``pack``.
 """
@@ -41,7 +42,7 @@ def test_direct_frames_equal_the_builders_packed(weather):
     v = Vehicle(config, lambda: 3.0)
     v.make_links("127.0.0.1", 0)
     frames = direct(v)
-    assert len(frames) == 3
+    assert len(frames) == (8 if weather else 9)
     rng = random.Random(23)
     seen = 0
     for s in _states(v, rng):
@@ -55,7 +56,7 @@ def test_direct_frames_equal_the_builders_packed(weather):
             assert frame(ours.mav) == want, msgid
             assert ours.mav.seq == theirs.mav.seq
             seen += 1
-    assert seen == 41 * 3
+    assert seen == 41 * len(frames)
 
 
 def test_a_signed_link_packs_through_the_builders():
