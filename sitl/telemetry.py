@@ -165,11 +165,12 @@ def autopilot_version(v, link):
 
 
 def direct(v) -> dict:
-    """msgid -> ``frame(mav)``: the frame of the three messages sent most (LOCAL_POSITION_NED, ATTITUDE,
-    GLOBAL_POSITION_INT: some 60 % of a fleet's frames), made for vehicle ``v`` on an unsigned link whose
-    pymavlink ``mav`` holds the sequence number, in one call: the builder's values packed and framed as
-    :meth:`sitl.wire.FrameCodec.framer` frames them, byte for byte, without the builder's, the encoder's and the
-    framer's calls (each a few hundred ns, on some 500 000 frames of a 100-vehicle flight)."""
+    """msgid -> ``frame(mav)``: vehicle ``v``'s frame of a streamed message on an unsigned link whose pymavlink
+    ``mav`` holds the sequence number, byte for byte the builder's ``Fields`` packed by the encoder. The three sent
+    most (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT: some 60 % of a fleet's frames) are built, packed and
+    framed in one call, without the builder's, the encoder's and the framer's calls (each a few hundred ns, on
+    some 500 000 frames of a 100-vehicle flight); the other ``Fields`` builders skip the partial and the encoder.
+    GPS_RAW_INT in weather is left to the builder: it takes the fix the fleet drew for it (``raw_fixes``)."""
     sysid, compid = v.sysid, 1
     out = {}
 
