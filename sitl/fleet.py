@@ -25,7 +25,7 @@ import pymap3d
 from .clock import ScaledClock
 from .config import VehicleConfig
 from .fleetstep import FleetStep
-from .streams import COLUMN, STREAMABLE, StreamTable
+from .streams import COLUMN, StreamTable
 from .wire import MAX_WIDE_INSTANCE, PortLayout, ports_of
 from .vehicle import GLOBAL_IDS, Vehicle
 
@@ -268,7 +268,7 @@ class Fleet:
         if not rows:
             return
         links, geo_columns = self._links, _GEO_COLUMNS
-        work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, msgid) in sending order
+        work: list[tuple[Vehicle, list]] = []  # per vehicle, its due (link, columns) in sending order
         need: list[Vehicle] = []
         gps: list[Vehicle] = []  # one entry per GPS_RAW_INT due from a vehicle in weather, in sending order
         k, n = 0, len(rows)
@@ -280,18 +280,23 @@ class Fleet:
             cols = columns[k:j]
             k = j
             link = links[row]
-            if not link.unheard(len(cols)):
-                v = link.vehicle
-                due = [(link, STREAMABLE[c]) for c in cols]
-                if work and work[-1][0] is v:
-                    work[-1][1].extend(due)
-                else:
-                    work.append((v, due))
-                if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
-                    if (not need or need[-1] is not v) and v.geo_stale():
-                        need.append(v)
-                    if v.env is not None:
-                        gps.extend(v for c in cols if c == _GPS_COLUMN)
+            # Link.unheard, inlined (asked for every link with streams due: some 90 a step at 100 vehicles)
+            if link.silent:
+                continue
+            reaches, remote = link._reaches, link.remote  # noqa: SLF001
+            if reaches is not None and remote is not None and not reaches(remote, len(cols)):
+                link.frames_unheard += len(cols)
+                continue
+            v = link.vehicle
+            if work and work[-1][0] is v:
+                work[-1][1].append((link, cols))
+            else:
+                work.append((v, [(link, cols)]))
+            if not geo_columns.isdisjoint(cols):  # a message with a geodetic position is due
+                if (not need or need[-1] is not v) and v.geo_stale():
+                    need.append(v)
+                if v.env is not None:
+                    gps.extend(v for c in cols if c == _GPS_COLUMN)
         # the receivers' raw fixes for GPS_RAW_INT (weather only), drawn in the order the messages go out
         fixes = [(v, v.env.raw_fix(v.state)) for v in gps]
         if need or fixes:  # every geodetic position of the step in one vectorised call

@@ -13,11 +13,11 @@ import math
 import time
 
 from . import environment, failsafe, model
-from .codec import mavlink as M
+from .codec import frame_parts, framer, mavlink as M
 from .model import Mode
 from .personality import base_mode_flags, capabilities, encode_mode, flight_sw_version
 
-__all__ = ["BUILDERS"]
+__all__ = ["BUILDERS", "direct"]
 
 _SENSORS = (1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | (1 << 21)
             | (1 << 25) | (1 << 28))  # gyro..motors, AHRS, battery, pre-arm check
@@ -164,6 +164,74 @@ def autopilot_version(v, link):
         uid=uid, uid2=[0] * 18)
 
 
+def direct(v) -> dict:
+    """msgid -> ``frame(mav)``: vehicle ``v``'s frame of a streamed message on an unsigned link whose pymavlink
+    ``mav`` holds the sequence number, byte for byte the builder's ``Fields`` packed by the encoder. The three sent
+    most (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT: some 60 % of a fleet's frames) are built, packed and
+    framed in one call, without the builder's, the encoder's and the framer's calls (each a few hundred ns, on
+    some 500 000 frames of a 100-vehicle flight); the other ``Fields`` builders skip the partial and the encoder.
+    GPS_RAW_INT in weather is left to the builder: it takes the fix the fleet drew for it (``raw_fixes``)."""
+    sysid, compid = v.sysid, 1
+    out = {}
+
+    def parts(cls):
+        head, crc, crc16, extra = frame_parts(cls.id)
+        return cls.unpacker.pack, head, crc, crc16, extra, cls.id & 0xFFFF, cls.id >> 16
+
+    lpn, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_local_position_ned_message)
+
+    def local_position_ned_frame(mav, _p=lpn, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.seen
+        (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_m_s
+        p = _p(int(v.state.t_s * 1000.0) & 0xFFFFFFFF, n, e, d, vn, ve, vd).rstrip(b"\x00") or b"\x00"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    att, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_attitude_message)
+
+    def attitude_frame(mav, _p=att, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.state
+        roll, pitch, yaw = model.attitude_rad(s)
+        p = (_p(int(s.t_s * 1000.0) & 0xFFFFFFFF, roll, pitch, yaw, 0.0, 0.0, s.yaw_rate_rad_s).rstrip(b"\x00")
+             or b"\x00")
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    gpi, head, crc, crc16, extra, lo, hi = parts(M.MAVLink_global_position_int_message)
+
+    def global_position_int_frame(mav, _p=gpi, _h=head, _c=crc, _x=crc16, _e=extra, _lo=lo, _hi=hi):
+        s = v.seen
+        lat, lon, alt = v.geodetic()
+        vn, ve, vd = s.vel_ned_m_s
+        p = _p(_t_ms(v), round(lat * 1e7), round(lon * 1e7), round(alt * 1000), round(-s.pos_ned_m[2] * 1000),
+               _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), _heading_cdeg(v)).rstrip(b"\x00") or b"\x00"
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        b = _h(0xFD, len(p), 0, 0, seq, sysid, compid, _lo, _hi) + p
+        return b + _c(_x(b[1:] + _e))
+
+    framers = _FIELDS_FRAMERS
+    for msgid, build in BUILDERS.items():  # the other Fields builders: built and framed without partial or encoder
+        cls = framers.get(msgid)
+        if cls is None or (msgid == M.MAVLINK_MSG_ID_GPS_RAW_INT and v.env is not None):  # in weather: raw_fixes
+            continue
+
+        def fields_frame(mav, _b=build, _f=framer(cls)):
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+            return _f(seq, sysid, compid, *_b(v, None)[1])
+
+        out[msgid] = fields_frame
+    out[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = local_position_ned_frame
+    out[M.MAVLINK_MSG_ID_ATTITUDE] = attitude_frame
+    out[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] = global_position_int_frame
+    return out
+
+
 def _i16(x: float) -> int:
     v = round(x)
     return v if -32768 <= v <= 32767 else (32767 if v > 0 else -32768)
@@ -185,3 +253,12 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
 }
 """msgid -> builder of every message a vehicle streams or sends on request (MISSION_CURRENT: sitl.services)."""
+
+_FIELDS_FRAMERS = {msgid: cls for msgid, cls in (
+    (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLink_heartbeat_message),
+    (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLink_sys_status_message),
+    (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLink_extended_sys_state_message),
+    (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLink_battery_status_message),
+    (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLink_gps_raw_int_message),
+    (M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLink_vfr_hud_message))}
+"""msgid -> class of the builders that return :data:`sitl.codec.Fields` of that class (``direct`` frames them)."""

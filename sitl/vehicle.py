@@ -30,8 +30,8 @@ from .codec import DropCounters, mavlink
 from .environment import Environment
 from . import failsafe, mission, services
 from .link import Link
-from .streams import API_RATES_HZ, GCS_RATES_HZ
-from .telemetry import BUILDERS
+from .streams import API_RATES_HZ, GCS_RATES_HZ, STREAMABLE
+from .telemetry import BUILDERS, direct
 from .config import Personality, VehicleConfig
 from .wire import PortLayout, ports_of
 from .model import Mode, Outcome, Result, StepInputs, VehicleState
@@ -54,6 +54,7 @@ _GLOBAL_FRAMES_ABS = (0, 5)  # MAV_FRAME_GLOBAL, GLOBAL_INT
 _GLOBAL_FRAMES_REL = (3, 6)  # GLOBAL_RELATIVE_ALT(_INT)
 _SEV_WARNING, _SEV_NOTICE, _SEV_INFO = 4, 5, 6
 _GPS_RAW_INT = M.MAVLINK_MSG_ID_GPS_RAW_INT
+_NO_DIRECT: dict = {}  # a signed link's: every message through its builder and the encoder (pymavlink signs)
 # SET_MESSAGE_INTERVAL's longest interval: one message an hour. Beyond that (1e38 from
 # a fuzzer) a stream would be silenced by a value that merely claims to be a rate.
 _MAX_INTERVAL_US = 3.6e9
@@ -92,7 +93,7 @@ class Vehicle:
         self.plans = mission.Plans()  # stored mission, fence, rally (sitl.services runs the protocol)
         self.upload: Optional[services.Upload] = None
         self.run: Optional[mission.Run] = None  # the mission being flown
-        self.fence = mission.Fence()  # the stored fence in local NED, and whether we are outside it
+        self.fence = mission.NO_FENCE  # the stored fence in local NED, and whether we are outside it
         self.fence_breached = False
         self._commands: dict[int, Callable] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -131,6 +132,7 @@ class Vehicle:
         }
         self._builders: dict[int, Callable] = {msgid: partial(build, self) for msgid, build in BUILDERS.items()}
         self._builders[M.MAVLINK_MSG_ID_MISSION_CURRENT] = partial(services.msg_mission_current, self)
+        self._direct: dict[int, Callable] = direct(self)  # the hottest builders and their framing in one call
 
     # ------------------------------------------------------------ links
     def make_links(self, bind: str, port_offset: int, learn_partner: bool = False, layout=PortLayout.PX4) -> list[Link]:
@@ -198,19 +200,30 @@ class Vehicle:
 
     # ------------------------------------------------------------ telemetry
     def emit_due(self, due: list) -> None:
-        """Build and pack the ``(link, msgid)`` due this step; one due on both links is built once (builders do
-        not depend on the link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``)."""
-        builders, made = self._builders, {}
-        for link, msgid in due:
-            fields = made.get(msgid)
-            if fields is None:
-                builder = builders.get(msgid)
-                if builder is None:
+        """Build and pack the streams due this step, ``due`` a list of ``(link, columns)`` (``sitl.streams``
+        columns, in sending order); one message due on both links is built once (builders do not depend on the
+        link), but GPS_RAW_INT: each carries a fix of its own (``raw_fixes``). On an unsigned link the
+        messages of :func:`sitl.telemetry.direct` are built and framed in one call."""
+        builders, made, msgids = self._builders, {}, STREAMABLE
+        for link, cols in due:
+            enc, out = link.encoder, link.out
+            direct = self._direct if enc.plain else _NO_DIRECT
+            mav = enc.mav
+            for c in cols:
+                msgid = msgids[c]
+                frame = direct.get(msgid)
+                if frame is not None:
+                    out.append(frame(mav))
                     continue
-                fields = builder(link)
-                if msgid != _GPS_RAW_INT:
-                    made[msgid] = fields
-            link.out.append(link.encoder.pack(fields))  # Link.emit, one call less per frame
+                fields = made.get(msgid)
+                if fields is None:
+                    builder = builders.get(msgid)
+                    if builder is None:
+                        continue
+                    fields = builder(link)
+                    if msgid != _GPS_RAW_INT:
+                        made[msgid] = fields
+                out.append(enc.pack(fields))  # Link.emit, one call less per frame
         self.raw_fixes.clear()
 
     def statustext(self, severity: int, text: str) -> None:
