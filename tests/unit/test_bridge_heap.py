@@ -1,0 +1,57 @@
+"""The flight's heap handling: frozen while flights run; in virtual time a raised gen-0 threshold, put back after."""
+
+import gc
+
+import pytest
+
+from mecflight.bridge import flight
+
+
+@pytest.fixture(autouse=True)
+def _restore_gc():
+    before = gc.get_threshold()
+    yield
+    gc.set_threshold(*before)
+    gc.unfreeze()
+
+
+def test_virtual_flight_raises_gen0_threshold_and_restores_it():
+    gc.set_threshold(700, 10, 10)
+    flight._freeze_heap(virtual=True)
+    try:
+        assert gc.get_threshold() == (flight.VIRTUAL_GEN0_THRESHOLD, 10, 10)
+        assert gc.get_freeze_count() > 0
+    finally:
+        flight._thaw_heap()
+    assert gc.get_threshold() == (700, 10, 10)
+    assert gc.get_freeze_count() == 0
+
+
+def test_wall_clock_flight_keeps_thresholds():
+    gc.set_threshold(700, 10, 10)
+    flight._freeze_heap(virtual=False)
+    try:
+        assert gc.get_threshold() == (700, 10, 10)
+    finally:
+        flight._thaw_heap()
+    assert gc.get_threshold() == (700, 10, 10)
+
+
+def test_nested_flights_restore_when_the_last_ends():
+    gc.set_threshold(500, 7, 9)
+    flight._freeze_heap(virtual=True)
+    flight._freeze_heap(virtual=True)
+    flight._thaw_heap()
+    assert gc.get_threshold() == (flight.VIRTUAL_GEN0_THRESHOLD, 7, 9)  # one flight still runs
+    flight._thaw_heap()
+    assert gc.get_threshold() == (500, 7, 9)
+
+
+def test_a_higher_threshold_is_kept():
+    gc.set_threshold(50_000, 10, 10)
+    flight._freeze_heap(virtual=True)
+    try:
+        assert gc.get_threshold()[0] == 50_000
+    finally:
+        flight._thaw_heap()
+    assert gc.get_threshold() == (50_000, 10, 10)
