@@ -1,4 +1,4 @@
-"""The flight's heap handling: frozen while flights run; in virtual time a raised gen-0 threshold, put back after."""
+"""The flight's heap handling: frozen while flights run; in virtual time raised gen-0 and gen-1 thresholds, put back after."""
 
 import gc
 
@@ -15,11 +15,11 @@ def _restore_gc():
     gc.unfreeze()
 
 
-def test_virtual_flight_raises_gen0_threshold_and_restores_it():
+def test_virtual_flight_raises_young_thresholds_and_restores_them():
     gc.set_threshold(700, 10, 10)
     flight._freeze_heap(virtual=True)
     try:
-        assert gc.get_threshold() == (flight.VIRTUAL_GEN0_THRESHOLD, 10, 10)
+        assert gc.get_threshold() == (*flight.VIRTUAL_GC_THRESHOLDS, 10)
         assert gc.get_freeze_count() > 0
     finally:
         flight._thaw_heap()
@@ -42,16 +42,16 @@ def test_nested_flights_restore_when_the_last_ends():
     flight._freeze_heap(virtual=True)
     flight._freeze_heap(virtual=True)
     flight._thaw_heap()
-    assert gc.get_threshold() == (flight.VIRTUAL_GEN0_THRESHOLD, 7, 9)  # one flight still runs
+    assert gc.get_threshold() == (*flight.VIRTUAL_GC_THRESHOLDS, 9)  # one flight still runs
     flight._thaw_heap()
     assert gc.get_threshold() == (500, 7, 9)
 
 
 def test_a_higher_threshold_is_kept():
-    gc.set_threshold(50_000, 10, 10)
+    gc.set_threshold(50_000, 100, 10)
     flight._freeze_heap(virtual=True)
     try:
-        assert gc.get_threshold()[0] == 50_000
+        assert gc.get_threshold() == (50_000, 100, 10)
     finally:
         flight._thaw_heap()
-    assert gc.get_threshold() == (50_000, 10, 10)
+    assert gc.get_threshold() == (50_000, 100, 10)
