@@ -120,14 +120,15 @@ async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(pla
         client.send(client.mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_INT32))
         await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == name.decode())
         assert v.inputs.params.geofence_action == action
-        # where the vehicle is at the physics step that switches its mode: the STATUSTEXT can arrive many steps
-        # later on a loaded machine (the fleet catches up in bursts), with the vehicle braking on into the zone
+        # where the vehicle is at the physics step that detects the breach (not the mode: PX4 boots in HOLD): the
+        # STATUSTEXT can arrive many steps later on a loaded machine (the fleet catches up in bursts), with the
+        # vehicle braking on into the zone
         at_breach: list = []
         step = fleet.step
 
         def step_and_watch() -> None:
             step()
-            if not at_breach and v.state.mode is mode:
+            if not at_breach and v.fence_breached:
                 at_breach.append(v.state.pos_ned_m)
 
         fleet.step = step_and_watch
