@@ -74,9 +74,14 @@ def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_pa
         assert v["mode"] == "AUTO.LOITER" and v["action"] == "taken back", resume  # NAV_DLL_ACT = 1 held it
     assert len(re.findall(r"uav\d: resumed — the mission goes on from item \d+", log)) == 2, log[-3000:]
     mission = data["mission"]
-    for m in mission["uavs"]:
+    last = len(mission["uavs"][0]["lateness_s"]) - 1
+    for m, u in zip(mission["uavs"], data["uavs"]):
         assert m["upload"]["mission"] == "on the vehicle, verified"
-        assert m["lateness_s"][-1] is not None, m  # taken back into its mission, it flew it to the last boundary
+        assert m["lateness_s"][0] is not None, m  # flown by the first controller
+        # taken back into its mission, it flew it to the last boundary (the vehicle's MISSION_ITEM_REACHED; the
+        # track's crossings after the resume can be null: a longer gap on a loaded machine, and the vehicle cuts
+        # from where it held to the timeline's current item)
+        assert any(e["event"].startswith(f"slot boundary: {last} passed") for e in u["events"]), u["events"][-5:]
     with (out / "jobs.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == data["jobs"]["total"] == len({r["task_id"] for r in rows}) > 0  # one row per task
