@@ -242,7 +242,8 @@ class _Transport(asyncio.DatagramTransport):
             target = self._peers[addr] if self._gen == net._gen else self._peer(addr)  # noqa: SLF001
         except (KeyError, TypeError):
             target = self._peer(addr)
-        # net._carry(...), inline
+        # queue for target (None: nobody holds the address; counted and dropped); the first of a batch schedules
+        # the one ready callback that carries all sent before it runs
         stats = net.stats
         stats.sent += 1
         if target is None:
@@ -341,19 +342,6 @@ class VirtualNetwork:
     def _lookup(self, dst: tuple[str, int]) -> _Transport | None:
         endpoints = self._endpoints
         return endpoints.get(dst) or endpoints.get(("0.0.0.0", dst[1]))
-
-    def _carry(self, src: tuple[str, int], target: _Transport | None, data: bytes) -> None:
-        """Queue ``data`` for ``target`` (None: nobody holds the address; counted and dropped)."""
-        stats = self.stats
-        stats.sent += 1
-        if target is None:
-            stats.no_endpoint += 1
-            return
-        self.in_transit += 1
-        queue = self._queue
-        queue.append((target, data, src))
-        if len(queue) == 1:  # the first of a batch: one ready callback carries all sent before it runs
-            self.loop.call_soon(self._deliver)
 
     def _deliver(self) -> None:
         """Deliver the batch, in send order. What the receivers send meanwhile is the next batch, a callback

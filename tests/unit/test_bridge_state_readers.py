@@ -9,20 +9,10 @@ import random
 
 import pytest
 
-from mecflight.bridge.clock import MissionClock
 from mecflight.bridge.codec import mavlink
 from mecflight.bridge.common import LandedState
 from mecflight.bridge.pymavlink_backend import PymavlinkBackend
-
-
-class _Clock(MissionClock):
-    def __init__(self) -> None:
-        self.t = 0.0
-        super().__init__(1.0, timer=lambda: self.t)
-
-
-async def _no_factory(url, cb):  # pragma: no cover - the tests feed the link directly
-    raise AssertionError("not opened")
+from tests.unit.test_bridge_readers import _Clock, _no_factory
 
 
 def _datagrams(rng: random.Random, n: int) -> list[bytes]:
