@@ -101,6 +101,7 @@ class VehicleRun:
     armed_once: bool = False
     prime_count: int = 0
     sent: int = 0  # timeline setpoints sent
+    sample: int = -1  # index of the last timeline sample sent (a resumed stream starts late)
     lost: bool = False
     landed: bool = False
     left_offboard: str | None = None
@@ -522,8 +523,8 @@ class Flight:
             parts = []
             for run in result.vehicles:
                 detail = run.step
-                if run.step == "follow" and result.setpoints is not None and run.sent:
-                    k = run.sent - 1
+                if run.step == "follow" and result.setpoints is not None and run.sample >= 0:
+                    k = run.sample
                     ph = Phase(result.setpoints.phase[run.index, k]).name.lower()
                     tk = result.setpoints.t_s[k]
                     if ph == "mission":

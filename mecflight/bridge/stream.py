@@ -37,6 +37,7 @@ class SetpointStream:
         self._pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
         self._t_s, self._rate, self.n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
         self._in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
+        self._mission_start_s, self._slot_s = sp.mission_start_s, sp.slot_s
         is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
         self.what = "GUIDED" if is_ardupilot else "OFFBOARD"
         self.follower = Follower(self.timeouts, self.clock.now(), run.link_gaps, self.what)
@@ -105,11 +106,18 @@ class SetpointStream:
         k, run = self.k, self.run
         if k < self.n:
             run.sent += 1
+            run.sample = k
             self.flight.observer.on_setpoint(run, k, self._t_s[k])
             if not self._mission_logged and self._in_mission[k]:
-                self._mission_logged = True
-                self.flight._event(run, "mission", f"slot 0 at t = {self._t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
+                self._log_mission(k)
         self.k = k + 1
+
+    def _log_mission(self, k: int) -> None:
+        """The stream's first mission sample: slot 0, or the slot a resumed stream joins at."""
+        self._mission_logged = True
+        t_s = self._t_s[k]
+        slot = max(0, int((t_s - self._mission_start_s) // self._slot_s))
+        self.flight._event(self.run, "mission", f"slot {slot} at t = {t_s:.1f} s", set_step=False)  # noqa: SLF001
 
     def run_due(self, due_s: float, send: Callable[..., None], args: Callable[[], tuple] | None) -> bool:
         """The samples due by clock time ``due_s``, each :meth:`check` → ``send(*args())`` → :meth:`advance`, as
@@ -133,10 +141,10 @@ class SetpointStream:
                 send(*args())
             if k < n:  # advance()
                 run.sent += 1
+                run.sample = k
                 on_setpoint(run, k, t_s[k])
                 if not self._mission_logged and in_mission[k]:
-                    self._mission_logged = True
-                    self.flight._event(run, "mission", f"slot 0 at t = {t_s[k]:.1f} s", set_step=False)  # noqa: SLF001
+                    self._log_mission(k)
             self.k = k = k + 1
             if self.stopped or k >= n - 1:  # not more() or tail(): past n - 1 the vehicle's task holds the last
                 return True
