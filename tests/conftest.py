@@ -10,15 +10,29 @@
   killed and restarted): all of them run one after another on one worker (the group ``wallclock``), beside the
   CPU-bound rest on the others. On two cores, three workers so keep both cores busy while a flight waits, and two
   wall-clock tests never share the machine with each other.
+* The session starts by byte-compiling the checkout's packages: about 120 tests start ``python -m mecflight`` (or
+  a tool) from the checkout, and where the environment sets ``PYTHONDONTWRITEBYTECODE`` each of them would compile
+  every module it imports again (0.35 s of CPU per process here).
 """
 
 from __future__ import annotations
+
+import compileall
+from pathlib import Path
 
 import pytest
 
 pytest_plugins = ["tests.support.isolated"]
 
 _SHARED_SCOPES = ("module", "class")
+_REPO = Path(__file__).resolve().parents[1]
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if hasattr(session.config, "workerinput"):
+        return  # an xdist worker: the controller compiled before it started the workers
+    for package in ("planner", "sitl", "mecflight", "tools"):
+        compileall.compile_dir(_REPO / package, quiet=1)
 
 
 def _module_id(item: pytest.Item) -> str:
