@@ -80,7 +80,12 @@ def tap_main(inst: list[int], port_offset: int, client_base: int, conn, stop) ->
     stamps: list[list[int]] = [[] for _ in range(n)]
     for i in range(n):
         vs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        vs.bind(("127.0.0.1", 14540 + inst[i] + port_offset))
+        port = 14540 + inst[i] + port_offset
+        try:
+            vs.bind(("127.0.0.1", port))
+        except (OSError, OverflowError) as exc:  # in use, or past 65535: the parent says it in one line
+            conn.send(f"cannot listen on 127.0.0.1:{port}: {getattr(exc, 'strerror', None) or exc}")
+            return
         vs.setblocking(False)
         cs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         cs.bind(("127.0.0.1", 0))
@@ -290,8 +295,10 @@ def main(argv=None) -> int:
     tap = ctx.Process(target=tap_main, args=(inst, args.port_offset, args.client_base, child, stop), daemon=True)
     tap.start()
     try:
-        if not parent.poll(20) or parent.recv() != "ready":
-            raise RuntimeError("the wire tap did not start")
+        reply = parent.recv() if parent.poll(20) else "did not start within 20 s"
+        if reply != "ready":
+            print(f"--port-offset: {args.port_offset}: the wire tap {reply}", file=sys.stderr)
+            return 2
         t_start = time.monotonic()
         cpu_start = time.process_time()
         from mecflight.bridge.clock import precise_loop
