@@ -13,11 +13,16 @@
 * The session starts by byte-compiling the checkout's packages: about 120 tests start ``python -m mecflight`` (or
   a tool) from the checkout, and where the environment sets ``PYTHONDONTWRITEBYTECODE`` each of them would compile
   every module it imports again (0.35 s of CPU per process here).
+* Once the tests are collected, what the process holds (the libraries, the collected tests: some 300 000 objects) is
+  frozen out of the garbage collector's reach: it lives for the session, and every full collection walked all of
+  it again (about 0.2 s each; a flight keeps a heap its host froze frozen, see mecflight/bridge/flight.py). Over
+  tests/unit the collector's time went from 14.8 s to 6.6 s.
 """
 
 from __future__ import annotations
 
 import compileall
+import gc
 from pathlib import Path
 
 import pytest
@@ -47,6 +52,11 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
     module = _module_id(item)
     return any(d.scope in _SHARED_SCOPES and d.baseid == module
                for defs in info.name2fixturedefs.values() for d in defs)
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    gc.collect()
+    gc.freeze()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -540,6 +540,7 @@ class Flight:
 
 _frozen_flights = 0  # flights running in this process; the heap thaws when the last one ends
 _thresholds: tuple[int, ...] | None = None  # the collector's thresholds before a virtual flight raised gen 0's and gen 1's
+_we_froze = False  # the first flight froze the heap (it was not frozen already)
 
 # The collector's gen-0 and gen-1 thresholds in virtual time. Each young collection walks the few thousand young
 # objects alive at that moment (telemetry records, the SITL's states, handles); most of what a datagram allocates
@@ -551,10 +552,14 @@ VIRTUAL_GC_THRESHOLDS = (10_000, 50)
 
 
 def _freeze_heap(virtual: bool = False) -> None:
-    global _frozen_flights, _thresholds
+    global _frozen_flights, _thresholds, _we_froze
     if _frozen_flights == 0:
-        gc.collect()
-        gc.freeze()
+        # A host that froze its own heap (a test session, an application embedding flights) keeps it frozen: the
+        # flight neither walks it in a full collection nor unfreezes it at its end.
+        _we_froze = gc.get_freeze_count() == 0
+        if _we_froze:
+            gc.collect()
+            gc.freeze()
     if virtual and _thresholds is None:
         _thresholds = gc.get_threshold()
         gc.set_threshold(*(max(v, t) for v, t in zip(VIRTUAL_GC_THRESHOLDS, _thresholds)),
@@ -566,7 +571,8 @@ def _thaw_heap() -> None:
     global _frozen_flights, _thresholds
     _frozen_flights -= 1
     if _frozen_flights == 0:
-        gc.unfreeze()
+        if _we_froze:
+            gc.unfreeze()
         if _thresholds is not None:
             gc.set_threshold(*_thresholds)
             _thresholds = None

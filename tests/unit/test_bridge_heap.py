@@ -9,10 +9,14 @@ from mecflight.bridge import flight
 
 @pytest.fixture(autouse=True)
 def _restore_gc():
-    before = gc.get_threshold()
+    before, host_froze = gc.get_threshold(), gc.get_freeze_count() > 0  # tests/conftest.py freezes the session's heap
+    gc.unfreeze()
     yield
     gc.set_threshold(*before)
     gc.unfreeze()
+    if host_froze:
+        gc.collect()
+        gc.freeze()
 
 
 def test_virtual_flight_raises_young_thresholds_and_restores_them():
@@ -55,3 +59,14 @@ def test_a_higher_threshold_is_kept():
     finally:
         flight._thaw_heap()
     assert gc.get_threshold() == (50_000, 100, 10)
+
+
+def test_a_heap_its_host_froze_stays_frozen():
+    gc.freeze()
+    frozen = gc.get_freeze_count()
+    flight._freeze_heap(virtual=True)
+    try:
+        assert gc.get_freeze_count() == frozen
+    finally:
+        flight._thaw_heap()
+    assert gc.get_freeze_count() == frozen > 0
