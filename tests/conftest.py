@@ -35,7 +35,7 @@ _REPO = Path(__file__).resolve().parents[1]
 
 def pytest_sessionstart(session: pytest.Session) -> None:
     if hasattr(session.config, "workerinput"):
-        return  # an xdist worker: the controller compiled before it started the workers
+        return  # an xdist worker: the controller compiles once (a worker that imports first compiles in memory)
     for package in ("planner", "sitl", "mecflight", "tools"):
         compileall.compile_dir(_REPO / package, quiet=1)
 
