@@ -216,11 +216,8 @@ class FleetStep:
                     and vehicles[k].sp_to is before[k]]
             if kept:
                 self._set_sp(kept, [before[k].setpoint for k in kept])
-                if len(kept) < len(dirty):
-                    kept_set = set(kept)
-                    dirty = [k for k in dirty if k not in kept_set]
-                else:
-                    dirty = []
+                kept_set = set(kept)
+                dirty = [k for k in dirty if k not in kept_set]
         if dirty:
             follow[dirty] = False
             x[dirty] = np.array([c for k in dirty for b in (before[k],)
@@ -338,12 +335,9 @@ class FleetStep:
                 yaw, sy = s.yaw_rad, sp.yaw_rad
                 if sy is not None:
                     yaw_rate = rem(sy - yaw, _TWO_PI) / dt_s
-                    yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
-                elif sp.yaw_rate_rad_s is not None:
-                    yaw_rate = sp.yaw_rate_rad_s
-                    yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
                 else:
-                    yaw_rate = 0.0
+                    yaw_rate = sp.yaw_rate_rad_s if sp.yaw_rate_rad_s is not None else 0.0
+                yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
                 # state.updated, inlined (it runs for every row and step): one dict display, no temporary dict
                 d = {**s.__dict__, "t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
                      "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": rem(yaw + yaw_rate * dt_s, _TWO_PI),

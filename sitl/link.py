@@ -10,7 +10,7 @@ import logging
 import math
 from typing import TYPE_CHECKING, Optional
 
-from .codec import Encoder, FrameParser
+from .codec import Encoder, FrameParser, mavlink as M
 from .streams import COLUMN, STREAMABLE, StreamTable
 
 if TYPE_CHECKING:
@@ -21,7 +21,7 @@ __all__ = ["Link"]
 log = logging.getLogger("sitl")
 
 _MAX_DATAGRAM = 1400
-_SETPOINT_LOCAL = 84  # MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_SETPOINT_LOCAL = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 _MIN_INTERVAL_S = 0.001
 
 

@@ -287,12 +287,13 @@ _SWEEP_VALUES = {"uavs": "2", "cpu": "1000", "intensity": "100", "task-size": "1
 _SMALL_FRONT = ("printf '[time]\\nhorizon_s = 80.0\\nn_slots = 20\\n' > front.toml; "
                 "front() { mecflight pareto front.toml --method $1 --points 3 --objectives delay,bits "
                 "--workers 1 --out fronts/$1; }; ")
-# `fronts M…`: the same `mecflight pareto` command lines for several methods in one interpreter, for a command whose
-# fronts are only its input (each interpreter start with its imports is about 2.5 s of CPU)
-_FRONTS_IN_ONE = ("fronts() { python -c 'import sys; from mecflight.cli import main; "
-                  "sys.exit(max(main([\"pareto\", \"front.toml\", \"--method\", m, \"--points\", \"3\", "
-                  "\"--objectives\", \"delay,bits\", \"--workers\", \"1\", \"--out\", \"fronts/\" + m]) "
-                  "for m in sys.argv[1:]))' \"$@\"; }; ")
+# Command lines (one per argument) of `mecflight` in one interpreter, for inputs a documented command only reads
+# (each interpreter start with its imports is about 2.5 s of CPU); `fronts M…` makes _SMALL_FRONT's fronts so
+_IN_ONE_INTERPRETER = ("python -c 'import sys; from mecflight.cli import main; "
+                       "sys.exit(max(main(a.split()) for a in sys.argv[1:]))'")
+_FRONTS_IN_ONE = ("fronts() { local a=(); for m in \"$@\"; do a+=(\"pareto front.toml --method $m --points 3 "
+                  "--objectives delay,bits --workers 1 --out fronts/$m\"); done; "
+                  + _IN_ONE_INTERPRETER + " \"${a[@]}\"; }; ")
 _FRONT_FILES = ("pareto.csv", "points.csv", "pareto.json", "pareto.png", "pareto.svg")
 _FRONTS = ("jtoratc", "joract", "jorapt", "erjotc")
 
@@ -423,9 +424,8 @@ RUNS: dict[str, Run | str] = {
             checks=tuple(_rows(f"results/{s}.csv", 8, value=v) for s, v in _SWEEP_VALUES.items())
             + (_images(*(f"results/{s}.{e}" for s in _SWEEP_VALUES for e in ("png", "svg"))),), timeout_s=400.0),
     "cp results/*.png docs/figures/":
-        Run("mkdir -p results && python -c 'import sys; from mecflight.cli import main; sys.exit(max("
-            "main(a.split()) for a in sys.argv[1:]))' 'compare scenario.toml --seeds 1 --workers 1 --out results' "
-            "'sweep users scenario.toml --seeds 1 --values 4 --workers 1 --out results' >/dev/null && "
+        Run("mkdir -p results && " + _IN_ONE_INTERPRETER + " 'compare scenario.toml --seeds 1 --workers 1 --out "
+            "results' 'sweep users scenario.toml --seeds 1 --values 4 --workers 1 --out results' >/dev/null && "
             "cp results/*.png docs/figures/", checks=(_images("docs/figures/users.png"),
                                                       _same_files("results/users.png", "docs/figures/users.png"))),
     # docs/results.md, "Pareto fronts" (scaled: a 20-slot scenario, 3 points over two objectives)
