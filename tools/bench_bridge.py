@@ -275,6 +275,7 @@ def main(argv=None) -> int:
     n_total = max(inst) + 1
 
     # The SITL's homes where the plans start, so no vehicle has a long transit before its run-up.
+    import shutil
     import tempfile
 
     from planner.scenario import Scenario
@@ -319,6 +320,7 @@ def main(argv=None) -> int:
             sitl.wait(10)
         except subprocess.TimeoutExpired:
             sitl.kill()
+        shutil.rmtree(field.parent, ignore_errors=True)
 
     r_bridge, rep_bridge = out["bridge"]
     r_mavsdk, rep_mavsdk = out["mavsdk"]
