@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linear_sum_assignment
 
 from planner.solvers import SolveStatus, solve_lp
 
@@ -148,6 +147,10 @@ def marginal_offload_costs(
 
 
 def _assignment(costs: OffloadCosts, capacity: int) -> tuple[np.ndarray, float]:
+    # Imported here: scipy.optimize pulls in scipy.special, fft, linalg and spatial (about 0.25 s of CPU), and a
+    # flight of a plan file never calls this unless it re-routes tasks.
+    from scipy.optimize import linear_sum_assignment
+
     n_slot, n_user, n_uav = costs.offload.shape
     if costs.per_copy is not None:
         capacity = costs.per_copy.shape[3]
