@@ -10,6 +10,11 @@
   killed and restarted): all of them run one after another on one worker (the group ``wallclock``), beside the
   CPU-bound rest on the others. On two cores, three workers so keep both cores busy while a flight waits, and two
   wall-clock tests never share the machine with each other.
+* The worker whose first test is a wall-clock one keeps its priority; every other worker lowers its own (``nice``
+  +10) before its first test. The CPU-bound tests then take what the wall-clock tests' flights and controller
+  starts leave, instead of slowing them down: those are the suite's longest chain, and the flights that must keep
+  up with the wall clock are the tests a busy machine can break. (pytest-xdist hands each worker the largest groups
+  first, and ``wallclock`` is one of the three largest, so it is the first test of its worker.)
 * The session starts by byte-compiling the checkout's packages: about 120 tests start ``python -m mecflight`` (or
   a tool) from the checkout, and where the environment sets ``PYTHONDONTWRITEBYTECODE`` each of them would compile
   every module it imports again (0.35 s of CPU per process here).
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import compileall
 import gc
+import os
 from pathlib import Path
 
 import pytest
@@ -38,6 +44,20 @@ def pytest_sessionstart(session: pytest.Session) -> None:
         return  # an xdist worker: the controller compiles once (a worker that imports first compiles in memory)
     for package in ("planner", "sitl", "mecflight", "tools"):
         compileall.compile_dir(_REPO / package, quiet=1)
+
+
+_NICE_BESIDE_THE_CHAIN = 10
+_priority_set = False
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    global _priority_set
+    if not _priority_set and hasattr(item.config, "workerinput"):  # an isolated item's children inherit it too
+        _priority_set = True
+        if item.get_closest_marker("wallclock") is None and hasattr(os, "nice"):
+            os.nice(_NICE_BESIDE_THE_CHAIN)
+    yield
 
 
 def _module_id(item: pytest.Item) -> str:
