@@ -79,7 +79,8 @@ async def test_mavproxy_wp_load_then_wp_list_returns_the_same_items(plan, port_o
             assert len(v.plans.rally) == len(exported.rally) and len(v.rally_ne_m) == len(exported.rally)
         finally:
             if proc.returncode is None:
-                proc.terminate()
+                # End of input is MAVProxy's clean exit; a SIGTERM leaves its console thread blocked reading stdin
+                proc.stdin.close()
                 try:
                     await asyncio.wait_for(proc.wait(), 10)
                 except asyncio.TimeoutError:
