@@ -60,6 +60,12 @@ DEFAULT_RATES_HZ = {
     "BATTERY_STATUS": 2.0,
     "EXTENDED_SYS_STATE": 2.0,
     "ATTITUDE": 5.0,
+    # Streams the bridge only logs: at 1 Hz the tlog keeps the sensor health, the GPS fix and the HUD for a
+    # look after the flight, and the link carries 12 frames a second fewer than at PX4's onboard defaults (5 Hz
+    # each), of some 50.
+    "SYS_STATUS": 1.0,
+    "GPS_RAW_INT": 1.0,
+    "VFR_HUD": 1.0,
 }
 
 

@@ -79,6 +79,8 @@ STREAM_IDS = {
     "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
     "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "GPS_RAW_INT": mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "VFR_HUD": mavlink.MAVLINK_MSG_ID_VFR_HUD,
 }
 
 # What _on_message looks into (Telemetry.update, MissionProgress.update); other types are only heard, not

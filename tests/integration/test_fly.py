@@ -156,7 +156,7 @@ def test_cli_fly_in_virtual_time_twice_gives_the_same_flight(tmp_path):
     assert (runs[0] / "jobs.csv").read_bytes() == (runs[1] / "jobs.csv").read_bytes()
     for u in a["uavs"]:
         ta, tb = (tlog_records(out / u["tlog"], d["clock"]["unix_epoch_us"]) for out, d in zip(runs, (a, b)))
-        assert len(ta) > 10_000 and ta == tb
+        assert len(ta) > 5_000 and ta == tb  # some 60 frames a mission second, each the same in both
 
 
 def _start_sitl(args: list[str]) -> subprocess.Popen:
