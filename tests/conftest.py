@@ -47,14 +47,14 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 _NICE_BESIDE_THE_CHAIN = 10
-_priority_set = False
+_PRIORITY_SET = pytest.StashKey[bool]()
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    global _priority_set
-    if not _priority_set and hasattr(item.config, "workerinput"):  # an isolated item's children inherit it too
-        _priority_set = True
+    config = item.config  # a hook wrapper: an isolated item's child processes inherit the priority too
+    if hasattr(config, "workerinput") and not config.stash.get(_PRIORITY_SET, False):
+        config.stash[_PRIORITY_SET] = True
         if item.get_closest_marker("wallclock") is None and hasattr(os, "nice"):
             os.nice(_NICE_BESIDE_THE_CHAIN)
     yield
