@@ -204,6 +204,10 @@ class Setpoints:
         """(n_slot,) mission times of the slot boundaries."""
         return self.mission_start_s + np.arange(self.n_slot) * self.slot_s
 
+    def slot_at(self, t_s: float) -> int:
+        """The slot whose boundary is the last at or before mission time ``t_s`` (0 before the mission)."""
+        return max(0, int((t_s - self.mission_start_s) // self.slot_s))
+
 
 # ---------------------------------------------------------------------------
 # ruckig segments

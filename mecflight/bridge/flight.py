@@ -534,7 +534,7 @@ class Flight:
                     ph = Phase(result.setpoints.phase[run.index, k]).name.lower()
                     tk = result.setpoints.t_s[k]
                     if ph == "mission":
-                        ph = f"slot {int((tk - result.setpoints.mission_start_s) // result.setpoints.slot_s)}"
+                        ph = f"slot {result.setpoints.slot_at(tk)}"
                     err = ""
                     if run.telemetry.local:
                         flown = run.telemetry.local[-1].ned_m

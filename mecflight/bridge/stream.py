@@ -37,7 +37,7 @@ class SetpointStream:
         self._pva = np.hstack(run.ned)  # (n, 9): a setpoint's row as 9 floats in one tolist(), not 9 numpy scalars
         self._t_s, self._rate, self.n = sp.t_s.tolist(), sp.rate_hz, len(sp.t_s)
         self._in_mission = (sp.phase[run.index] == Phase.MISSION).tolist()
-        self._mission_start_s, self._slot_s = sp.mission_start_s, sp.slot_s
+        self._slot_at = sp.slot_at
         is_ardupilot = run.info is not None and run.info.autopilot is Autopilot.ARDUPILOT
         self.what = "GUIDED" if is_ardupilot else "OFFBOARD"
         self.follower = Follower(self.timeouts, self.clock.now(), run.link_gaps, self.what)
@@ -116,8 +116,7 @@ class SetpointStream:
         """The stream's first mission sample: slot 0, or the slot a resumed stream joins at."""
         self._mission_logged = True
         t_s = self._t_s[k]
-        slot = max(0, int((t_s - self._mission_start_s) // self._slot_s))
-        self.flight._event(self.run, "mission", f"slot {slot} at t = {t_s:.1f} s", set_step=False)  # noqa: SLF001
+        self.flight._event(self.run, "mission", f"slot {self._slot_at(t_s)} at t = {t_s:.1f} s", set_step=False)  # noqa: SLF001
 
     def run_due(self, due_s: float, send: Callable[..., None], args: Callable[[], tuple] | None) -> bool:
         """The samples due by clock time ``due_s``, each :meth:`check` → ``send(*args())`` → :meth:`advance`, as

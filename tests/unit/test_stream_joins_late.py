@@ -11,7 +11,7 @@ import pytest
 from mecflight.bridge.common import Timeouts
 from mecflight.bridge.flight import VehicleRun
 from mecflight.bridge.stream import SetpointStream
-from mecflight.setpoints import Phase
+from mecflight.setpoints import Phase, Setpoints
 
 RATE_HZ = 10.0
 MISSION_START_S = 2.0
@@ -37,6 +37,7 @@ def _stream(k0: int) -> tuple[SetpointStream, VehicleRun, _Flight]:
     t_s = np.arange(n) / RATE_HZ
     phase = np.where(t_s < MISSION_START_S, Phase.TAKEOFF, Phase.MISSION)[None, :]
     sp = SimpleNamespace(t_s=t_s, rate_hz=RATE_HZ, phase=phase, mission_start_s=MISSION_START_S, slot_s=SLOT_S)
+    sp.slot_at = lambda t: Setpoints.slot_at(sp, t)  # the timeline's own method, on this double's two fields
     telemetry = SimpleNamespace(last_message_t=0.0, last_heartbeat_t=0.0)
     backend = SimpleNamespace(telemetry=telemetry, in_offboard=lambda: True)
     run = VehicleRun(index=0, name="uav0", backend=backend)
