@@ -12,7 +12,11 @@ splits each step in three:
    with an environment), the offboard reference (the setpoint extrapolated, ``model._reference``; other
    modes' references stay per vehicle), the position and velocity shapers, the acceleration and jerk limits,
    then either the still-air integration of ``model.step`` or the drag and tilt-limited thrust of
-   :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle;
+   :mod:`sitl.aero`, touch-down and the battery — structure-of-arrays, one row per vehicle. Numpy's cost
+   here is per operation (about a microsecond each on 40 rows), not per row, so the pass counts operations:
+   where every row follows a setpoint with a position, a velocity and an acceleration (the usual step in
+   flight) the references and the controller skip the masks of free axes; in still air nothing is added to the
+   truth; the shaper's and the limits' per-row constants are computed once per set of inputs;
 3. per vehicle again: the new state (``state.updated``, inlined; not ``dataclasses.replace``, which cost more than
    the whole numeric step), the yaw (``model.yaw_step``), auto-disarm and the STATUSTEXTs.
 
@@ -44,6 +48,7 @@ import numpy as np
 
 from . import aero, failsafe, model, services
 from .airfleet import AirFleet
+from .fleetparams import FleetParams
 from .mission import NO_FENCE as _NO_FENCE
 from .state import AirInputs, Estimate, Mode, VehicleState as _VehicleState, updated as _updated
 
@@ -104,59 +109,6 @@ def _sub(r, idx, m: int):
     return r[idx]
 
 
-class _Params:
-    """Per-row parameters (N,) of the vehicles' current inputs, rebuilt when any vehicle's inputs change."""
-
-    def __init__(self, vehicles: list["Vehicle"]) -> None:
-        self.key = list(map(_inputs_of, vehicles))  # compared element by element: identity first, then value
-        rows = []
-        for v in vehicles:
-            i = v.inputs
-            p, q, f = i.params, i.propulsion, i.failsafe
-            rows.append((p.acc_max_m_s2, p.jerk_max_m_s3, aero.GRAVITY_M_S2 * math.tan(math.radians(p.tilt_max_deg)),
-                         p.vel_i_acc, q.drag_per_m, max(p.battery_energy_j, 1.0), float(p.battery_cells),
-                         q.blade_profile_power_w, q.induced_power_w, q.tip_speed_m_s, q.induced_velocity_m_s,
-                         q.fuselage_drag_ratio, q.air_density_kg_m3, q.rotor_solidity, q.rotor_disc_area_m2,
-                         p.xy_vel_max_m_s, p.z_vel_up_m_s, p.z_vel_dn_m_s, max(p.z_vel_up_m_s, p.takeoff_speed_m_s),
-                         max(p.z_vel_dn_m_s, p.land_speed_m_s), float(i.ardupilot),
-                         f.gcs_timeout_s if i.ardupilot else f.dl_loss_s, f.bat_low, f.bat_crit, f.bat_emergency,
-                         float(i.ardupilot or failsafe.gcs_loss_acts_px4(i)), p.offboard_loss_s))
-        a = np.array(rows).reshape(len(vehicles), 27).T
-        (self.acc_max, self.jerk_max, self.tilt_lim, self.ki, self.drag, self.energy_j, self.cells,
-         self.p0, self.pi, self.tip, self.v0, self.d0, self.rho, self.sol, self.area,
-         self.xy_max, self.z_up, self.z_dn, self.z_up_abs, self.z_dn_abs, ardupilot,
-         self.gcs_timeout_s, self.bat_low, self.bat_crit, self.bat_emergency, gcs_acts, self.offboard_loss_s) = a
-        self.ardupilot, self.gcs_acts = ardupilot != 0.0, gcs_acts != 0.0
-        # power_w's per-row constants, in its order of operations (so its values are unchanged to the bit)
-        v0_2 = self.v0 * self.v0
-        self.u2, self.v0_4x, self.v0_2x = self.tip * self.tip, 4.0 * v0_2 * v0_2, 2.0 * v0_2
-        self.parasite = 0.5 * self.d0 * self.rho * self.sol * self.area
-        self.limits_positive = bool((self.acc_max > 0.0).all() and (self.jerk_max > 0.0).all())
-
-    def power_w(self, speed: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """``Propulsion.power_w`` on arrays, for ``rows``."""
-        v2 = speed * speed
-        blade = self.p0[rows] * (1.0 + 3.0 * v2 / self.u2[rows])
-        inner = np.sqrt(1.0 + v2 * v2 / self.v0_4x[rows]) - v2 / self.v0_2x[rows]
-        induced = self.pi[rows] * np.sqrt(np.maximum(inner, 0.0))
-        parasite = self.parasite[rows] * v2 * np.abs(speed)
-        return blade + induced + parasite
-
-    def failsafe_may_act(self, energy_j: np.ndarray, level: np.ndarray, silence_s: np.ndarray,
-                         datalink_lost: np.ndarray) -> np.ndarray:
-        """(N,) rows where ``failsafe.check`` may change the state or speak, as it decides: the GCS silent past its
-        timeout (``silence_s`` NaN: none heard) where that is not yet marked and the loss has an action
-        (NAV_DLL_ACT; a PX4 vehicle parked after its flight, silent for good, would otherwise ask every step), the
-        datalink marked lost and the GCS heard again, a PX4 battery past its recorded ``level`` (its arithmetic, so
-        the gate and the check agree), and every ArduPilot row (its GCS action depends on the mode, its battery
-        levels on the pack voltage and the charge; those rows ask the check itself)."""
-        left = 1.0 - energy_j / self.energy_j
-        px4_level = np.where(left < self.bat_emergency, 3, np.where(left < self.bat_crit, 2,
-                                                                     np.where(left < self.bat_low, 1, 0)))
-        lost = silence_s > self.gcs_timeout_s
-        return self.ardupilot | (lost & ~datalink_lost & self.gcs_acts) | (datalink_lost & ~lost) | (px4_level > level)
-
-
 PASS_MIN = 24
 """Fewer vehicles than this step alone (``Vehicle.advance``, each with its own environment): the numpy pass costs
 about 0.6 ms a step in still air and 1-1.7 ms in weather (the air's filters) whatever its size, which one
@@ -177,10 +129,13 @@ class FleetStep:
         self._weather = np.array([v.env is not None for v in self.vehicles], dtype=bool)
         self._wrows = np.flatnonzero(self._weather)
         self.air = AirFleet([self.vehicles[k].env for k in self._wrows.tolist()]) if len(self._wrows) else None
-        self._params = _Params(self.vehicles)
+        self._params = FleetParams(self.vehicles)
         # (N, 10) each row's offboard setpoint (_sp_row) where spobj[k] is not None: the setpoint it holds
         self._sp = np.full((len(self.vehicles), 10), np.nan)
         self._spobj: list = [None] * len(self.vehicles)
+        # per row, whether its setpoint leaves a position, velocity or acceleration free (NaN); how many such rows
+        self._sp_part = [True] * len(self.vehicles)
+        self._sp_partial = len(self.vehicles)
         # (N,) rows that followed their live setpoint last step (no mode logic, not landed): while their state is
         # the one written then, or it with new setpoints, they skip the per-vehicle questions of part 1b
         self._follow = np.zeros(len(self.vehicles), dtype=bool)
@@ -196,7 +151,7 @@ class FleetStep:
         if not n:
             return
         if self._params.key != list(map(_inputs_of, vehicles)):  # inputs equal in value give the same parameters
-            self._params = _Params(vehicles)
+            self._params = FleetParams(vehicles)
         P = self._params
         # ---- 1. per vehicle: mission; the failsafes where the gate says they may act
         for v in vehicles:  # a vehicle's mission touches only its own state and links
@@ -226,7 +181,7 @@ class FleetStep:
                                            b.datalink_lost)], dtype=float).reshape(len(dirty), 18)
         heard = np.array([_NAN if v.gcs_heard_s is None else v.gcs_heard_s for v in vehicles], dtype=float)
         notes: list = [()] * n
-        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 0] - heard, x[:, 17] != 0.0)).tolist()
+        act = np.flatnonzero(P.failsafe_may_act(x[:, 13], x[:, 16], x[:, 0] - heard, x[:, 17])).tolist()
         if act:
             follow[act] = False
         for k in act:
@@ -238,7 +193,7 @@ class FleetStep:
                     b.energy_used_j, b.charge_used_c, b.landed, b.battery_level, b.datalink_lost)
         t, pos, vel, acc, integral = x[:, 0], x[:, 1:4], x[:, 4:7], x[:, 7:10], x[:, 10:13]
         energy, charge = x[:, 13], x[:, 14]
-        wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        wind = off = voff = None  # still air: the numeric pass adds no offsets
         ok = [True] * n
         # the rows that followed a live setpoint last step and still do: their state is the one written then
         # (or it with new setpoints), so the questions below would have the same answers, but the setpoint's age
@@ -246,6 +201,7 @@ class FleetStep:
         if air is not None:
             w = self._wrows
             air.advance(t[w], pos[w], vel[w], energy[w], x[w, 15] == 0.0, dt_s)
+            wind, off, voff = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
             wind[w], off[w], voff[w] = air.wind, air.offset, air.vel_offset
             good = air.position_ok
             quick[w] &= good  # a fix lost: the position failsafe's question
@@ -315,8 +271,8 @@ class FleetStep:
         # every row stepping (the usual case): slices, i.e. views, instead of some thirty gathers of the arrays
         r = slice(None) if len(rows) == n else np.array(rows)
         ref = self._references(r, rows, refs, t[r])
-        out = self._numeric(r, ref, t[r], pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
-                            wind[r], off[r], voff[r], dt_s)
+        out = self._numeric(r, ref, pos[r], vel[r], acc[r], integral[r], energy[r], charge[r],
+                            None if air is None else (wind[r], off[r], voff[r]), dt_s)
         # ---- 3. per vehicle: the new state; its numbers also stay in x for the next step
         t2_ = t[r] + dt_s
         new_t = t2_.tolist()
@@ -381,8 +337,13 @@ class FleetStep:
     def _set_sp(self, ks: list, sps: list) -> None:
         """Rows ``ks`` of the setpoint array become the setpoints ``sps`` (:func:`_sp_row`)."""
         self._sp[ks] = np.array([c for sp in sps for c in _sp_row(sp)], dtype=float).reshape(len(ks), 10)
+        part = self._sp_part
         for k, sp in zip(ks, sps):
             self._spobj[k] = sp
+            free = None in sp.pos_ned_m or None in sp.vel_ned_m_s or None in sp.acc_ned_m_s2
+            if free is not part[k]:
+                part[k] = free
+                self._sp_partial += 1 if free else -1
 
     @staticmethod
     def _finish(v: "Vehicle", before, after, notes) -> None:
@@ -391,124 +352,155 @@ class FleetStep:
         for severity, text in failsafe.announce(before, after, list(notes)):
             v.statustext(severity, text)
 
-    def _references(self, r, rows: list, refs: list, t: np.ndarray) -> np.ndarray:
-        """(M, 15) references of rows ``r`` (the vehicles ``rows``): ``refs[j]`` where given, else the offboard
-        setpoint of row ``rows[j]`` (the setpoint array) extrapolated as ``model._reference`` does
-        (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S)."""
+    def _references(self, r, rows: list, refs: list, t: np.ndarray) -> tuple:
+        """The references of rows ``r`` (the vehicles ``rows``, M of them): ``refs[j]`` where given, else the
+        offboard setpoint of row ``rows[j]`` (the setpoint array) extrapolated as ``model._reference`` does
+        (``p + v·τ + ½·a·τ²``, τ clipped to MAX_EXTRAPOLATION_S). Returns (target (M, 3) with 0 where free,
+        velocity and acceleration feed-forward (M, 3), feedback (M, 3) bool, xy limit, up and down limits (M,),
+        has (M, 3) bool: a position on the axis); feedback and has are None when all true: every row follows a
+        setpoint with a position, a velocity and an acceleration (the usual step in flight, and fewer
+        operations below)."""
         m = len(refs)
-        out = np.empty((m, 15))
+        P = self._params
         slow = [j for j, x in enumerate(refs) if x is not None]
+        rr = r if not slow else _sub(r, [j for j, x in enumerate(refs) if x is None], m)
+        sp = self._sp[rr]
+        if not slow and not (self._sp_partial if isinstance(rr, slice) else any(self._sp_part[k] for k in rows)):
+            tau = np.minimum(np.maximum(t - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
+            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
+            return (p + v * tau + 0.5 * a * tau * tau, v + a * tau, a, None, P.xy_max[rr], P.z_up[rr], P.z_dn[rr],
+                    None)
+        out = np.empty((m, 15))
         if slow:
             out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
-        fast = slice(None) if not slow else [j for j, x in enumerate(refs) if x is None]
-        if slow and not fast:
-            return out
-        P = self._params
-        rr = r if not slow else _sub(r, fast, m)
-        sp = self._sp[rr]
-        p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
-        tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
-        has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
-        a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
-        block = np.empty((len(sp), 15))
-        block[:, 0:3] = p + v0 * tau + 0.5 * a0 * tau * tau  # NaN where the position is free, as _ref_row's
-        block[:, 3:6] = np.where(has_p | has_v, v0 + a0 * tau, 0.0)
-        block[:, 6:9] = a0
-        block[:, 9:12] = np.where(~has_p & ~has_v & has_a, 0.0, 1.0)  # acceleration only: open loop
-        block[:, 12], block[:, 13], block[:, 14] = P.xy_max[rr], P.z_up[rr], P.z_dn[rr]
-        out[fast] = block
-        return out
+        if len(slow) < m:
+            fast = slice(None) if not slow else [j for j, x in enumerate(refs) if x is None]
+            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
+            tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
+            has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
+            a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
+            block = np.empty((len(sp), 15))
+            block[:, 0:3] = p + v0 * tau + 0.5 * a0 * tau * tau  # NaN where the position is free, as _ref_row's
+            block[:, 3:6] = np.where(has_p | has_v, v0 + a0 * tau, 0.0)
+            block[:, 6:9] = a0
+            block[:, 9:12] = np.where(~has_p & ~has_v & has_a, 0.0, 1.0)  # acceleration only: open loop
+            block[:, 12], block[:, 13], block[:, 14] = P.xy_max[rr], P.z_up[rr], P.z_dn[rr]
+            out[fast] = block
+        has = ~np.isnan(out[:, 0:3])
+        return (np.where(has, out[:, 0:3], 0.0), out[:, 3:6], out[:, 6:9], out[:, 9:12] != 0.0, out[:, 12],
+                out[:, 13], out[:, 14], has)
 
-    def _numeric(self, r: np.ndarray, ref: np.ndarray, t: np.ndarray, pos: np.ndarray, vel: np.ndarray,
-                 acc: np.ndarray, integral: np.ndarray, energy: np.ndarray, charge: np.ndarray, wind: np.ndarray,
-                 off: np.ndarray, voff: np.ndarray, dt_s: float) -> np.ndarray:
-        """The controller, the physics and the battery of rows ``r`` (M,); ``ref`` (M, 15) from
-        :meth:`_references`, state and air arrays (M,) / (M, 3). Returns (M, 22): position, velocity,
-        acceleration, integral (3 each), energy, charge, power, landed (0/1), the estimate's position and
-        velocity offsets (3 each)."""
+    def _numeric(self, r, ref: tuple, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, integral: np.ndarray,
+                 energy: np.ndarray, charge: np.ndarray, air: tuple | None, dt_s: float) -> np.ndarray:
+        """The controller, the physics and the battery of rows ``r`` (M,); ``ref`` from :meth:`_references`,
+        state arrays (M,) / (M, 3), ``air`` (wind, position and velocity offsets of the estimate, (M, 3) each)
+        or None when no row of the pass is in weather. Returns (M, 22): position, velocity, acceleration,
+        integral (3 each), energy, charge, power, landed (0/1), the estimate's position and velocity offsets
+        (3 each, zero in still air)."""
         P = self._params
-        seen_pos, seen_vel = pos + off, vel + voff  # what the controller flies on
+        target, vel_ff, acc_ff, fb, xy_limit, z_up, z_dn, has = ref
+        m = len(pos)
+        if air is None:  # the controller flies on the truth: model.step's still air (nothing added, not even 0.0)
+            seen_pos, seen_vel = pos, vel
+        else:
+            wind, off, voff = air
+            seen_pos, seen_vel = pos + off, vel + voff  # what the controller flies on
         n, e, d = seen_pos[:, 0], seen_pos[:, 1], seen_pos[:, 2]
-        a_lim = P.acc_max[r]
-        a_corr = model.CORR_ACCEL_FRACTION * a_lim
         kp = model.KP_POS
-        has = ~np.isnan(ref[:, 0:3])
-        target = np.where(has, ref[:, 0:3], 0.0)
         # ---- horizontal velocity target: a joint shaper when both axes have a position, else per axis
         en, ee, ed = target[:, 0] - n, target[:, 1] - e, target[:, 2] - d
         err = _hypot(en, ee)
-        m = len(err)
         # the joint horizontal and the vertical shaper in one pass (each element's arithmetic is unchanged)
-        shaped = _shaper(np.concatenate((err, np.abs(ed))), kp, np.concatenate((a_corr, a_corr)))
+        shaped = P.shaper2(np.concatenate((err, np.abs(ed))), r, m)
         big = err > 1e-9
-        s = np.where(big, shaped[:m] / np.where(big, err, 1.0), 0.0)
-        both = has[:, 0] & has[:, 1]
-        if both.all():  # every row has a horizontal position (the usual case): the per-axis shapers go unused
-            vtn, vte = ref[:, 3] + en * s, ref[:, 4] + ee * s
+        s = np.divide(shaped[:m], err, out=np.zeros(m), where=big)
+        if has is None or (has[:, 0] & has[:, 1]).all():  # a horizontal position: the per-axis shapers go unused
+            vtn, vte = vel_ff[:, 0] + en * s, vel_ff[:, 1] + ee * s
         else:
-            vtn = ref[:, 3] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
-            vte = ref[:, 4] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
+            both = has[:, 0] & has[:, 1]
+            a_corr = model.CORR_ACCEL_FRACTION * P.acc_max[r]
+            vtn = vel_ff[:, 0] + np.where(both, en * s, np.where(has[:, 0], np.copysign(_shaper(np.abs(en), kp, a_corr), en), 0.0))
+            vte = vel_ff[:, 1] + np.where(both, ee * s, np.where(has[:, 1], np.copysign(_shaper(np.abs(ee), kp, a_corr), ee), 0.0))
+        # over the limit: scaled by limit / speed; else by exactly 1.0 (so unchanged)
         sp_h = _hypot(vtn, vte)
-        xy_limit = ref[:, 12]
-        over = sp_h > xy_limit
-        k = xy_limit / np.where(over, sp_h, 1.0)
-        vtn, vte = np.where(over, vtn * k, vtn), np.where(over, vte * k, vte)
+        k = np.divide(xy_limit, sp_h, out=np.ones(m), where=sp_h > xy_limit)
+        vt = np.empty((m, 3))
+        vt[:, 0], vt[:, 1] = vtn * k, vte * k
         # ---- vertical velocity target (down positive)
-        vtd = ref[:, 5] + np.where(has[:, 2], np.copysign(shaped[m:], ed), 0.0)
-        vtd = _clip(vtd, -ref[:, 13], ref[:, 14])
+        vtd = np.copysign(shaped[m:], ed)
+        vtd = vel_ff[:, 2] + (vtd if has is None else np.where(has[:, 2], vtd, 0.0))
+        # the limits are positive (parameter bounds) in a setpoint's reference: min/max is _clip to the bit
+        vt[:, 2] = np.minimum(np.maximum(vtd, -z_up), z_dn) if has is None and P.z_positive else _clip(vtd, -z_up, z_dn)
         # ---- acceleration command, per-axis limits, then jerk limit
-        fb = ref[:, 9:12] != 0.0
-        vt = np.stack([vtn, vte, vtd], 1)
         feedback = model.KV * (vt - seen_vel)
-        cmd = ref[:, 6:9] + (feedback if fb.all() else np.where(fb, feedback, 0.0))
-        lim = a_lim[:, None]
-        dj = (P.jerk_max[r] * dt_s)[:, None]
+        cmd = acc_ff + (feedback if fb is None or fb.all() else np.where(fb, feedback, 0.0))
+        lim, neg_lim, dj, neg_dj = P.accel_limits(r, dt_s)
         if P.limits_positive and dt_s > 0.0:  # -lim < 0 < lim: min/max is _clip to the bit (ties are equal values)
-            cmd = np.minimum(np.maximum(cmd, -lim), lim)
-            acc2 = acc + np.minimum(np.maximum(cmd - acc, -dj), dj)
+            cmd = np.minimum(np.maximum(cmd, neg_lim), lim)
+            acc2 = acc + np.minimum(np.maximum(cmd - acc, neg_dj), dj)
         else:
-            cmd = _clip(cmd, -lim, lim)
-            acc2 = acc + _clip(cmd - acc, -dj, dj)
-        weather = self._weather[r]
-        pos2, vel2 = np.empty_like(pos), np.empty_like(vel)
-        integral2 = integral.copy()  # still air: the integral is not stepped
-        w = np.flatnonzero(weather)
-        if not len(w):  # all in still air
-            pos2, vel2 = self._still_air(r, acc, acc2, pos, vel, dt_s)
-        elif len(w) == m:  # all in weather
-            pos2, vel2, integral2 = self._moving_air(r, acc2, vt - seen_vel, seen_vel, pos, vel, wind, integral, dt_s)
+            cmd = _clip(cmd, neg_lim, lim)
+            acc2 = acc + _clip(cmd - acc, neg_dj, dj)
+        integral2 = integral  # still air: the integral is not stepped
+        if air is None:
+            pos2, vel2, speed = self._still_air(r, acc, acc2, pos, vel, dt_s)
         else:
-            pos2[w], vel2[w], integral2[w] = self._moving_air(_sub(r, w, m), acc2[w], vt[w] - seen_vel[w],
-                                                              seen_vel[w], pos[w], vel[w], wind[w], integral[w], dt_s)
-            c = np.flatnonzero(~weather)
-            pos2[c], vel2[c] = self._still_air(_sub(r, c, m), acc[c], acc2[c], pos[c], vel[c], dt_s)
-        # ---- touchdown
-        down = (pos2[:, 2] >= 0.0) & (vel2[:, 2] >= 0.0)
-        pos2[:, 2] = np.where(down | (pos2[:, 2] > 0.0), 0.0, pos2[:, 2])
-        vel2[down] = 0.0
-        acc2[down] = 0.0
+            weather = self._weather[r]
+            pos2, vel2, integral2 = np.empty_like(pos), np.empty_like(vel), integral.copy()
+            w = np.flatnonzero(weather)
+            if not len(w):  # these rows in still air, others of the fleet in weather
+                pos2, vel2, _ = self._still_air(r, acc, acc2, pos, vel, dt_s)
+            elif len(w) == m:  # all in weather
+                pos2, vel2, integral2 = self._moving_air(r, acc2, vt - seen_vel, seen_vel, pos, vel, wind, integral,
+                                                         dt_s)
+            else:
+                pos2[w], vel2[w], integral2[w] = self._moving_air(_sub(r, w, m), acc2[w], vt[w] - seen_vel[w],
+                                                                  seen_vel[w], pos[w], vel[w], wind[w], integral[w], dt_s)
+                c = np.flatnonzero(~weather)
+                pos2[c], vel2[c], _ = self._still_air(_sub(r, c, m), acc[c], acc2[c], pos[c], vel[c], dt_s)
+            speed = None
+        # ---- touchdown (none in most steps of a flight)
+        low = pos2[:, 2] >= 0.0
+        down = low & (vel2[:, 2] >= 0.0) if low.any() else None
+        if down is not None:
+            pos2[:, 2] = np.where(down | (pos2[:, 2] > 0.0), 0.0, pos2[:, 2])
+            vel2[down] = 0.0
+            acc2[down] = 0.0
         # ---- battery, at airspeed
-        airspeed = _hypot(vel2[:, 0] - wind[:, 0], vel2[:, 1] - wind[:, 1])
-        power = np.where(down, 0.0, P.power_w(airspeed, r))
+        if speed is None:
+            speed = _hypot(vel2[:, 0] - wind[:, 0], vel2[:, 1] - wind[:, 1])
+        power = P.power_w(speed, r)
+        if down is not None:
+            power[down] = 0.0
         energy2 = energy + power * dt_s
         used = np.minimum(np.maximum(energy2 / P.energy_j[r], 0.0), 1.0)
         volt = P.cells[r] * (model._VOLT_FULL_CELL - model._VOLT_SAG_CELL * used)
         charge2 = charge + (power / volt) * dt_s
-        return np.concatenate([pos2, vel2, acc2, integral2, energy2[:, None], charge2[:, None], power[:, None],
-                               down[:, None].astype(float), off, voff], 1)
+        out = np.empty((m, 22))
+        out[:, 0:3], out[:, 3:6], out[:, 6:9], out[:, 9:12] = pos2, vel2, acc2, integral2
+        out[:, 12], out[:, 13], out[:, 14] = energy2, charge2, power
+        out[:, 15] = 0.0 if down is None else down
+        if air is None:
+            out[:, 16:22] = 0.0
+        else:
+            out[:, 16:19], out[:, 19:22] = off, voff
+        return out
 
     def _still_air(self, r, acc, acc2, pos, vel, dt_s):
-        """``model.step``'s ideal point mass: trapezoidal velocity, the speed limits, trapezoidal position."""
+        """``model.step``'s ideal point mass: trapezoidal velocity, the speed limits, trapezoidal position. Returns
+        position, velocity and the horizontal speed (the airspeed, in still air)."""
         P = self._params
         vel2 = vel + 0.5 * (acc + acc2) * dt_s
         sp2 = _hypot(vel2[:, 0], vel2[:, 1])
         xy_max = P.xy_max[r]
         over = sp2 > xy_max
-        k = xy_max / np.where(over, sp2, 1.0)
-        vh = vel2[:, 0:2]
-        vel2[:, 0:2] = np.where(over[:, None], vh * k[:, None], vh)
-        vel2[:, 2] = _clip(vel2[:, 2], -P.z_up_abs[r], P.z_dn_abs[r])
-        return pos + 0.5 * (vel + vel2) * dt_s, vel2
+        if over.any():
+            k = np.divide(xy_max, sp2, out=np.ones(len(sp2)), where=over)
+            vel2[:, 0] *= k
+            vel2[:, 1] *= k
+            sp2 = _hypot(vel2[:, 0], vel2[:, 1])
+        vel2[:, 2] = _clip(vel2[:, 2], P.neg_z_up_abs[r], P.z_dn_abs[r])
+        return pos + 0.5 * (vel + vel2) * dt_s, vel2, sp2
 
     def _moving_air(self, r, acc2, vel_error, seen_vel, pos, vel, wind, integral, dt_s):
         """``aero.integrate``: the integral, tilt-limited thrust, drag at airspeed."""

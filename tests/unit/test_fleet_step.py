@@ -125,3 +125,58 @@ def test_an_attached_environment_refuses_to_step_itself():
     FleetStep([v], pass_min=1)
     with pytest.raises(RuntimeError, match="fleet"):
         v.advance(DT)
+
+
+# SET_POSITION_TARGET_LOCAL_NED type masks: what each setpoint leaves free (ignored bits)
+_FULL, _VEL_ONLY, _POS_ONLY, _ACC_ONLY, _POS_VEL, _YAW_RATE = 0, 1 | 2 | 4 | 448, 8 | 16 | 32 | 448, 63, 448, 1024
+
+
+@pytest.mark.parametrize("landing", [False, True], ids=["all-offboard", "one-landing"])
+def test_still_air_setpoints_of_every_kind_and_the_battery_failsafe_fly_as_alone_to_the_bit(landing):
+    """In still air the fleet's pass is the single step's arithmetic: setpoints that leave a position, a velocity
+    or an acceleration free (the references' general path), one vehicle switching between a full and a
+    velocity-only setpoint every second, batteries crossing the low, critical and emergency levels (the
+    failsafe's gate), and a landing and an auto-disarm (whose other mode, then parking, leave the pass to a
+    subset of its rows): every state equal to the one stepped alone."""
+    now = [0.0]
+    masks = [_FULL, _VEL_ONLY, _POS_ONLY, _ACC_ONLY, _POS_VEL, _YAW_RATE, _FULL, _FULL] + ([None] if landing else [])
+
+    def vehicles() -> list[Vehicle]:
+        out = []
+        for i, mask in enumerate(masks):
+            v = Vehicle(VehicleConfig(instance=i, param_defaults={"COM_LOW_BAT_ACT": 3.0, "BAT1_CAPACITY": 200.0}),
+                        lambda: now[0])
+            e_j = v.inputs.params.battery_energy_j
+            landing = mask is None
+            v.state = replace(v.state, armed=True, landed=False, pos_ned_m=(0.0, 5.0 * i, -3.0 if landing else -30.0),
+                              hold_ned_m=(0.0, 5.0 * i, -3.0 if landing else -30.0),
+                              mode=Mode.LAND if landing else Mode.OFFBOARD,
+                              energy_used_j=(0.84 if i in (6, 7) else 0.0) * e_j)
+            out.append(v)
+        return out
+
+    def fly(vs: list[Vehicle], advance) -> None:
+        for k in range(int(15.0 / DT)):
+            now[0] = t = k * DT
+            for i, (v, mask) in enumerate(zip(vs, masks)):
+                if mask is None or k % 5 not in (0, 2):  # 20 Hz on the 50 Hz grid
+                    continue
+                if i == 7 and int(t) % 2:
+                    mask = _VEL_ONLY
+                sp = _setpoint(t)
+                v.setpoint_local(int(t * 1000), *sp.pos_ned_m[:2], sp.pos_ned_m[2], *sp.vel_ned_m_s, *sp.acc_ned_m_s2,
+                                 sp.yaw_rad, 0.3, mask, v.sysid, 1, 1)
+            advance()
+
+    alone, fleet = vehicles(), vehicles()
+    stepper = FleetStep(fleet, pass_min=1)
+    fly(alone, lambda: [v.advance(DT) for v in alone])
+    fly(fleet, lambda: stepper.advance(DT))
+    for a, f in zip(alone, fleet):
+        assert f.state == a.state
+        assert f.drops.bad_setpoint == 0
+    assert {fleet[6].state.battery_level, fleet[7].state.battery_level} >= {3}  # past the emergency level
+    assert fleet[6].state.mode is not Mode.OFFBOARD  # the battery failsafe acted
+    if landing:
+        assert not fleet[8].state.armed and fleet[8].state.landed  # landed and disarmed
+    assert fleet[1].state.pos_ned_m != alone[0].state.pos_ned_m  # the kinds fly differently
