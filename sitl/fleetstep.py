@@ -294,12 +294,15 @@ class FleetStep:
                 else:
                     yaw_rate = sp.yaw_rate_rad_s if sp.yaw_rate_rad_s is not None else 0.0
                 yaw_rate = -_YAW_MAX if yaw_rate < -_YAW_MAX else _YAW_MAX if yaw_rate > _YAW_MAX else yaw_rate
-                # state.updated, inlined (it runs for every row and step): one dict display, no temporary dict
-                d = {**s.__dict__, "t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
-                     "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": rem(yaw + yaw_rate * dt_s, _TWO_PI),
-                     "yaw_rate_rad_s": yaw_rate, "landed": False, "landed_since_s": None,
-                     "energy_used_j": o[12], "charge_used_c": o[13], "power_w": o[14],
-                     "vel_integral_ned_m_s2": (o[9], o[10], o[11])}
+                # state.updated, inlined (it runs for every row and step): a dict's copy is a block copy, and
+                # item by item costs less than a display that merges (2.5 times less) or an update from one
+                d = s.__dict__.copy()
+                d["t_s"], d["pos_ned_m"], d["vel_ned_m_s"] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5])
+                d["acc_ned_m_s2"], d["yaw_rad"] = (o[6], o[7], o[8]), rem(yaw + yaw_rate * dt_s, _TWO_PI)
+                d["yaw_rate_rad_s"], d["energy_used_j"], d["charge_used_c"], d["power_w"] = yaw_rate, o[12], o[13], o[14]
+                d["vel_integral_ned_m_s2"] = (o[9], o[10], o[11])
+                if s.landed or s.landed_since_s is not None:
+                    d["landed"], d["landed_since_s"] = False, None
                 new = _new(VehicleState)
                 _set_dict(new, "__dict__", d)
                 v.state = wrote[k] = new  # s is before[k]: x's row is new's numbers
@@ -311,12 +314,12 @@ class FleetStep:
                 continue
             landed = o[15] != 0.0
             yaw, yaw_rate = yaw_step(s, landed, dt_s)
-            d = s.__dict__.copy()
-            d.update({"t_s": t2, "pos_ned_m": (o[0], o[1], o[2]), "vel_ned_m_s": (o[3], o[4], o[5]),
-                      "acc_ned_m_s2": (o[6], o[7], o[8]), "yaw_rad": yaw, "yaw_rate_rad_s": yaw_rate,
-                      "landed": landed, "landed_since_s": t2 if landed else None, "energy_used_j": o[12],
-                      "charge_used_c": o[13], "power_w": o[14],
-                      "vel_integral_ned_m_s2": (o[9], o[10], o[11]) if not landed else _ZERO3})
+            d = s.__dict__.copy()  # as above
+            d["t_s"], d["pos_ned_m"], d["vel_ned_m_s"] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5])
+            d["acc_ned_m_s2"], d["yaw_rad"], d["yaw_rate_rad_s"] = (o[6], o[7], o[8]), yaw, yaw_rate
+            d["landed"], d["landed_since_s"] = landed, t2 if landed else None
+            d["energy_used_j"], d["charge_used_c"], d["power_w"] = o[12], o[13], o[14]
+            d["vel_integral_ned_m_s2"] = (o[9], o[10], o[11]) if not landed else _ZERO3
             new = _new(VehicleState)
             _set_dict(new, "__dict__", d)
             b = before[k]
