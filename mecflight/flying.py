@@ -538,6 +538,8 @@ async def _fly(job: _Job, stop: _Stop | None = None) -> FlyReport:
 
     try:
         result = await flight.run()
+        if fleet is not None:  # every vehicle's sequence is over and the links are closed: no one would hear the
+            await fleet.stop()  # built-in SITL while the edge jobs drain (a quarter of a 39-UAV run's mission time)
         ledger = await observer.finish()
     except BaseException:
         await observer.cancel()
