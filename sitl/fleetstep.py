@@ -300,9 +300,7 @@ class FleetStep:
                 d["t_s"], d["pos_ned_m"], d["vel_ned_m_s"] = t2, (o[0], o[1], o[2]), (o[3], o[4], o[5])
                 d["acc_ned_m_s2"], d["yaw_rad"] = (o[6], o[7], o[8]), rem(yaw + yaw_rate * dt_s, _TWO_PI)
                 d["yaw_rate_rad_s"], d["energy_used_j"], d["charge_used_c"], d["power_w"] = yaw_rate, o[12], o[13], o[14]
-                d["vel_integral_ned_m_s2"] = (o[9], o[10], o[11])
-                if s.landed or s.landed_since_s is not None:
-                    d["landed"], d["landed_since_s"] = False, None
+                d["vel_integral_ned_m_s2"], d["landed"], d["landed_since_s"] = (o[9], o[10], o[11]), False, None
                 new = _new(VehicleState)
                 _set_dict(new, "__dict__", d)
                 v.state = wrote[k] = new  # s is before[k]: x's row is new's numbers
@@ -344,7 +342,7 @@ class FleetStep:
         for k, sp in zip(ks, sps):
             self._spobj[k] = sp
             free = None in sp.pos_ned_m or None in sp.vel_ned_m_s or None in sp.acc_ned_m_s2
-            if free is not part[k]:
+            if free != part[k]:
                 part[k] = free
                 self._sp_partial += 1 if free else -1
 
@@ -366,20 +364,18 @@ class FleetStep:
         m = len(refs)
         P = self._params
         slow = [j for j, x in enumerate(refs) if x is not None]
-        rr = r if not slow else _sub(r, [j for j, x in enumerate(refs) if x is None], m)
+        fast = slice(None) if not slow else [j for j, x in enumerate(refs) if x is None]
+        rr = r if not slow else _sub(r, fast, m)
         sp = self._sp[rr]
+        p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
+        tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
         if not slow and not (self._sp_partial if isinstance(rr, slice) else any(self._sp_part[k] for k in rows)):
-            tau = np.minimum(np.maximum(t - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
-            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
             return (p + v * tau + 0.5 * a * tau * tau, v + a * tau, a, None, P.xy_max[rr], P.z_up[rr], P.z_dn[rr],
                     None)
         out = np.empty((m, 15))
         if slow:
             out[slow] = np.array([c for j in slow for c in refs[j]], dtype=float).reshape(len(slow), 15)
         if len(slow) < m:
-            fast = slice(None) if not slow else [j for j, x in enumerate(refs) if x is None]
-            p, v, a = sp[:, 1:4], sp[:, 4:7], sp[:, 7:10]
-            tau = np.minimum(np.maximum(t[fast] - sp[:, 0], 0.0), model.MAX_EXTRAPOLATION_S)[:, None]
             has_p, has_v, has_a = ~np.isnan(p), ~np.isnan(v), ~np.isnan(a)
             a0, v0 = np.where(has_a, a, 0.0), np.where(has_v, v, 0.0)
             block = np.empty((len(sp), 15))
