@@ -448,38 +448,54 @@ async def test_ardupilot_personality(port_offset, mav_client):
 
 
 async def test_setpoints_fly_a_moving_reference(port_offset, mav_client):
-    """A 20 Hz stream of a 30 m/s straight line is tracked closely (speed-up 10)."""
-    speedup = 10.0
+    """A 20 Hz stream of a 30 m/s straight line is tracked closely.
+
+    On a :class:`ManualClock`, each setpoint is in the vehicle before time moves on, so the verdict is the
+    controller's, not the machine's load (at a wall-clock speed-up, a busy machine delays the stream).
+    """
+    from sitl import ManualClock
+
+    clock = ManualClock()
     client = await mav_client(14540 + port_offset)
-    async with Fleet(default_configs(1), speedup=speedup, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), port_offset=port_offset, clock=clock) as fleet:
         v = fleet.vehicles[0]
-        await client.recv("HEARTBEAT")
+        await clock.advance(1.0)
+        await client.recv("HEARTBEAT", timeout=5)
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 10.0 + v.config.home_alt_m).ok
-        await wait_state(v, lambda s: s.mode is Mode.HOLD)
+        while v.state.mode is not Mode.HOLD:
+            await clock.advance(0.1)
         enc = client.mav.set_position_target_local_ned_encode
         mask = 0b110000000000
-        t0 = fleet.clock.now()
+        loop = asyncio.get_running_loop()
+
+        async def delivered(n: float) -> None:
+            deadline = loop.time() + 10.0
+            while (v.state.setpoint is None or v.state.setpoint.pos_ned_m[0] != pytest.approx(n, abs=1e-3)):
+                assert loop.time() < deadline, "setpoint not delivered"
+                await asyncio.sleep(0.001)
+
+        t0 = clock.now()
         errors = []
-        switched = False
-        while fleet.clock.now() - t0 < 12.0:
-            t = fleet.clock.now() - t0
+        while clock.now() - t0 < 12.0:
+            t = clock.now() - t0
             # accelerate at 3 m/s² to 30 m/s, then cruise (ramp-in jerk ignored: small)
             if t < 10.0:
                 n, vn, an = 1.5 * t * t, 3.0 * t, 3.0
             else:
                 n, vn, an = 150.0 + 30.0 * (t - 10.0), 30.0, 0.0
             client.send(enc(0, 1, 1, 1, mask, n, 0.0, -10.0, vn, 0.0, 0.0, an, 0.0, 0.0, 0, 0))
-            if not switched:
-                await asyncio.sleep(0.02)
+            await delivered(n)
+            if v.state.mode is not Mode.OFFBOARD:
+                mark = client.mark()
                 client.command_long(176, 1, 6, 0)
-                switched = True
+                assert (await client.ack(176, since=mark, timeout=5)).result == ACCEPTED
             if t > 2.0:
                 errors.append(abs(v.state.pos_ned_m[0] - n))
-            await asyncio.sleep(0.05 / speedup)
+            await clock.advance(0.05)
         assert v.state.mode is Mode.OFFBOARD
         rms = math.sqrt(sum(e * e for e in errors) / len(errors))
         print(f"tracking rms {rms:.3f} m over {len(errors)} samples")
-        assert rms < 1.5, rms
+        assert rms < 0.5, rms
 
 
 async def test_injected_manual_clock_drives_physics_and_time_boot_ms(port_offset, mav_client):
