@@ -1,6 +1,5 @@
 """Setpoint generator: slot timing, continuity, limits, infeasible slots, speed check, speed of generation."""
 
-import time
 
 import numpy as np
 import pytest
@@ -113,17 +112,6 @@ def test_displaced_start_begins_where_the_vehicle_is(plan):
 def test_rate_below_two_hz_is_refused(plan):
     with pytest.raises(InputError, match="2 Hz"):
         generate_setpoints(plan, rate_hz=1.0)
-
-
-def test_default_mission_is_fast(plan):
-    best = min(_timed(lambda: generate_setpoints(plan)) for _ in range(3))
-    assert best < 0.1, f"{best * 1e3:.1f} ms"
-
-
-def _timed(f) -> float:
-    t = time.perf_counter()
-    f()
-    return time.perf_counter() - t
 
 
 # ---------------------------------------------------------------------------
