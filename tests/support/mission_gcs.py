@@ -9,8 +9,12 @@ __all__ = ["upload", "wire_rows"]
 
 
 async def upload(client, items: Sequence[tuple], kind: int = 0, answer: Callable[[int], bool] | None = None,
-                 timeout: float = 10.0):
+                 timeout: float = 60.0):
     """MISSION_COUNT, then each requested item (those ``answer(seq)`` allows); the vehicle's final MISSION_ACK.
+
+    ``timeout`` is wall seconds for the whole exchange: 9 fence items take 0.03 s on a quiet machine, and took
+    over 10 s with both cores held by busy loops beside two test workers (each item then crossed the loop in
+    0.3–0.7 s and was requested again, every request answered), so the margin is wide.
 
     ``items``: MISSION_ITEM_INT's fields from seq to z (seq, frame, command, current, autocontinue, param1 … 4,
     x, y, z); ``kind``: MAV_MISSION_TYPE (0 the mission); ``client``: the tests' pymavlink client (``mark``, ``messages``, ``send``, ``mav``)."""
