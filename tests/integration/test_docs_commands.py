@@ -403,6 +403,9 @@ RUNS: dict[str, Run | str] = {
         Run("python tools/bench_bridge.py --duration 2 --vehicles 2 --speedup 4 --altitude 5 --port-offset $PORT "
             "--client-base $((14560 + PORT)) --json bench.json", checks=(_bridge_streams,)),
     # docs/sitl.md, Benchmark (scaled: 3 vehicles, a short window; on a loaded machine a point may fall behind)
+    # docs/flying.md, Setpoints (scaled: 2 runs)
+    "python tools/bench_setpoints.py":
+        Run("python tools/bench_setpoints.py --runs 2", says=("generate_setpoints, default mission: best", "best/target")),
     "python tools/bench_fleetstep.py":
         Run("python tools/bench_fleetstep.py --vehicles 3 --seconds 0.2",
             says=("3 vehicles still air", "3 vehicles weather", "us/vehicle-step", "% of one core")),
