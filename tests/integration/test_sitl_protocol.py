@@ -462,7 +462,8 @@ async def test_setpoints_fly_a_moving_reference(port_offset, mav_client):
         await clock.advance(1.0)
         await client.recv("HEARTBEAT", timeout=5)
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 10.0 + v.config.home_alt_m).ok
-        while v.state.mode is not Mode.HOLD:
+        while v.state.mode is not Mode.HOLD:  # the take-off, in at most a minute of sim time
+            assert clock.now() < 60.0, v.state
             await clock.advance(0.1)
         enc = client.mav.set_position_target_local_ned_encode
         mask = 0b110000000000
