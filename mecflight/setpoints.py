@@ -398,50 +398,20 @@ def generate_setpoints(
     if start.shape[1] == 2:
         start = np.column_stack([start, np.full(n_uav, h_to)])
 
-    vmax_h = np.full(2, uav.speed_max_m_s + tol)
-    amax_h = np.full(2, uav.accel_max_m_s2)
-    jmax_h = np.full(2, uav.jerk_max_m_s3)
-    vmax_3 = np.array([*vmax_h, climb_speed_max_m_s])
+    vmax_3 = np.array([*np.full(2, uav.speed_max_m_s + tol), climb_speed_max_m_s])
     amax_3 = np.full(3, uav.accel_max_m_s2)
     jmax_3 = np.full(3, uav.jerk_max_m_s3)
-    zero2, zero3 = np.zeros(2), np.zeros(3)
+    zero3 = np.zeros(3)
     solver = _Solver()
-
-    # Per UAV: run-up (backwards braking), take-off segment, mission slots, stop — times relative for now.
-    runups, takeoffs, missions, stops = [], [], [], []
+    runups, missions, stops = _flight_parts(scenario, pos_m, vel_m_s, acc_m_s2, dt_sample, source)
+    takeoffs = []
     for m in range(n_uav):
-        q0, v0, a0 = pos_m[m, 0], vel_m_s[m, 0], acc_m_s2[m, 0]
-        brake = solver.solve((q0, -v0, a0), (None, zero2, zero2), vmax_h, amax_h, jmax_h, velocity_interface=True)
-        if brake is None:
-            raise InfeasibleSegment(source, m, None, "ruckig found no run-up to the first slot state")
-        runup_point = np.array(brake.at_time(brake.duration)[0])
-        runups.append(brake)
+        runup_point = np.array(runups[m].at_time(runups[m].duration)[0])
         climb = solver.solve((start[m], zero3, zero3), (np.array([*runup_point, height]), zero3, zero3),
                              vmax_3, amax_3, jmax_3)
         if climb is None:
             raise InfeasibleSegment(source, m, None, "ruckig found no take-off segment to the run-up point")
         takeoffs.append(climb)
-        slots = []
-        for n in range(n_slot - 1):
-            traj = solver.solve((pos_m[m, n], vel_m_s[m, n], acc_m_s2[m, n]),
-                                (pos_m[m, n + 1], vel_m_s[m, n + 1], acc_m_s2[m, n + 1]),
-                                vmax_h, amax_h, jmax_h, minimum_duration=slot_s)
-            if traj is None:
-                raise InfeasibleSegment(source, m, n, "ruckig cannot reach the next slot state within the vehicle's "
-                                        f"v/a/j limits ({uav.speed_max_m_s:g} m/s, {uav.accel_max_m_s2:g} m/s², "
-                                        f"{uav.jerk_max_m_s3:g} m/s³)")
-            if traj.duration > slot_s + 1e-6:
-                raise InfeasibleSegment(source, m, n, f"needs {traj.duration:.3f} s but the slot is {slot_s:g} s with "
-                                        f"a_max {uav.accel_max_m_s2:g} m/s², j_max {uav.jerk_max_m_s3:g} m/s³")
-            slots.append(_slot_segment(n, 0.0, slot_s, ((0.0, traj),), height))
-        band = (uav.speed_min_m_s - tol, uav.speed_max_m_s + tol)
-        missions.append(_keep_in_band(solver, slots, pos_m[m], vel_m_s[m], acc_m_s2[m], slot_s, band,
-                                      (vmax_h, amax_h, jmax_h), dt_sample / 4, height))
-        stop = solver.solve((pos_m[m, -1], vel_m_s[m, -1], acc_m_s2[m, -1]), (None, zero2, zero2), vmax_h, amax_h, jmax_h,
-                            velocity_interface=True)
-        if stop is None:
-            raise InfeasibleSegment(source, m, n_slot - 1, "ruckig found no stop after the last slot")
-        stops.append(stop)
 
     # Common mission start on the sample grid, so slot boundaries coincide for all UAVs.
     pre = max(t.duration + r.duration for t, r in zip(takeoffs, runups)) + _HOLD_BEFORE_S
@@ -474,6 +444,65 @@ def generate_setpoints(
     speed = _check_speed(t_s, vel, phase, mission_start, slot_s, n_slot, uav.speed_min_m_s - tol, uav.speed_max_m_s + tol)
     return Setpoints(rate, t_s, pos, vel, acc, phase, tuple(all_segments), mission_start, slot_s, n_slot, h_to, height,
                      start, speed)
+
+
+# The parts of a timeline that do not depend on where the UAVs start, by their inputs: a flight generates its
+# setpoints twice, from the plan's start points before take-off (the speed check) and from the measured homes once
+# the vehicles report them, and these parts are most of the work (their ruckig segments; the take-off is one per UAV).
+_PARTS_CACHE: dict[tuple, tuple[list, list, list]] = {}
+_PARTS_CACHE_SIZE = 2
+
+
+def _flight_parts(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray, acc_m_s2: np.ndarray, dt_sample: float,
+                  source: str) -> tuple[list, list, list]:
+    """Per UAV: the run-up (braking backwards from the first slot state), the mission slots' segments and the stop
+    after the last slot, times relative. Raises :class:`InfeasibleSegment` (naming ``source``)."""
+    uav, slot_s = scenario.uav, scenario.time.slot_s
+    tol = scenario.flight.speed_tolerance_m_s
+    key = (pos_m.shape, pos_m.tobytes(), vel_m_s.tobytes(), acc_m_s2.tobytes(), uav.speed_max_m_s, uav.speed_min_m_s,
+           uav.accel_max_m_s2, uav.jerk_max_m_s3, uav.altitude_m, tol, slot_s, dt_sample)
+    cached = _PARTS_CACHE.get(key)
+    if cached is not None:
+        return cached
+    n_uav, n_slot, _ = pos_m.shape
+    height = uav.altitude_m
+    vmax_h = np.full(2, uav.speed_max_m_s + tol)
+    amax_h = np.full(2, uav.accel_max_m_s2)
+    jmax_h = np.full(2, uav.jerk_max_m_s3)
+    zero2 = np.zeros(2)
+    band = (uav.speed_min_m_s - tol, uav.speed_max_m_s + tol)
+    solver = _Solver()
+    runups, missions, stops = [], [], []
+    for m in range(n_uav):
+        brake = solver.solve((pos_m[m, 0], -vel_m_s[m, 0], acc_m_s2[m, 0]), (None, zero2, zero2), vmax_h, amax_h, jmax_h,
+                             velocity_interface=True)
+        if brake is None:
+            raise InfeasibleSegment(source, m, None, "ruckig found no run-up to the first slot state")
+        runups.append(brake)
+        slots = []
+        for n in range(n_slot - 1):
+            traj = solver.solve((pos_m[m, n], vel_m_s[m, n], acc_m_s2[m, n]),
+                                (pos_m[m, n + 1], vel_m_s[m, n + 1], acc_m_s2[m, n + 1]),
+                                vmax_h, amax_h, jmax_h, minimum_duration=slot_s)
+            if traj is None:
+                raise InfeasibleSegment(source, m, n, "ruckig cannot reach the next slot state within the vehicle's "
+                                        f"v/a/j limits ({uav.speed_max_m_s:g} m/s, {uav.accel_max_m_s2:g} m/s², "
+                                        f"{uav.jerk_max_m_s3:g} m/s³)")
+            if traj.duration > slot_s + 1e-6:
+                raise InfeasibleSegment(source, m, n, f"needs {traj.duration:.3f} s but the slot is {slot_s:g} s with "
+                                        f"a_max {uav.accel_max_m_s2:g} m/s², j_max {uav.jerk_max_m_s3:g} m/s³")
+            slots.append(_slot_segment(n, 0.0, slot_s, ((0.0, traj),), height))
+        missions.append(_keep_in_band(solver, slots, pos_m[m], vel_m_s[m], acc_m_s2[m], slot_s, band,
+                                      (vmax_h, amax_h, jmax_h), dt_sample / 4, height))
+        stop = solver.solve((pos_m[m, -1], vel_m_s[m, -1], acc_m_s2[m, -1]), (None, zero2, zero2), vmax_h, amax_h, jmax_h,
+                            velocity_interface=True)
+        if stop is None:
+            raise InfeasibleSegment(source, m, n_slot - 1, "ruckig found no stop after the last slot")
+        stops.append(stop)
+    while len(_PARTS_CACHE) >= _PARTS_CACHE_SIZE:
+        _PARTS_CACHE.pop(next(iter(_PARTS_CACHE)))
+    parts = _PARTS_CACHE[key] = (runups, missions, stops)
+    return parts
 
 
 # ---------------------------------------------------------------------------

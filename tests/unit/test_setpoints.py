@@ -109,6 +109,28 @@ def test_displaced_start_begins_where_the_vehicle_is(plan):
     assert np.abs(sp.pos_m[:, idx, :2] - plan.decisions.pos_m).max() < 1e-6
 
 
+def test_a_second_timeline_from_other_homes_equals_one_made_afresh(plan):
+    """The flight's second timeline (from the measured homes) reuses the first one's start-independent segments
+    (run-ups, slots, stops): the same arrays as a timeline made with nothing to reuse; other slot states are not
+    mistaken for the cached ones."""
+    import mecflight.setpoints as setpoints
+
+    homes = np.asarray(plan.scenario.uav.start_pos_m, dtype=float) + [[0.004, -0.003], [-0.002, 0.001]]
+    generate_setpoints(plan)
+    reused = generate_setpoints(plan, start_pos_m=homes)
+    setpoints._PARTS_CACHE.clear()
+    fresh = generate_setpoints(plan, start_pos_m=homes)
+    for name in ("t_s", "pos_m", "vel_m_s", "acc_m_s2", "phase"):
+        assert np.array_equal(getattr(reused, name), getattr(fresh, name)), name
+    assert reused.mission_start_s == fresh.mission_start_s
+    moved = plan.decisions.pos_m.copy()
+    moved[1, 20:] += 3.0  # UAV 1's second half, 3 m east: its slots change, the cache must not answer
+    shifted = generate_setpoints(scenario=plan.scenario, pos_m=moved, vel_m_s=plan.decisions.vel_m_s,
+                                 acc_m_s2=plan.decisions.acc_m_s2, start_pos_m=homes)
+    slot_30 = round((shifted.mission_start_s + 30 * shifted.slot_s) * shifted.rate_hz)
+    assert shifted.pos_m[1, slot_30, 0] == pytest.approx(fresh.pos_m[1, slot_30, 0] + 3.0, abs=1e-6)
+
+
 def test_rate_below_two_hz_is_refused(plan):
     with pytest.raises(InputError, match="2 Hz"):
         generate_setpoints(plan, rate_hz=1.0)
