@@ -69,6 +69,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -451,6 +452,7 @@ def generate_setpoints(
 # the vehicles report them, and these parts are most of the work (their ruckig segments; the take-off is one per UAV).
 _PARTS_CACHE: dict[tuple, tuple[list, list, list]] = {}
 _PARTS_CACHE_SIZE = 2
+_PARTS_LOCK = threading.Lock()  # sweeps and fronts may plan (and check setpoints) in threads
 
 
 def _flight_parts(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray, acc_m_s2: np.ndarray, dt_sample: float,
@@ -461,7 +463,8 @@ def _flight_parts(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray, ac
     tol = scenario.flight.speed_tolerance_m_s
     key = (pos_m.shape, pos_m.tobytes(), vel_m_s.tobytes(), acc_m_s2.tobytes(), uav.speed_max_m_s, uav.speed_min_m_s,
            uav.accel_max_m_s2, uav.jerk_max_m_s3, uav.altitude_m, tol, slot_s, dt_sample)
-    cached = _PARTS_CACHE.get(key)
+    with _PARTS_LOCK:
+        cached = _PARTS_CACHE.get(key)
     if cached is not None:
         return cached
     n_uav, n_slot, _ = pos_m.shape
@@ -499,9 +502,11 @@ def _flight_parts(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray, ac
         if stop is None:
             raise InfeasibleSegment(source, m, n_slot - 1, "ruckig found no stop after the last slot")
         stops.append(stop)
-    while len(_PARTS_CACHE) >= _PARTS_CACHE_SIZE:
-        _PARTS_CACHE.pop(next(iter(_PARTS_CACHE)))
-    parts = _PARTS_CACHE[key] = (runups, missions, stops)
+    parts = (runups, missions, stops)
+    with _PARTS_LOCK:
+        while len(_PARTS_CACHE) >= _PARTS_CACHE_SIZE:
+            _PARTS_CACHE.pop(next(iter(_PARTS_CACHE)))
+        _PARTS_CACHE[key] = parts
     return parts
 
 
