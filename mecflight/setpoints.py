@@ -89,6 +89,7 @@ __all__ = [
     "Segment",
     "Setpoints",
     "SpeedCheck",
+    "clear_segment_cache",
     "generate_setpoints",
     "sample_segments",
 ]
@@ -399,7 +400,7 @@ def generate_setpoints(
     if start.shape[1] == 2:
         start = np.column_stack([start, np.full(n_uav, h_to)])
 
-    vmax_3 = np.array([*np.full(2, uav.speed_max_m_s + tol), climb_speed_max_m_s])
+    vmax_3 = np.array([uav.speed_max_m_s + tol, uav.speed_max_m_s + tol, climb_speed_max_m_s])
     amax_3 = np.full(3, uav.accel_max_m_s2)
     jmax_3 = np.full(3, uav.jerk_max_m_s3)
     zero3 = np.zeros(3)
@@ -453,6 +454,12 @@ def generate_setpoints(
 _PARTS_CACHE: dict[tuple, tuple[list, list, list]] = {}
 _PARTS_CACHE_SIZE = 2
 _PARTS_LOCK = threading.Lock()  # sweeps and fronts may plan (and check setpoints) in threads
+
+
+def clear_segment_cache() -> None:
+    """Forget the cached start-independent segments (a benchmark timing a timeline made afresh, a test)."""
+    with _PARTS_LOCK:
+        _PARTS_CACHE.clear()
 
 
 def _flight_parts(scenario: Scenario, pos_m: np.ndarray, vel_m_s: np.ndarray, acc_m_s2: np.ndarray, dt_sample: float,

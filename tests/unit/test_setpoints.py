@@ -11,7 +11,7 @@ from planner.errors import InputError
 from planner.scenario import Scenario
 
 from mecflight.planning import plan as plan_mission
-from mecflight.setpoints import InfeasibleSegment, Phase, generate_setpoints, sample_segments
+from mecflight.setpoints import InfeasibleSegment, Phase, clear_segment_cache, generate_setpoints, sample_segments
 
 
 @pytest.fixture(scope="module")
@@ -113,12 +113,10 @@ def test_a_second_timeline_from_other_homes_equals_one_made_afresh(plan):
     """The flight's second timeline (from the measured homes) reuses the first one's start-independent segments
     (run-ups, slots, stops): the same arrays as a timeline made with nothing to reuse; other slot states are not
     mistaken for the cached ones."""
-    import mecflight.setpoints as setpoints
-
     homes = np.asarray(plan.scenario.uav.start_pos_m, dtype=float) + [[0.004, -0.003], [-0.002, 0.001]]
     generate_setpoints(plan)
     reused = generate_setpoints(plan, start_pos_m=homes)
-    setpoints._PARTS_CACHE.clear()
+    clear_segment_cache()
     fresh = generate_setpoints(plan, start_pos_m=homes)
     for name in ("t_s", "pos_m", "vel_m_s", "acc_m_s2", "phase"):
         assert np.array_equal(getattr(reused, name), getattr(fresh, name)), name
