@@ -30,7 +30,7 @@ from typing import Any, Callable, Sequence
 
 from planner.constraints import check_constraints
 from planner.errors import InputError
-from planner.methods import DEFAULT_METHOD, METHODS
+from planner.methods import DEFAULT_METHOD
 from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
 from sitl.wire import PortLayout, ports_of

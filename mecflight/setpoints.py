@@ -222,7 +222,6 @@ def _pieces_from_trajectory(traj: ruckig.Trajectory, start_s: float, reverse: bo
     jerk negated, and each piece starts from the end state of the original one.
     """
     profiles = traj.profiles[0]
-    n_axis = len(profiles)
     duration = traj.duration
     rows: list[list[tuple[float, float, float, float, float]]] = []
     for prof in profiles:

@@ -26,7 +26,6 @@ import time
 
 import numpy as np
 
-from planner.instance import generate_instance
 from planner.model import channel_gain, objective_weights, rate_bps, uav_user_distance_m
 from planner.queued import queued_slot_step
 from planner.queueing import QueueState

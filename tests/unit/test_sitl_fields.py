@@ -10,7 +10,7 @@ from __future__ import annotations
 import random
 
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega, common
+from pymavlink.dialects.v20 import common
 
 from sitl import VehicleConfig
 from sitl.codec import Encoder
