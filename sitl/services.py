@@ -3,12 +3,15 @@ flying the stored mission through :mod:`sitl.mission`), TIMESYNC, MAVLink FTP,
 the parameter protocol.
 
 Uploads follow the MAVLink mission protocol: MISSION_COUNT, then the vehicle
-requests each item with MISSION_REQUEST_INT (re-requested after 250 ms, at
-most 5 times, then MAV_MISSION_OPERATION_CANCELLED; 250 ms of wall time on a
-sped-up clock, since the partner answers on its wall clock: at x10, 2.5 s of
-vehicle time, not the 25 ms wall a loaded ground station missed), checks
-it, and only after the last one replaces the stored plan and ACKs; an error
-or a cancelled upload leaves the old plan. The deprecated MISSION_ITEM and
+requests each item with MISSION_REQUEST_INT, checks it, and only after the
+last one replaces the stored plan and ACKs; an error or a cancelled upload
+leaves the old plan. An item that does not come is re-requested on the
+personality's timers (:data:`UPLOAD_TIMERS`): PX4 every 250 ms, ArduPilot
+every second, until the partner has been silent for 5 s (PX4) or 8 s
+(ArduPilot); then the upload ends with MAV_MISSION_OPERATION_CANCELLED. The
+timers run on the partner's wall clock, on which it answers: at x10 a
+250 ms re-request is 2.5 s of vehicle time, not the 25 ms of wall time a
+loaded ground station would miss. The deprecated MISSION_ITEM and
 MISSION_REQUEST are accepted; downloads always answer with MISSION_ITEM_INT.
 
 Each handler is ``handler(vehicle, link, msg)``; :class:`sitl.vehicle.Vehicle` routes the messages here.
@@ -30,14 +33,29 @@ if TYPE_CHECKING:
     from .link import Link
     from .vehicle import Vehicle
 
-__all__ = ["Upload", "enter_mission", "ftp", "mission_ack", "mission_clear_all", "mission_count", "mission_item",
-           "mission_request_item", "mission_request_list", "mission_set_current", "mission_start", "mission_step",
-           "mission_tick", "msg_mission_current", "fence_step", "param_request_list", "param_request_read", "param_set", "timesync"]
+__all__ = ["UPLOAD_TIMERS", "Upload", "UploadTimers", "enter_mission", "ftp", "mission_ack", "mission_clear_all",
+           "mission_count", "mission_item", "mission_request_item", "mission_request_list", "mission_set_current",
+           "mission_start", "mission_step", "mission_tick", "msg_mission_current", "fence_step",
+           "param_request_list", "param_request_read", "param_set", "timesync"]
 
-# The mission protocol's recommended timers (mavlink.io, mission protocol, "Timeouts and Retries"): the
-# vehicle re-requests an item it has not received within 250 ms, at most 5 times, then cancels the upload.
-ITEM_TIMEOUT_S = 0.25
-MAX_RETRIES = 5
+
+@dataclass(frozen=True)
+class UploadTimers:
+    """How a vehicle waits for the items of an upload, in the partner's wall seconds."""
+
+    rerequest_s: float  # an item not received this long after its request is requested again
+    give_up_s: float  # this long without an item (or the count) from the partner cancels the upload
+    timeout_text: str  # the STATUSTEXT that says so
+
+
+# The autopilots' own timers: PX4's MavlinkMissionManager re-requests every 250 ms
+# (MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT) and gives up after 5 s without a message
+# (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT: "Operation timeout"); ArduPilot's MissionItemProtocol
+# re-requests every second (wp_recv_timeout_ms) and cancels after 8 s without an item (upload_timeout_ms).
+# A count of re-requests would cancel an upload whose partner is merely slow, e.g. a loaded ground station.
+UPLOAD_TIMERS = {Personality.PX4: UploadTimers(0.25, 5.0, "Operation timeout"),
+                 Personality.ARDUPILOT: UploadTimers(1.0, 8.0, "Mission upload timeout")}
+"""Personality -> the timers of its uploads (:func:`mission_tick`)."""
 _SEV_WARNING, _SEV_INFO = 4, 6
 _MISSION_STATE_NO_MISSION, _NOT_STARTED, _ACTIVE, _COMPLETE = 1, 2, 3, 5
 
@@ -52,8 +70,8 @@ class Upload:
     mission_type: int
     count: int
     items: list = field(default_factory=list)
-    deadline_s: float = 0.0
-    retries_left: int = MAX_RETRIES
+    deadline_s: float = 0.0  # vehicle time of the next re-request
+    heard_s: float = 0.0  # vehicle time the partner last sent an item (or the count)
 
 
 def _type_of(msg) -> int:
@@ -66,7 +84,7 @@ def _ack(link: "Link", sysid: int, compid: int, result: int, mission_type: int) 
 
 def _request(vehicle: "Vehicle", up: Upload) -> None:
     up.link.emit(M.MAVLink_mission_request_int_message(up.sysid, up.compid, len(up.items), up.mission_type))
-    up.deadline_s = vehicle.now_s() + ITEM_TIMEOUT_S * vehicle.speedup
+    up.deadline_s = vehicle.now_s() + UPLOAD_TIMERS[vehicle.personality].rerequest_s * vehicle.speedup
 
 
 def mission_request_list(vehicle: "Vehicle", link: "Link", msg) -> None:
@@ -106,7 +124,7 @@ def mission_count(vehicle: "Vehicle", link: "Link", msg) -> None:
         _commit(vehicle, kind, ())
         _ack(link, sysid, compid, mission.ACCEPTED, kind)
     else:
-        vehicle.upload = Upload(link, sysid, compid, kind, msg.count)
+        vehicle.upload = Upload(link, sysid, compid, kind, msg.count, heard_s=vehicle.now_s())
         _request(vehicle, vehicle.upload)
 
 
@@ -117,6 +135,7 @@ def mission_item(vehicle: "Vehicle", link: "Link", msg) -> None:
         return
     if msg.get_srcSystem() != up.sysid or _type_of(msg) != up.mission_type:
         return
+    up.heard_s = vehicle.now_s()
     if msg.seq != len(up.items):  # out of sequence: dropped, the expected item re-requested
         _request(vehicle, up)
         return
@@ -134,7 +153,6 @@ def mission_item(vehicle: "Vehicle", link: "Link", msg) -> None:
         vehicle.statustext(_SEV_WARNING, f"Mission item {msg.seq} rejected ({result})")
         return
     up.items.append(item)
-    up.retries_left = MAX_RETRIES
     if len(up.items) < up.count:
         _request(vehicle, up)
         return
@@ -152,15 +170,18 @@ def mission_ack(vehicle: "Vehicle", link: "Link", msg) -> None:
 
 
 def mission_tick(vehicle: "Vehicle") -> None:
-    """Re-request an overdue item; after MAX_RETRIES cancel the upload (the old plan stays)."""
+    """Re-request an overdue item; once the partner has been silent for the give-up time, cancel the upload (the
+    old plan stays)."""
     up = vehicle.upload
-    if up is None or vehicle.now_s() < up.deadline_s:
+    now = vehicle.now_s()
+    if up is None or now < up.deadline_s:
         return
-    if up.retries_left <= 0:
+    timers = UPLOAD_TIMERS[vehicle.personality]
+    if now - up.heard_s >= timers.give_up_s * vehicle.speedup:
         vehicle.upload = None
         _ack(up.link, up.sysid, up.compid, mission.CANCELLED, up.mission_type)
+        vehicle.statustext(_SEV_WARNING, timers.timeout_text)
         return
-    up.retries_left -= 1
     _request(vehicle, up)
 
 

@@ -85,7 +85,7 @@ class Vehicle:
         self.links: list[Link] = []
         self.step_s = 0.02  # the fleet sets its physics step here
         # vehicle seconds per wall second (the fleet sets its clock's speed-up here; 1 in virtual time): the mission
-        # protocol's re-request timer lasts its 250 ms of the partner's wall clock, on which the partner answers
+        # protocol's timers (services.UPLOAD_TIMERS) run on the partner's wall clock, on which the partner answers
         self.speedup = 1.0
         self.geo: Optional[tuple[float, float, float]] = None
         self._geo_t: float = -1.0

@@ -35,7 +35,7 @@ from mecflight.frames import Geodetic
 __all__ = ["MISSION_TYPES", "MissionClient", "TransferStats", "UploadStatus", "WireItem", "same_items", "wire_items"]
 
 MISSION_TYPES = {"mission": 0, "fence": 1, "rally": 2}
-ITEM_TIMEOUT_S = 1.5  # the protocol's default for the GCS side (the vehicle re-requests after 250 ms)
+ITEM_TIMEOUT_S = 1.5  # the protocol's default for the GCS side (PX4 re-requests after 250 ms, ArduPilot after 1 s)
 RETRIES = 5
 ITEM_FLOOR_WALL_S = 0.5  # an item's wait on a wall clock, at any speed-up (RETRIES of them: 2.5 s); see step_wait_s
 _RESULT = {e: v.name.removeprefix("MAV_MISSION_") for e, v in mavlink.enums["MAV_MISSION_RESULT"].items()}

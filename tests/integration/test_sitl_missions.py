@@ -92,15 +92,18 @@ async def test_partial_and_bad_uploads_keep_the_old_mission(port_offset, mav_cli
         old = flight(config)
         assert (await upload(client, old)).type == mavlink.MAV_MISSION_ACCEPTED
         new = flight(config)[:3]
-        # the GCS goes silent after item 0: item 1 is re-requested 5 times (250 ms apart), then cancelled
+        # the GCS goes silent after item 0: PX4's timers, on the partner's wall clock at speed-up 5 too: item 1 is
+        # re-requested every 250 ms until 5 s without an item, then the upload is cancelled
         mark = client.mark()
         ack = await upload(client, new, answer=lambda seq: seq == 0)
         assert ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
-        requests = [m for _t, m in client.messages[mark:] if m.get_type() == "MISSION_REQUEST_INT"]
-        assert [m.seq for m in requests] == [0] + [1] * 6
-        gaps = [b - a for (a, m1), (b, m2) in zip(client.messages[mark:], client.messages[mark + 1:])
-                if m1.get_type() == m2.get_type() == "MISSION_REQUEST_INT" and m1.seq == m2.seq == 1]
-        assert all(g > 0.25 * 0.8 for g in gaps)  # 250 ms of the partner's wall clock, at speed-up 5 too
+        seen = client.messages[mark:]
+        requests = [(t, m) for t, m in seen if m.get_type() == "MISSION_REQUEST_INT"]
+        assert requests[0][1].seq == 0 and len(requests) > 3 and all(m.seq == 1 for _t, m in requests[1:])
+        gaps = [b - a for (a, _m1), (b, _m2) in zip(requests[1:], requests[2:])]
+        assert all(g > 0.25 * 0.8 for g in gaps)
+        acked_at = next(t for t, m in seen if m.get_type() == "MISSION_ACK")
+        assert acked_at - requests[1][0] >= 5.0 - 0.25 - 0.1  # 5 s of silence after item 0, re-requested 250 ms on
         assert len(await download(client)) == len(old)
         # an out-of-sequence item is dropped and the expected one re-requested
         mark = client.mark()
