@@ -120,23 +120,23 @@ async def test_a_vehicle_sent_into_a_scenario_zone_triggers_the_fence_action(pla
         client.send(client.mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_INT32))
         await client.recv("PARAM_VALUE", since=mark, pred=lambda m: m.param_id == name.decode())
         assert v.inputs.params.geofence_action == action
-        # where the vehicle is at the physics step that detects the breach (not the mode: PX4 boots in HOLD): the
-        # STATUSTEXT can arrive many steps later on a loaded machine (the fleet catches up in bursts), with the
-        # vehicle braking on into the zone
+        # where the vehicle is and the mode it is in at the physics step that detects the breach: the STATUSTEXT
+        # can arrive many steps later on a loaded machine (the fleet catches up in bursts), with the vehicle braking
+        # on into the zone, or landed and disarmed
         at_breach: list = []
         step = fleet.step
 
         def step_and_watch() -> None:
             step()
             if not at_breach and v.fence_breached:
-                at_breach.append(v.state.pos_ned_m)
+                at_breach.append((v.state.pos_ned_m, v.state.mode))
 
         fleet.step = step_and_watch
         client.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         client.command_long(mavlink.MAV_CMD_MISSION_START, 0, 0)
         text = await client.recv("STATUSTEXT", since=mark, timeout=60, pred=lambda m: "Geofence" in m.text)
-        assert text.text == f"Geofence breached: {mode.value}" and v.state.mode is mode
-        n, e, _d = at_breach[0]
+        (n, e, _d), mode_at_breach = at_breach[0]
+        assert text.text == f"Geofence breached: {mode.value}" and mode_at_breach is mode
         z = plan.scenario.no_fly[zone]
         assert -3.0 < float(point_clearance_m(z, start + np.array([e, n]))[0]) < 0.5  # at the zone's edge
         if mode is Mode.HOLD:  # it stops there, a braking distance in at most, and stays
