@@ -173,8 +173,10 @@ def mission_tick(vehicle: "Vehicle") -> None:
     """Re-request an overdue item; once the partner has been silent for the give-up time, cancel the upload (the
     old plan stays)."""
     up = vehicle.upload
+    if up is None:
+        return
     now = vehicle.now_s()
-    if up is None or now < up.deadline_s:
+    if now < up.deadline_s:
         return
     timers = UPLOAD_TIMERS[vehicle.personality]
     if now - up.heard_s >= timers.give_up_s * vehicle.speedup:
