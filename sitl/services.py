@@ -5,7 +5,8 @@ the parameter protocol.
 Uploads follow the MAVLink mission protocol: MISSION_COUNT, then the vehicle
 requests each item with MISSION_REQUEST_INT, checks it, and only after the
 last one replaces the stored plan and ACKs; an error or a cancelled upload
-leaves the old plan. An item that does not come is re-requested on the
+leaves the old plan. An item out of sequence is dropped and the session goes
+on (PX4 says nothing, ArduPilot MAV_MISSION_INVALID_SEQUENCE). An item that does not come is re-requested on the
 personality's timers (:data:`UPLOAD_TIMERS`): PX4 every 250 ms, ArduPilot
 every second, until the partner has been silent for 5 s (PX4) or 8 s
 (ArduPilot); then the upload ends with MAV_MISSION_OPERATION_CANCELLED. The
@@ -136,8 +137,11 @@ def mission_item(vehicle: "Vehicle", link: "Link", msg) -> None:
     if msg.get_srcSystem() != up.sysid or _type_of(msg) != up.mission_type:
         return
     up.heard_s = vehicle.now_s()
-    if msg.seq != len(up.items):  # out of sequence: dropped, the expected item re-requested
-        _request(vehicle, up)
+    if msg.seq != len(up.items):  # out of sequence (a duplicate, a resend): dropped, the session goes on
+        # PX4 ignores it and re-requests on its timer; ArduPilot says INVALID_SEQUENCE. An immediate re-request
+        # (older PX4) answers each duplicate with a request, which a partner answers with another duplicate.
+        if vehicle.personality is Personality.ARDUPILOT:
+            _ack(link, up.sysid, up.compid, mission.INVALID_SEQUENCE, up.mission_type)
         return
     x, y = msg.x, msg.y
     if msg.get_type() == "MISSION_ITEM":

@@ -4,7 +4,8 @@ Upload (mavlink.io, mission protocol): MISSION_COUNT, then the vehicle asks for 
 MISSION_REQUEST_INT (or the deprecated MISSION_REQUEST) and we answer with MISSION_ITEM_INT, until its
 MISSION_ACK. The vehicle re-requests an item it did not get; we resend what we sent last (MISSION_COUNT, or
 the last item) when the vehicle says nothing for ``item_timeout_s``, at most ``retries`` times in a row. An
-ACK other than ACCEPTED is an error naming the MAV_MISSION_RESULT (the vehicle keeps its old list). When the
+ACK INVALID_SEQUENCE (ArduPilot's answer to an item it did not ask for) leaves the upload going; any other ACK
+than ACCEPTED is an error naming the MAV_MISSION_RESULT (the vehicle keeps its old list). When the
 last item went out but its ACK never came, the upload is *unconfirmed*: the download decides.
 
 Download: MISSION_REQUEST_LIST → MISSION_COUNT, then MISSION_REQUEST_INT per item (re-requested after
@@ -65,6 +66,7 @@ class TransferStats:
 
     resends: int = 0
     repeated_requests: int = 0
+    out_of_sequence: int = 0  # the vehicle's MISSION_ACK INVALID_SEQUENCE during an upload (ArduPilot's)
     items_sent: int = 0
     items_received: int = 0
 
@@ -157,6 +159,11 @@ class MissionClient:
             if msg.get_type() == "MISSION_ACK":
                 if msg.type == mavlink.MAV_MISSION_ACCEPTED:
                     return UploadStatus.ACCEPTED
+                if msg.type == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                    # ArduPilot's answer to an item it did not ask for (our resend of one that arrived, a
+                    # duplicate): its session goes on, waiting for the item it asked for
+                    self.stats.out_of_sequence += 1
+                    continue
                 text = self._statustext()
                 raise FlightError(self.name, step, f"{what} refused: {_RESULT.get(msg.type, msg.type)}"
                                   + (f" ({text})" if text else ""))

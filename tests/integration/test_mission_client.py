@@ -92,6 +92,35 @@ async def test_a_dropped_item_is_re_requested_and_a_dropped_count_resent(plan, p
             await b.close()
 
 
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+async def test_a_resent_item_the_vehicle_has_does_not_end_the_upload(plan, port_offset, personality):
+    """The vehicle's request for item 4 is lost, so after its silence we resend item 3, which it already has: PX4
+    drops it (and has asked again within 250 ms, before our resend), ArduPilot answers MISSION_ACK INVALID_SEQUENCE
+    and goes on waiting for item 4, which it asks for again after a second. Either way the upload completes."""
+    async with Fleet(vehicle_configs(plan.scenario, personality)[:1], speedup=SPEEDUP, port_offset=port_offset):
+        b = await _backend(port_offset, personality)
+        try:
+            client = b.mission_client
+            client.item_timeout_s = 2.0  # mission s: 0.4 s wall at x5
+            hear, lost = client._from_vehicle, []  # noqa: SLF001
+
+            def from_vehicle(m) -> bool:
+                if not lost and m.get_type() == "MISSION_REQUEST_INT" and m.seq == 4:
+                    lost.append(m)
+                    return False
+                return hear(m)
+
+            client._from_vehicle = from_vehicle  # noqa: SLF001
+            fm = flight_missions(plan)[0]
+            items = wire_items(fm.mission.mission, fm.mission.home if personality == "ardupilot" else None)
+            assert await client.upload(items, 0) is UploadStatus.ACCEPTED
+            assert lost and client.stats.out_of_sequence == (personality == "ardupilot")
+            assert client.stats.resends == (personality == "ardupilot")
+            assert same_items(items, await client.download(0)) is None
+        finally:
+            await b.close()
+
+
 async def test_a_refused_item_fails_the_upload_and_keeps_the_old_mission(plan, port_offset):
     async with Fleet(vehicle_configs(plan.scenario)[:1], speedup=SPEEDUP, port_offset=port_offset) as fleet:
         b = await _backend(port_offset)

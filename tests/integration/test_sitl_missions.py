@@ -105,7 +105,7 @@ async def test_partial_and_bad_uploads_keep_the_old_mission(port_offset, mav_cli
         acked_at = next(t for t, m in seen if m.get_type() == "MISSION_ACK")
         assert acked_at - requests[1][0] >= 5.0 - 0.25 - 0.1  # 5 s of silence after item 0, re-requested 250 ms on
         assert len(await download(client)) == len(old)
-        # an out-of-sequence item is dropped and the expected one re-requested
+        # an out-of-sequence item is dropped and the expected one re-requested (by the timer)
         mark = client.mark()
         client.send(client.mav.mission_count_encode(1, 1, 2, MISSION))
         await client.recv("MISSION_REQUEST_INT", since=mark, pred=lambda m: m.seq == 0)

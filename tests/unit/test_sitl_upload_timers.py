@@ -100,3 +100,26 @@ def test_a_slow_partner_completes_its_upload(personality):
     assert [m.type for _t, m in acks] == [mavlink.MAV_MISSION_ACCEPTED]
     assert len(rig.vehicle.plans.mission) == len(items)
     assert len(rig.of("MISSION_REQUEST_INT")) > 3 * len(items)  # it was re-requested all along
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_an_item_out_of_sequence_is_dropped_and_the_session_goes_on(personality):
+    """PX4 ignores it (its timer asks again), ArduPilot answers INVALID_SEQUENCE; neither asks again at once, which
+    would answer every duplicate a partner sends with a request, and every request with another duplicate."""
+    rig = _Rig(personality, 1.0)
+    timers = services.UPLOAD_TIMERS[rig.vehicle.personality]
+    items = _items(rig.vehicle)
+    rig.send(mavlink.MAVLink_mission_count_message(1, 1, len(items), 0))
+    rig.send(items[0])
+    asked = len(rig.of("MISSION_REQUEST_INT"))
+    rig.send(items[0])  # a duplicate
+    rig.send(items[2])  # ahead of its turn
+    assert len(rig.of("MISSION_REQUEST_INT")) == asked
+    acks = [m.type for _t, m in rig.of("MISSION_ACK")]
+    assert acks == ([mavlink.MAV_MISSION_INVALID_SEQUENCE] * 2 if personality == "ardupilot" else [])
+    rig.wait(timers.rerequest_s + 2 * TICK_S)
+    assert [m.seq for _t, m in rig.of("MISSION_REQUEST_INT")][asked:] == [1]  # the timer's
+    rig.send(items[1])
+    rig.send(items[2])
+    assert rig.of("MISSION_ACK")[-1][1].type == mavlink.MAV_MISSION_ACCEPTED
+    assert len(rig.vehicle.plans.mission) == len(items)
