@@ -363,7 +363,8 @@ async def test_battery_status_reports_propulsion_energy(port_offset, mav_client)
         v = fleet.vehicles[0]
         await client.recv("HEARTBEAT")
         assert v.command(400, 1.0).ok and v.command(22).ok
-        await asyncio.sleep(1.0)  # ~20 s of sim flight
+        t0_s = v.state.t_s
+        await wait_state(v, lambda s: s.t_s >= t0_s + 20.0, timeout=60)  # 20 s of sim flight (1 s wall at x20)
         mark = client.mark()
         energy_at_mark_j = v.state.energy_used_j
         bat = await client.recv("BATTERY_STATUS", since=mark)
