@@ -2,26 +2,29 @@
 
 import asyncio
 import csv
-import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mecflight.bridge.virtual import virtual_loop
 from mecflight.planning import plan as plan_mission
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from planner.scenario import Scenario
 
 
 class FastClock:
-    """Mission time at a large speed-up: a 100 s mission in a fraction of a second."""
+    """Mission time at a large speed-up of the running loop's time: a 100 s mission in a fraction of a second, of
+    wall time on asyncio's loop, of virtual time on :func:`~mecflight.bridge.virtual.virtual_loop`'s (where a
+    loaded machine cannot delay one timer past another: the unit tests' verdicts do not depend on the load)."""
 
     def __init__(self, speedup: float = 2000.0) -> None:
         self.speedup = speedup
-        self._t0 = time.perf_counter()
+        self._loop = asyncio.get_running_loop()
+        self._t0 = self._loop.time()
 
     def now(self) -> float:
-        return (time.perf_counter() - self._t0) * self.speedup
+        return (self._loop.time() - self._t0) * self.speedup
 
     async def sleep_until(self, t_s: float) -> None:
         delay = (t_s - self.now()) / self.speedup
@@ -57,7 +60,12 @@ def _dispatch(plan, *, fading=True, seed=0, lose=None, speedup=2000.0):
             await killer
         return dispatcher, ledger
 
-    return asyncio.run(go())
+    return _run_virtual(go())
+
+
+def _run_virtual(coro):
+    with asyncio.Runner(loop_factory=virtual_loop) as runner:
+        return runner.run(coro)
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +131,7 @@ def test_uav_lost_mid_mission_reroutes_everything(small_plan, tmp_path):
     dispatcher, ledger = _dispatch(small_plan, lose=(0, 15.0), speedup=500.0)
     summary = ledger.summary()
     assert summary["lost"] == 0 and summary["rerouted"] > 0
-    # The loss lands when the event loop gets to it (later than 15 s under load): judge from then.
+    # The loss lands when the event loop gets to it: judge from then.
     late = [r for r in ledger.results.values() if r.task.release_s > dispatcher.lost_at_s[0]]
     assert late and all(r.where != "uav0" for r in late)
     assert all(ledger.results[i].rerouted for i in ledger.rerouted)
@@ -174,7 +182,7 @@ def test_a_job_that_finished_as_its_uav_was_lost_is_recorded_once(small_plan):
         ledger = await asyncio.wait_for(dispatcher.run(), timeout=60)
         return executor, ledger
 
-    executor, ledger = asyncio.run(go())
+    executor, ledger = _run_virtual(go())
     assert executor.fired_for is not None and errors == []
     assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]  # every task once, none lost
     finished = ledger.results[executor.fired_for]
