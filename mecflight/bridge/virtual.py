@@ -47,8 +47,8 @@ from mecflight.bridge.clock import MissionClock
 from mecflight.bridge.common import ConnectionFactory
 from sitl.wire import MAX_WIDE_INSTANCE, PortLayout
 
-__all__ = ["VIRTUAL_INSTANCES", "VIRTUAL_LAYOUT", "LoopTimer", "NetworkStats", "VirtualMissionClock", "VirtualNetwork", "VirtualTimeLoop",
-           "virtual_loop"]
+__all__ = ["EPHEMERAL_FIRST_PORT", "VIRTUAL_INSTANCES", "VIRTUAL_LAYOUT", "LoopTimer", "NetworkStats",
+           "VirtualMissionClock", "VirtualNetwork", "VirtualTimeLoop", "virtual_loop"]
 
 # Built-in SITL instances a virtual-time flight uses, in UAV order (UAV i is instance i, sysid i + 1), on the wide
 # port layout: PX4's ports for 0-9, a block of 100 ports per instance from 10 on (PX4's layout collides at 10, where
@@ -298,13 +298,19 @@ class _Transport(asyncio.DatagramTransport):
         return 0
 
 
+EPHEMERAL_FIRST_PORT = 1 << 17
+"""The first port a bind to port 0 gets: above every port a layout binds (the wide layout reaches some 85 000 at
+254 UAVs and the largest offset), so an ephemeral port taken early never collides with a fixed one bound later
+(from 40000, a fault proxy's outbound socket took the port the next UAV's proxy then had to listen on)."""
+
+
 class VirtualNetwork:
     """In-process datagram endpoints on one loop; ``create_datagram_endpoint`` mirrors the loop's method.
 
     Addresses are ``(host, port)`` like UDP; an endpoint bound to ``0.0.0.0`` receives for any host; port 0
-    allocates the next free port from 40000 (deterministically). A datagram to an address nobody holds is
-    counted in ``stats.no_endpoint`` and dropped, as UDP would; a sender that asks first (``reaches``) does
-    not build it at all.
+    allocates the next free port from :data:`EPHEMERAL_FIRST_PORT` (deterministically). A datagram to an
+    address nobody holds is counted in ``stats.no_endpoint`` and dropped, as UDP would; a sender that asks
+    first (``reaches``) does not build it at all.
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
@@ -313,7 +319,7 @@ class VirtualNetwork:
         self.in_transit = 0
         self._queue: list[tuple[_Transport, bytes, tuple[str, int]]] = []  # sent, not yet delivered
         self._endpoints: dict[tuple[str, int], _Transport] = {}
-        self._ephemeral = itertools.count(40000)
+        self._ephemeral = itertools.count(EPHEMERAL_FIRST_PORT)
         self._gen = 0  # bumped on every bind and unbind: the generation of the transports' peer caches
 
     async def create_datagram_endpoint(self, protocol_factory: Callable[[], asyncio.DatagramProtocol],

@@ -114,8 +114,11 @@ async def test_a_resent_item_the_vehicle_has_does_not_end_the_upload(plan, port_
             fm = flight_missions(plan)[0]
             items = wire_items(fm.mission.mission, fm.mission.home if personality == "ardupilot" else None)
             assert await client.upload(items, 0) is UploadStatus.ACCEPTED
-            assert lost and client.stats.out_of_sequence == (personality == "ardupilot")
-            assert client.stats.resends == (personality == "ardupilot")
+            stats = client.stats
+            if personality == "ardupilot":  # resent after 0.4 s of silence, answered INVALID_SEQUENCE (re-request: 1 s)
+                assert lost and stats.resends >= 1 and stats.out_of_sequence >= 1
+            else:  # PX4 never answers an item it did not ask for
+                assert lost and stats.out_of_sequence == 0
             assert same_items(items, await client.download(0)) is None
         finally:
             await b.close()

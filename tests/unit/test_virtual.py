@@ -11,7 +11,10 @@ import pytest
 
 from mecflight.bridge.clock import MissionClock
 from mecflight.bridge.codec import MavlinkCodec, mavlink
-from mecflight.bridge.virtual import LoopTimer, VirtualMissionClock, VirtualNetwork, VirtualTimeLoop, virtual_loop
+from mecflight.bridge.virtual import (EPHEMERAL_FIRST_PORT, LoopTimer, VirtualMissionClock, VirtualNetwork,
+                                      VirtualTimeLoop, virtual_loop)
+from mecflight.faults import FaultProxy, LinkFaults
+from sitl.wire import ports_of
 from sitl.clock import LoopClock
 
 
@@ -107,9 +110,32 @@ def test_network_addresses_ephemeral_ports_and_drops():
         return sink.got, tr1.get_extra_info("sockname"), tr2.get_extra_info("sockname"), net.stats
 
     got, name1, name2, stats = _run(main())
-    assert name1 == ("127.0.0.1", 40000) and name2 == ("127.0.0.1", 40001)  # deterministic ephemeral ports
+    first = EPHEMERAL_FIRST_PORT
+    assert name1 == ("127.0.0.1", first) and name2 == ("127.0.0.1", first + 1)  # deterministic ephemeral ports
     assert [(d, a) for d, a, _t in got] == [(b"one", name1), (b"two", name2)]
     assert stats.as_dict() == {"sent": 4, "delivered": 2, "no_endpoint": 2, "unheard_frames": 0}
+
+
+@pytest.mark.parametrize("port_offset", [0, 25440, 40000])
+def test_fault_proxies_of_consecutive_uavs_bind_at_any_offset(port_offset):
+    """Each UAV's proxy listens on a fixed port (the vehicle's API peer, one per instance) and sends from a port
+    the network picks: that pick never takes the next UAV's fixed port. At offset 25440 the proxies listen from
+    40000 on, where the ephemeral ports used to start (``mecflight fly --link-faults`` then failed: "virtual
+    address 127.0.0.1:40001 already in use")."""
+    async def main():
+        net = VirtualNetwork()
+        shifted = port_offset + 20  # flying.PROXY_PORT_SHIFT
+        proxies = [FaultProxy(("127.0.0.1", ports_of(i, shifted)["api_remote"]),
+                              ("127.0.0.1", ports_of(i, port_offset)["api_remote"]), LinkFaults(), lambda: 0.0,
+                              create_endpoint=net.create_datagram_endpoint) for i in range(4)]
+        for proxy in proxies:
+            await proxy.start()
+        names = [p._up_tr.get_extra_info("sockname") for p in proxies]  # noqa: SLF001
+        for proxy in proxies:
+            await proxy.stop()
+        return names
+
+    assert [port for _host, port in _run(main())] == [EPHEMERAL_FIRST_PORT + k for k in range(4)]
 
 
 def test_a_sender_sees_every_bind_and_unbind_at_the_address_it_sends_to():
