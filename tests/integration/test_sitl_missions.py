@@ -92,18 +92,17 @@ async def test_partial_and_bad_uploads_keep_the_old_mission(port_offset, mav_cli
         old = flight(config)
         assert (await upload(client, old)).type == mavlink.MAV_MISSION_ACCEPTED
         new = flight(config)[:3]
-        # the GCS goes silent after item 0: PX4's timers, on the partner's wall clock at speed-up 5 too: item 1 is
-        # re-requested every 250 ms until 5 s without an item, then the upload is cancelled
+        # the GCS goes silent after item 0: on PX4's timers (the partner's wall clock, at speed-up 5 too) item 1 is
+        # re-requested every 250 ms until 5 s without an item, then the upload is cancelled (the timers to the tick:
+        # tests/unit/test_sitl_upload_timers.py; here, on a wall clock, only bounds a loaded machine keeps)
         mark = client.mark()
         ack = await upload(client, new, answer=lambda seq: seq == 0)
         assert ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
         seen = client.messages[mark:]
         requests = [(t, m) for t, m in seen if m.get_type() == "MISSION_REQUEST_INT"]
         assert requests[0][1].seq == 0 and len(requests) > 3 and all(m.seq == 1 for _t, m in requests[1:])
-        gaps = [b - a for (a, _m1), (b, _m2) in zip(requests[1:], requests[2:])]
-        assert all(g > 0.25 * 0.8 for g in gaps)
         acked_at = next(t for t, m in seen if m.get_type() == "MISSION_ACK")
-        assert acked_at - requests[1][0] >= 5.0 - 0.25 - 0.1  # 5 s of silence after item 0, re-requested 250 ms on
+        assert acked_at - requests[1][0] > 2.5  # not the 1.25 s of 5 re-requests: 5 s, less what a stall hides
         assert len(await download(client)) == len(old)
         # an out-of-sequence item is dropped and the expected one re-requested (by the timer)
         mark = client.mark()

@@ -7,10 +7,13 @@ from typing import Callable, Sequence
 
 __all__ = ["upload", "wire_rows"]
 
+_INVALID_SEQUENCE = 13  # MAV_MISSION_INVALID_SEQUENCE
+
 
 async def upload(client, items: Sequence[tuple], kind: int = 0, answer: Callable[[int], bool] | None = None,
                  timeout: float = 60.0):
-    """MISSION_COUNT, then each requested item (those ``answer(seq)`` allows); the vehicle's final MISSION_ACK.
+    """MISSION_COUNT, then each requested item (those ``answer(seq)`` allows); the vehicle's final MISSION_ACK (not
+    an INVALID_SEQUENCE, which ends no upload).
 
     ``timeout`` is wall seconds for the whole exchange: 9 fence items take 0.03 s on a quiet machine, and took
     over 10 s with both cores held by busy loops beside two test workers (each item then crossed the loop in
@@ -29,6 +32,8 @@ async def upload(client, items: Sequence[tuple], kind: int = 0, answer: Callable
         _t, msg = client.messages[k]
         k += 1
         if msg.get_type() == "MISSION_ACK" and msg.mission_type == kind:
+            if msg.type == _INVALID_SEQUENCE:  # ArduPilot's answer to a duplicate (we answer every request); it goes on
+                continue
             return msg
         if msg.get_type() == "MISSION_REQUEST_INT" and msg.mission_type == kind and (answer is None or answer(msg.seq)):
             client.send(client.mav.mission_item_int_encode(1, 1, *items[msg.seq][:12], kind))
