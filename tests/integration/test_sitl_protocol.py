@@ -75,6 +75,7 @@ async def test_link_keeps_its_partner(port_offset, mav_client):
         assert not other.messages
 
 
+@pytest.mark.wallclock  # its subject is the rate of sim time against the wall clock: at full priority (conftest)
 async def test_time_boot_ms_runs_in_sim_time(port_offset, mav_client):
     client = await mav_client(14540 + port_offset)
     async with Fleet(default_configs(1), speedup=8, port_offset=port_offset):
@@ -367,13 +368,15 @@ async def test_battery_status_reports_propulsion_energy(port_offset, mav_client)
         await wait_state(v, lambda s: s.t_s >= t0_s + 20.0, timeout=60)  # 20 s of sim flight (1 s wall at x20)
         mark = client.mark()
         energy_at_mark_j = v.state.energy_used_j
-        bat = await client.recv("BATTERY_STATUS", since=mark)
-        energy_j = v.state.energy_used_j
         hover_w = v.config.propulsion.power_w(0.0)
+        # the first one built since the mark (less the 1 s stream period; 100 J: the field's hJ resolution): on a
+        # loaded machine older ones may still be waiting in the socket, the physics having caught up in a burst
+        low_j = energy_at_mark_j - 2 * hover_w - 100
+        bat = await client.recv("BATTERY_STATUS", since=mark, timeout=20,
+                                pred=lambda m: m.energy_consumed * 100 >= low_j)
+        energy_j = v.state.energy_used_j
         assert energy_j > 0.5 * 20 * hover_w
-        # built between the mark (less the 1 s stream period: it may have waited in the socket) and its arrival,
-        # however far the physics caught up in between on a loaded machine; 100 J: the field's hJ resolution
-        assert energy_at_mark_j - 2 * hover_w - 100 <= bat.energy_consumed * 100 <= energy_j + 100
+        assert bat.energy_consumed * 100 <= energy_j + 100  # and not ahead of the vehicle's own count
         assert bat.current_consumed > 0 and 0 < bat.battery_remaining < 100
         assert bat.voltages[0] > 20000 and bat.voltages[1] == 65535
         assert bat.current_battery == pytest.approx(hover_w / (bat.voltages[0] / 1000) * 100, rel=0.05)
@@ -530,11 +533,20 @@ async def test_rtl_over_mavlink_returns_and_lands(port_offset, mav_client):
         assert v.command(400, 1.0).ok and v.command(22).ok
         await wait_state(v, lambda s: s.mode is Mode.HOLD)
         v.state = replace(v.state, pos_ned_m=(60.0, -40.0, -8.0), hold_ned_m=(60.0, -40.0, -8.0))
+        # the highest point of the return, step by step: a poller starved on a loaded machine can miss the climb
+        peak_m = [v.state.altitude_m]
+        step = fleet.step
+
+        def step_and_watch() -> None:
+            step()
+            peak_m[0] = max(peak_m[0], v.state.altitude_m)
+
+        fleet.step = step_and_watch
         mark = client.mark()
         client.command_long(20)
         assert (await client.ack(20, since=mark)).result == ACCEPTED
         await client.recv("HEARTBEAT", since=mark, pred=lambda m: px4_mode(m.custom_mode) == (4, 5))
-        await wait_state(v, lambda s: s.altitude_m > 14.5)
         await wait_state(v, lambda s: s.landed, timeout=30)
+        assert 14.5 < peak_m[0] < 16.0  # up to RTL_RETURN_ALT first
         assert math.hypot(*v.state.pos_ned_m[:2]) < 1.5
         await wait_state(v, lambda s: not s.armed and s.mode is Mode.HOLD)
