@@ -30,8 +30,7 @@ SPEEDUP = 5.0
 
 def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_path, port_offset):
     # 60 s of slots at x5: the new controller (5-10 s wall to start, connect and check the clock on a loaded
-    # machine) takes the vehicles back half-way through or later. x5, not x10: the vehicle cancels an upload after 5 re-requests 250 ms of its
-    # time apart (150 ms wall at x10, which a loaded machine's stall exceeds)
+    # machine) takes the vehicles back half-way through or later
     scenario = tmp_path / "s.toml"
     scenario.write_text(Scenario().replace(time={"horizon_s": 60.0, "n_slots": 30}, uav={"altitude_m": 30.0},
                                            users={"task_probability": 0.3}).to_toml())
@@ -55,6 +54,9 @@ def test_a_killed_mission_flight_resumes_held_vehicles_into_their_mission(tmp_pa
         fly.kill()
         fly.wait(10)
         killed = time.monotonic()
+        # twice COM_DL_LOSS_T of silence before the new controller can speak: on a fast machine its first HEARTBEAT
+        # came within the 5 s (1 s wall), the vehicles never held, and were found still in AUTO.MISSION
+        time.sleep(2 * 5.0 / SPEEDUP)
         fly = mecflight_process("fly", "--resume", str(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         procs.append(fly)
         stdout, log = fly.communicate(timeout=150)
