@@ -6,8 +6,8 @@ Uploads follow the MAVLink mission protocol: MISSION_COUNT, then the vehicle
 requests each item with MISSION_REQUEST_INT, checks it, and only after the
 last one replaces the stored plan and ACKs; an error or a cancelled upload
 leaves the old plan. An item out of sequence is dropped and the session goes
-on (PX4 says nothing, ArduPilot MAV_MISSION_INVALID_SEQUENCE). An item that does not come is re-requested on the
-personality's timers (:data:`UPLOAD_TIMERS`): PX4 every 250 ms, ArduPilot
+on (PX4 says nothing, ArduPilot MAV_MISSION_INVALID_SEQUENCE). An item that
+does not come is re-requested on the personality's timers (:data:`UPLOAD_TIMERS`): PX4 every 250 ms, ArduPilot
 every second, until the partner has been silent for 5 s (PX4) or 8 s
 (ArduPilot); then the upload ends with MAV_MISSION_OPERATION_CANCELLED. The
 timers run on the partner's wall clock, on which it answers: at x10 a

@@ -49,5 +49,6 @@ def _timed(f) -> float:
     f()
     return time.perf_counter() - t0
 
+
 if __name__ == "__main__":
     main()

@@ -5,9 +5,11 @@ from __future__ import annotations
 import asyncio
 from typing import Callable, Sequence
 
+from pymavlink.dialects.v20 import common as mavlink
+
 __all__ = ["upload", "wire_rows"]
 
-_INVALID_SEQUENCE = 13  # MAV_MISSION_INVALID_SEQUENCE
+_INVALID_SEQUENCE = mavlink.MAV_MISSION_INVALID_SEQUENCE
 
 
 async def upload(client, items: Sequence[tuple], kind: int = 0, answer: Callable[[int], bool] | None = None,

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mecflight.bridge.virtual import virtual_loop
 from mecflight.planning import plan as plan_mission
 from mecflight.dispatch import Dispatcher, EmulatedExecutor, JobState
 from planner.scenario import Scenario
+from tests.unit.test_bridge import run_virtual
 
 
 class FastClock:
@@ -60,12 +60,7 @@ def _dispatch(plan, *, fading=True, seed=0, lose=None, speedup=2000.0):
             await killer
         return dispatcher, ledger
 
-    return _run_virtual(go())
-
-
-def _run_virtual(coro):
-    with asyncio.Runner(loop_factory=virtual_loop) as runner:
-        return runner.run(coro)
+    return run_virtual(go())
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +177,7 @@ def test_a_job_that_finished_as_its_uav_was_lost_is_recorded_once(small_plan):
         ledger = await asyncio.wait_for(dispatcher.run(), timeout=60)
         return executor, ledger
 
-    executor, ledger = _run_virtual(go())
+    executor, ledger = run_virtual(go())
     assert executor.fired_for is not None and errors == []
     assert sorted(ledger.results) == [t.task_id for t in ledger.tasks]  # every task once, none lost
     finished = ledger.results[executor.fired_for]

@@ -14,6 +14,7 @@ from mecflight.bridge.codec import MavlinkCodec, mavlink
 from mecflight.bridge.virtual import (EPHEMERAL_FIRST_PORT, LoopTimer, VirtualMissionClock, VirtualNetwork,
                                       VirtualTimeLoop, virtual_loop)
 from mecflight.faults import FaultProxy, LinkFaults
+from mecflight.flying import PROXY_PORT_SHIFT
 from sitl.wire import ports_of
 from sitl.clock import LoopClock
 
@@ -124,7 +125,7 @@ def test_fault_proxies_of_consecutive_uavs_bind_at_any_offset(port_offset):
     address 127.0.0.1:40001 already in use")."""
     async def main():
         net = VirtualNetwork()
-        shifted = port_offset + 20  # flying.PROXY_PORT_SHIFT
+        shifted = port_offset + PROXY_PORT_SHIFT
         proxies = [FaultProxy(("127.0.0.1", ports_of(i, shifted)["api_remote"]),
                               ("127.0.0.1", ports_of(i, port_offset)["api_remote"]), LinkFaults(), lambda: 0.0,
                               create_endpoint=net.create_datagram_endpoint) for i in range(4)]
