@@ -80,7 +80,10 @@ def test_serve_binds_localhost_and_streams_the_plan(plan_file, tmp_path):
                 if pulled.exists() and pulled.stat().st_size > 0:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")  # the running client's file has no footer yet
-                        data = read_rrd(pulled)
+                        try:
+                            data = read_rrd(pulled)
+                        except ValueError:  # only the header is on disk yet: no recording store to read
+                            continue
                     if "world/uav/1/plan" in data and data.get("metrics/delay_s") and data["metrics/delay_s"].n_rows():
                         break
             assert "world/uav/1/plan" in data, sorted(data)
