@@ -316,44 +316,57 @@ async def test_bad_setpoints_never_move_the_vehicle(port_offset, mav_client):
         assert math.dist(v.state.pos_ned_m, held) < 0.05
 
 
-async def _fly_offboard(client, v, seconds_sim: float, speedup: float, rate_hz: float = 10.0):
-    """Stream a hover setpoint at ``rate_hz`` sim for ``seconds_sim``; switch to OFFBOARD on the way."""
+async def _fly_offboard(client, v, clock, seconds_sim: float, rate_hz: float = 10.0):
+    """Stream a hover setpoint at ``rate_hz`` sim for ``seconds_sim`` on ``clock`` (a ManualClock), each one in
+    the vehicle before time moves on; switch to OFFBOARD on the way."""
     enc = client.mav.set_position_target_local_ned_encode
     mask = 0b110111000000  # position + velocity
-    switched = False
     loop = asyncio.get_running_loop()
-    end = loop.time() + seconds_sim / speedup
-    while loop.time() < end:
+    end_s = clock.now() + seconds_sim
+    while clock.now() < end_s:
         client.send(enc(0, 1, 1, 1, mask, 0.0, 0.0, -5.0, 0.0, 0.0, 0.0, 0, 0, 0, 0, 0))
-        if not switched and v.state.setpoint is not None:
+        deadline = loop.time() + 10.0
+        while v.state.setpoint is None or v.state.setpoint.t_s < clock.now() - 1e-9:
+            assert loop.time() < deadline, "setpoint not delivered"
+            await asyncio.sleep(0.001)
+        if v.state.mode is not Mode.OFFBOARD:
             mark = client.mark()
             client.command_long(176, 1, 6, 0)
-            assert (await client.ack(176, since=mark)).result == ACCEPTED
-            switched = True
-        await asyncio.sleep(1.0 / rate_hz / speedup)
+            assert (await client.ack(176, since=mark, timeout=5)).result == ACCEPTED
+        await clock.advance(1.0 / rate_hz)
     assert v.state.mode is Mode.OFFBOARD
 
 
 @pytest.mark.parametrize("loss_s,action,mode,wire", [(1.0, 5, Mode.HOLD, (4, 3)), (2.0, 4, Mode.LAND, (4, 6))])
 async def test_offboard_loss_failsafe_fires_within_timeout(port_offset, mav_client, loss_s, action, mode, wire):
-    speedup = 5.0  # the 10 Hz stream leaves 200 ms of wall time before a loss, even on a busy machine
+    """On a ManualClock: the stream's last setpoint and the failsafe are the vehicle's times, not the machine's
+    (at a wall-clock speed-up, a starved test process paused the stream past COM_OF_LOSS_T)."""
+    from sitl import ManualClock
+
+    clock = ManualClock()
     client = await mav_client(14540 + port_offset)
-    async with Fleet(default_configs(1), speedup=speedup, port_offset=port_offset) as fleet:
+    async with Fleet(default_configs(1), port_offset=port_offset, clock=clock) as fleet:
         v = fleet.vehicles[0]
-        await client.recv("HEARTBEAT")
+        await clock.advance(1.0)
+        await client.recv("HEARTBEAT", timeout=5)
         assert v.set_param("COM_OF_LOSS_T", loss_s) and v.set_param("COM_OBL_RC_ACT", action)
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 5.0 + v.config.home_alt_m).ok
-        await wait_state(v, lambda s: s.mode is Mode.HOLD)
-        await _fly_offboard(client, v, 2.0, speedup)
+        while v.state.mode is not Mode.HOLD:  # the take-off, in at most a minute of sim time
+            assert clock.now() < 60.0, v.state
+            await clock.advance(0.1)
+        await _fly_offboard(client, v, clock, 2.0)
         last = v.state.setpoint.t_s
         mark = client.mark()
-        await wait_state(v, lambda s: s.mode is not Mode.OFFBOARD, timeout=(loss_s + 2.0) / speedup + 5)
+        while v.state.mode is Mode.OFFBOARD:
+            assert clock.now() < last + loss_s + 2.0, v.state
+            await clock.advance(0.02)
         assert v.state.mode is mode
         late = v.state.failsafe_at_s - last
         assert loss_s < late <= loss_s + 0.5, late
-        hb = await client.recv("HEARTBEAT", since=mark, pred=lambda m: px4_mode(m.custom_mode) == wire)
+        await clock.advance(2.0)  # a heartbeat and the STATUSTEXT go out as sim time passes
+        hb = await client.recv("HEARTBEAT", since=mark, timeout=5, pred=lambda m: px4_mode(m.custom_mode) == wire)
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        text = await client.recv("STATUSTEXT", since=mark)
+        text = await client.recv("STATUSTEXT", since=mark, timeout=5)
         assert "Failsafe" in text.text
 
 
