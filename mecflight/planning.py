@@ -11,6 +11,7 @@ import numpy as np
 
 from planner.constraints import ConstraintReport, check_constraints
 from planner.errors import InputError
+from planner.exact import MAX_EXACT_USERS
 from planner.instance import generate_instance
 from planner.methods import DEFAULT_METHOD, run_method
 from planner.model import Metrics, evaluate
@@ -55,6 +56,9 @@ def plan(
     seed = check_seed(seed)
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    if options.get("offloading") == "exact" and scenario.users.count > MAX_EXACT_USERS:
+        raise InputError("offloading", "exact", f"covers at most {MAX_EXACT_USERS} users (2^users subsets per slot), "
+                                                f"the scenario has {scenario.users.count}; use search or auto")
     solver = options.pop("solver", None)
     if solver is not None:
         scenario = scenario.replace(solver={"backend": solver})

@@ -55,8 +55,18 @@ TURBULENCE = ("none", "light", "moderate", "severe")
 
 
 def _bound(default: Any, *, ge: float | None = None, gt: float | None = None, lt: float | None = None,
-           doc: str = "") -> Any:
-    return field(default=default, metadata={"ge": ge, "gt": gt, "lt": lt, "doc": doc})
+           le: float | None = None, doc: str = "") -> Any:
+    return field(default=default, metadata={"ge": ge, "gt": gt, "lt": lt, "le": le, "doc": doc})
+
+
+# Upper bounds on the weather and the receiver: past them no multirotor flies, and the simulated state can leave
+# what MAVLink's fields carry (50 m/s of wind with 50 m/s of turbulence flew a vehicle thousands of km off, past
+# GLOBAL_POSITION_INT's int32 latitude). Every bound at once flies (the vehicles fail, as they would).
+MAX_WIND_M_S = 30.0  # steady wind and gust peaks: hurricane force is 33 m/s
+MAX_TURBULENCE_M_S = 10.0  # σ_w; MIL-F-8785C's severe turbulence near the ground is 2.3 m/s (sitl.weather)
+MAX_GPS_ERROR_M = 100.0  # noise and bias σ; a consumer receiver's are a few metres
+MAX_GPS_VELOCITY_ERROR_M_S = 10.0
+MAX_GLITCH_M = 10000.0
 
 
 @dataclass(frozen=True)
@@ -99,9 +109,9 @@ class Blackout:
 class WindWorld:
     """The steady wind: ``speed_m_s`` blowing from ``from_deg`` (clockwise from north), ``up_m_s`` vertical."""
 
-    speed_m_s: float = _bound(0.0, ge=0)
+    speed_m_s: float = _bound(0.0, ge=0, le=MAX_WIND_M_S)
     from_deg: float = _bound(0.0, ge=0, lt=360)
-    up_m_s: float = 0.0
+    up_m_s: float = _bound(0.0, ge=-10.0, le=10.0)
 
 
 @dataclass(frozen=True)
@@ -109,14 +119,14 @@ class TurbulenceWorld:
     """Dryden turbulence at the flight altitude: an intensity of MIL-F-8785C, or ``sigma_m_s`` (σ_w) explicitly."""
 
     intensity: str = "none"
-    sigma_m_s: float | None = _bound(None, ge=0)
+    sigma_m_s: float | None = _bound(None, ge=0, le=MAX_TURBULENCE_M_S)
     seed: int = _bound(0, ge=0)
 
 
 @dataclass(frozen=True)
 class GustWorld:
     at_s: float = _bound(0.0, ge=0)
-    peak_m_s: float = _bound(0.0, ge=0)
+    peak_m_s: float = _bound(0.0, ge=0, le=MAX_WIND_M_S)
     duration_s: float = _bound(1.0, gt=0)
     from_deg: float = _bound(0.0, ge=0, lt=360)
 
@@ -125,10 +135,10 @@ class GustWorld:
 class GpsWorld:
     """Every vehicle's receiver: white noise, a Gauss–Markov bias (σ ``bias_m``, ``bias_tau_s``), velocity noise."""
 
-    noise_m: float = _bound(0.0, ge=0)
-    bias_m: float = _bound(0.0, ge=0)
+    noise_m: float = _bound(0.0, ge=0, le=MAX_GPS_ERROR_M)
+    bias_m: float = _bound(0.0, ge=0, le=MAX_GPS_ERROR_M)
     bias_tau_s: float = _bound(60.0, gt=0)
-    velocity_noise_m_s: float = _bound(0.0, ge=0)
+    velocity_noise_m_s: float = _bound(0.0, ge=0, le=MAX_GPS_VELOCITY_ERROR_M_S)
     seed: int = _bound(0, ge=0)
 
 
@@ -136,7 +146,7 @@ class GpsWorld:
 class GpsGlitchWorld:
     uav: int = _bound(0, ge=0)
     at_s: float = _bound(0.0, ge=0)
-    offset_m: float = _bound(0.0, ge=0)
+    offset_m: float = _bound(0.0, ge=0, le=MAX_GLITCH_M)
     toward_deg: float = _bound(0.0, ge=0, lt=360)
     duration_s: float | None = _bound(None, gt=0)
 

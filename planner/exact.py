@@ -42,13 +42,13 @@ import numpy as np
 
 from planner.allocation import allocate_groups
 
-__all__ = ["EXACT_MAX_BYTES", "EXACT_MAX_OPS", "ExactResult", "OffloadProblem", "exact_cost_estimate",
+__all__ = ["EXACT_MAX_BYTES", "EXACT_MAX_OPS", "MAX_EXACT_USERS", "ExactResult", "OffloadProblem", "exact_cost_estimate",
            "exact_fits", "exact_offloading", "offload_problem", "subset_table"]
 
 # Budget for the exact method (elementary table operations and table bytes per call).
 EXACT_MAX_OPS = 2.0e8
 EXACT_MAX_BYTES = 2.0e8
-_MAX_USERS = 24  # past this the (n_slot, 2^U) tables alone are gigabytes
+MAX_EXACT_USERS = 24  # past this the (n_slot, 2^U) tables alone are gigabytes
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,7 +158,7 @@ def exact_cost_estimate(n_slot: int, n_user: int, n_uav: int, capacity: int) -> 
 
 def exact_fits(n_slot: int, n_user: int, n_uav: int, capacity: int) -> bool:
     """Whether the exact method fits the budget (EXACT_MAX_OPS, EXACT_MAX_BYTES)."""
-    if n_user > _MAX_USERS:
+    if n_user > MAX_EXACT_USERS:
         return False
     ops, table_bytes = exact_cost_estimate(n_slot, n_user, n_uav, capacity)
     return ops <= EXACT_MAX_OPS and table_bytes <= EXACT_MAX_BYTES
@@ -208,7 +208,7 @@ def _best_subset(delta_m: np.ndarray, masks: np.ndarray, rest: np.ndarray,
 def exact_offloading(problem: OffloadProblem) -> ExactResult:
     """The optimal offloading of every slot (module docstring); raises ValueError past 24 users."""
     n_slot, n_user, n_uav = problem.shape
-    if n_user > _MAX_USERS:
+    if n_user > MAX_EXACT_USERS:
         raise ValueError(f"exact offloading over {n_user} users needs 2^{n_user} masks per slot; use search")
     masks, members = subset_table(n_user, problem.capacity)
     k = len(masks)

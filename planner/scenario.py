@@ -69,8 +69,9 @@ class Origin:
 
 @dataclass(frozen=True)
 class Time:
-    horizon_s: float = _bound(100.0, gt=0)
-    n_slots: int = _bound(50, ge=2)
+    # the upper bounds catch a typo before it allocates: a day of mission, and slots of 10 ms at a 100 s horizon
+    horizon_s: float = _bound(100.0, gt=0, le=86400.0)
+    n_slots: int = _bound(50, ge=2, le=10000)
 
     @property
     def slot_s(self) -> float:
@@ -375,14 +376,11 @@ def _coerce(value: Any, annotation: Any, source: str, key: str) -> Any:
 def _check_bounds(value: Any, meta: typing.Mapping[str, Any], source: str, key: str) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return
-    if meta.get("gt") is not None and not value > meta["gt"]:
-        raise InputError(source, key, f"must be > {meta['gt']:g}, got {value:g}")
-    if meta.get("ge") is not None and not value >= meta["ge"]:
-        raise InputError(source, key, f"must be >= {meta['ge']:g}, got {value:g}")
-    if meta.get("lt") is not None and not value < meta["lt"]:
-        raise InputError(source, key, f"must be < {meta['lt']:g}, got {value:g}")
-    if meta.get("le") is not None and not value <= meta["le"]:
-        raise InputError(source, key, f"must be <= {meta['le']:g}, got {value:g}")
+    shown = str(value) if isinstance(value, int) else f"{value:g}"  # a count as typed, not as 1e+07
+    for name, holds, sign in (("gt", float.__gt__, ">"), ("ge", float.__ge__, ">="), ("lt", float.__lt__, "<"),
+                              ("le", float.__le__, "<=")):
+        if meta.get(name) is not None and not holds(float(value), float(meta[name])):
+            raise InputError(source, key, f"must be {sign} {meta[name]:g}, got {shown}")
 
 
 def read_table(cls: type, raw: Any, source: str, where: str,

@@ -14,7 +14,8 @@ from planner.scenario import Scenario
 from mecflight.flying import fly
 from mecflight.planning import plan as plan_mission
 from mecflight.report import FlightReport
-from mecflight.world import world_from_dict
+from mecflight.world import (MAX_GLITCH_M, MAX_GPS_ERROR_M, MAX_GPS_VELOCITY_ERROR_M_S, MAX_TURBULENCE_M_S,
+                              MAX_WIND_M_S, world_from_dict)
 from tests.support.rrd import read_rrd
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
@@ -79,3 +80,18 @@ def test_a_gust_a_gps_glitch_and_a_dropout_are_handled_as_an_autopilot_would(pla
     [left] = [e["t_s"] for e in dark["events"] if e["event"].startswith("left offboard")]
     [start] = [e["t_s"] for e in dark["events"] if e["event"].startswith("mission: slot 0")]
     assert 31.0 <= left - start <= 32.0  # 30 s into the mission + COM_POS_FS_DELAY (1 s) + detection
+
+
+def test_a_world_at_every_bound_flies_to_a_report(plan, tmp_path):
+    """The world file's upper bounds all at once (wind, updraft, turbulence, a gust, GPS error, a glitch): the
+    vehicles may fail, as they would, but the SITL keeps its telemetry within MAVLink's fields and the flight
+    ends in a report (past the bounds, 50 m/s of wind in 50 m/s of turbulence packed a latitude past int32)."""
+    world = world_from_dict({
+        "wind": {"speed_m_s": MAX_WIND_M_S, "up_m_s": 10.0}, "turbulence": {"sigma_m_s": MAX_TURBULENCE_M_S},
+        "gust": [{"at_s": 10.0, "peak_m_s": MAX_WIND_M_S, "duration_s": 3.0}],
+        "gps": {"noise_m": MAX_GPS_ERROR_M, "bias_m": MAX_GPS_ERROR_M, "velocity_noise_m_s": MAX_GPS_VELOCITY_ERROR_M_S},
+        "gps_glitch": [{"uav": 0, "at_s": 10.0, "offset_m": MAX_GLITCH_M}]}, source="storm.toml")
+    report = fly(plan, speedup="max", out_dir=tmp_path / "storm", world=world, say=_quiet)
+    saved = json.loads((tmp_path / "storm" / "report.json").read_text())
+    assert saved["jobs"]["total"] == report.data["jobs"]["total"] > 0 and saved["jobs"]["lost"] == 0
+    assert len(saved["uavs"]) == 2

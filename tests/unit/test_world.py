@@ -120,6 +120,13 @@ def test_weather_and_sensors_read_into_the_sitl_configs(tmp_path):
     ("[wind]\nfrom_deg = 360\n", "w.toml: wind.from_deg: must be < 360, got 360"),
     ("[wind]\nknots = 3\n", "w.toml: wind.knots: unknown key"),
     ("[gps]\nbias_tau_s = 0\n", "w.toml: gps.bias_tau_s: must be > 0, got 0"),
+    ("[wind]\nspeed_m_s = 800.0\n", "w.toml: wind.speed_m_s: must be <= 30, got 800"),
+    ("[wind]\nup_m_s = -20.0\n", "w.toml: wind.up_m_s: must be >= -10, got -20"),
+    ("[turbulence]\nsigma_m_s = 11.0\n", "w.toml: turbulence.sigma_m_s: must be <= 10, got 11"),
+    ("[[gust]]\nat_s = 1\npeak_m_s = 1e6\nduration_s = 3\n", "w.toml: gust[0].peak_m_s: must be <= 30, got 1e+06"),
+    ("[gps]\nnoise_m = 1e6\n", "w.toml: gps.noise_m: must be <= 100, got 1e+06"),
+    ("[gps]\nvelocity_noise_m_s = 20.0\n", "w.toml: gps.velocity_noise_m_s: must be <= 10, got 20"),
+    ("[[gps_glitch]]\nuav = 0\nat_s = 1\noffset_m = 1e9\n", "w.toml: gps_glitch[0].offset_m: must be <= 10000, got 1e+09"),
     ("[[gust]]\nat_s = 1\npeak_m_s = 3\n", "w.toml: gust[0].duration_s: missing"),
     ("[[gps_glitch]]\nuav = 0\nat_s = 1\n", "w.toml: gps_glitch[0].offset_m: missing"),
 ])
