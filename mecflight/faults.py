@@ -35,6 +35,15 @@ class LinkFaults:
     seed: int = 0
     uav: int | None = None  # `fly` applies these faults to this UAV's link only (None: every link)
 
+    def check(self, n_uav: int, horizon_s: float, source: str = "--link-faults") -> None:
+        """Refuse what the plan cannot have: a UAV it does not fly, a blackout past its horizon (as a world's)."""
+        if self.uav is not None and self.uav >= n_uav:
+            raise InputError(source, "uav", f"UAV {self.uav} does not exist: the plan has {n_uav} (0-{n_uav - 1})")
+        for start_s, length_s in self.blackouts:
+            if start_s + length_s > horizon_s:
+                raise InputError(source, "blackout", f"{start_s:g} s + {length_s:g} s ends past the mission "
+                                 f"(horizon_s {horizon_s:g} s)")
+
     def applies_to(self, uav: int) -> bool:
         return self.uav is None or self.uav == uav
 
@@ -80,6 +89,8 @@ def parse_link_faults(spec: str, source: str = "--link-faults") -> LinkFaults:
             continue
         if key not in ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "seed", "uav"):
             raise InputError(source, key, "unknown fault (loss, delay_ms, jitter_ms, duplicate, reorder, blackout, seed, uav)")
+        if key in values:
+            raise InputError(source, key, "given twice (only blackout may repeat)")
         try:
             value = float(raw)
         except ValueError:

@@ -28,14 +28,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from planner.constraints import check_constraints
 from planner.errors import InputError
 from planner.methods import DEFAULT_METHOD
 from planner.plan import Plan, read_plan
 from planner.scenario import Scenario, load_scenario
 from sitl.wire import PortLayout, ports_of
 
-from mecflight.planning import plan as plan_mission
+from mecflight.planning import check_plan, plan as plan_mission
 from mecflight.bridge.clock import MissionClock, precise_loop
 from mecflight.bridge.virtual import VIRTUAL_INSTANCES, VIRTUAL_LAYOUT, LoopTimer, VirtualMissionClock, VirtualNetwork, virtual_loop
 from mecflight.bridge.common import ConnectionFactory, Timeouts
@@ -216,6 +215,12 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
     if connect:
         if len(connect) != n_uav:
             raise InputError("connect", " ".join(connect), f"the plan has {n_uav} UAVs; give one URL per UAV, in order")
+        repeated = next((url for i, url in enumerate(connect) if url in connect[:i]), None)
+        if repeated is not None:  # two vehicles on one socket: refused before --out is touched
+            raise InputError("connect", repeated, "given twice; give one URL per UAV")
+    if faults is not None:
+        early_scenario = early.scenario if isinstance(early, Plan) else early
+        faults.check(n_uav, early_scenario.time.horizon_s)
     plan = load_plan_source(early, opts.method, opts.seed, opts.plan_progress)
     # Refuse a plan that breaks the scenario's limits, then an unflyable one, before any vehicle is touched.
     preflight_check(plan, str(source) if isinstance(source, (str, Path)) else "plan")
@@ -358,19 +363,24 @@ def _policy_timeouts(timeouts: Timeouts, link_loss_s: float | None, give_up_s: f
     return timeouts
 
 
-def preflight_check(plan: Plan, source: str) -> None:
-    """Raise InputError naming the first violated limit (area, speed, acceleration, separation, CPU, capacity, …).
+def preflight_check(plan: Plan, source: str, action: str = "fly") -> None:
+    """Raise InputError naming the first violated limit (area, speed, acceleration, separation, CPU, capacity, …)
+    or stored metrics the decisions do not give; ``action`` ends the line ("refusing to fly").
 
-    There is deliberately no way to force a violating plan onto vehicles.
+    There is deliberately no way to force a violating plan onto vehicles (nor into a ground station's missions).
     """
-    report = check_constraints(plan.scenario, plan.instance, plan.decisions)
-    first = report.first()
+    check = check_plan(plan)
+    first = check.constraints.first()
     if first is not None:
         raise InputError(source, first.family, f"{first.where}: exceeds the scenario's limit by {first.amount:.6g} {first.unit}; "
-                         "refusing to fly")
+                         f"refusing to {action}")
+    if not check.metrics_match:  # the report's "planned" column would be the file's word, not the plan's
+        raise InputError(source, "metrics", "the stored values differ from what the plan's decisions give "
+                         f"(mecflight evaluate shows both); refusing to {action}")
     altitude = plan.scenario.uav.altitude_m
     if not 0 < altitude <= 2000:
-        raise InputError(source, "scenario.uav.altitude_m", f"{altitude:g} m is outside (0, 2000]; refusing to fly")
+        raise InputError(source, "scenario.uav.altitude_m", f"{altitude:g} m is outside (0, 2000]; "
+                         f"refusing to {action}")
 
 
 @dataclass(frozen=True)

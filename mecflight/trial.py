@@ -215,6 +215,8 @@ def trial(scenario: Scenario | str | Path | None = None, worlds: Sequence[str | 
     names = [Path(w.source).stem for w in loaded]
     if len(set(names)) != len(names):
         raise InputError("world", ", ".join(names), "two worlds have the same file name; rename one")
+    for w in loaded:  # every plan is made on s: a world that does not fit it is refused before any flight
+        w.check_scenario(s)
     cells = [TrialCell(s, w, name, p, seed, replan_every, replan_budget_s)
              for w, name in zip(loaded, names) for p in policies for seed in seeds]
     out = Path(out)

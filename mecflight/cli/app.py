@@ -103,7 +103,9 @@ _FLAG_OF = {"method": "--method", "seed": "--seed", "output": "--output", "offlo
             "cluster": "--cluster", "connect_timeout": "--connect-timeout", "backend": "--backend",
             "connect": "--connect", "speedup": "--speedup", "out_dir": "--out", "personality": "--personality",
             "signing_key": "--signing-key-file", "link_faults": "--link-faults", "link_loss_s": "--link-loss-s",
-            "give_up_s": "--give-up-s", "edge_executor": "--edge-executor", "rerun": "--rerun"}
+            "give_up_s": "--give-up-s", "edge_executor": "--edge-executor", "rerun": "--rerun",
+            "replan_every": "--replan-every", "replan_budget_s": "--replan-budget-s", "compare": "--compare",
+            "mode": "--mode", "control": "--control", "policies": "--policies"}
 
 
 def _as_flag(exc: InputError) -> InputError:

@@ -24,6 +24,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not args.out.strip():
         raise InputError("--out", "", "must name a directory")
     plan = read_plan(args.plan)
+    from mecflight.flying import preflight_check
+
+    preflight_check(plan, args.plan, "export")  # what `fly` refuses, no ground station gets either
     result = job.export_mission(plan, args.out, args.format, personality=args.personality)
     for m in result.missions:
         print(f"UAV {m.uav}: {len(m.mission)} mission items, {len(m.fence)} fence items, {len(m.rally)} rally points")

@@ -50,12 +50,14 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=BACKENDS, default="pymavlink", help="MAVLink client (default pymavlink)")
     p.add_argument("--method", default=None, choices=sorted(METHODS),
                    help="planning method when SOURCE is a scenario (default jtoratc if available)")
-    p.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="instance seed when planning, ≥ 0 (default 0)")
-    p.add_argument("--personality", choices=PERSONALITIES, default="px4", help="built-in SITL dialect (default px4)")
+    # Options that apply to one kind of flight only default to None: given where they do not apply, they are refused
+    # (_check_applicable) rather than silently dropped.
+    p.add_argument("--seed", type=cli_args.non_negative_int, default=None, help="instance seed when planning, ≥ 0 (default 0)")
+    p.add_argument("--personality", choices=PERSONALITIES, default=None, help="built-in SITL dialect (default px4)")
     p.add_argument("--rerun", type=cli_args.rerun_sink, default=None, metavar="SINK", help="show the flight in rerun: spawn, serve or save:PATH.rrd")
     p.add_argument("--edge-executor", type=cli_args.edge_executor, default="emulated", metavar="EXEC",
                    help="where offloaded tasks run: emulated (default) or dask://HOST:PORT")
-    p.add_argument("--sitl-port-offset", type=cli_args.int_in(-14000, 40000), default=0, metavar="N",
+    p.add_argument("--sitl-port-offset", type=cli_args.int_in(-14000, 40000), default=None, metavar="N",
                    help="added to the built-in SITL's ports 14540+i (default 0)")
     p.add_argument("--link-faults", type=cli_args.link_faults, default=None, metavar="SPEC",
                    help="fault proxy between the built-in SITL and the bridge: loss=0.1,delay_ms=20,jitter_ms=30,"
@@ -76,10 +78,10 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
                    help="open (default): every real task is routed by the plan's decision for its slot and user; "
                         "closed: the planner's per-slot step routes each slot's real tasks at the flown positions and "
                         "current queues, and the remaining horizon is replanned (docs/flying.md, Closed loop)")
-    p.add_argument("--replan-every", type=int, default=10, metavar="K",
+    p.add_argument("--replan-every", type=int, default=None, metavar="K",
                    help="closed loop: replan the remaining horizon every K slots, and on events (default 10; 0: on "
                         "events only)")
-    p.add_argument("--replan-budget-s", type=float, default=2.0, metavar="S",
+    p.add_argument("--replan-budget-s", type=float, default=None, metavar="S",
                    help="closed loop: a replan's result takes effect S mission seconds after it starts (default 2, "
                         "one slot); its wall time is reported")
     p.add_argument("--mode", choices=MODES, default="offboard",
@@ -181,7 +183,24 @@ def signing_kwargs(args: argparse.Namespace) -> dict:
     return {"signing_key": key, "signing_key_file": str(Path(path).resolve())}
 
 
+def _check_applicable(args: argparse.Namespace) -> None:
+    """Refuse an option this flight would ignore; then give the unset ones their defaults."""
+    if args.seed is not None and args.source is not None and str(args.source).endswith(".json"):
+        raise InputError("--seed", str(args.seed), "only applies when flying a scenario; a plan file has its instance")
+    for flag, value in (("--personality", args.personality), ("--sitl-port-offset", args.sitl_port_offset)):
+        if value is not None and args.connect:
+            raise InputError(flag, str(value), "applies to the built-in SITL; drop it with --connect")
+    for flag, value in (("--replan-every", args.replan_every), ("--replan-budget-s", args.replan_budget_s)):
+        if value is not None and args.control != "closed" and args.resume is None:
+            raise InputError(flag, str(value), "applies to --control closed only")
+    defaults = FlyOptions()
+    for name in ("seed", "personality", "sitl_port_offset", "replan_every", "replan_budget_s"):
+        if getattr(args, name) is None:
+            setattr(args, name, getattr(defaults, name))
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
+    _check_applicable(args)
     signing = signing_kwargs(args)  # a bad key file fails before anything is planned or flown
     if args.speedup == "max":
         check_virtual(args.backend, args.connect, args.edge_executor)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from rich.table import Table
 
@@ -34,6 +35,8 @@ def cmd_scenario_init(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    if args.scenario is not None and Path(args.output).resolve() == Path(args.scenario).resolve():
+        raise InputError("--output", str(args.output), "is the scenario being planned; give the plan another path")
     options = {}
     if args.offloading is not None:
         options["offloading"] = args.offloading

@@ -69,8 +69,8 @@ def _rows(path):
 
 
 @pytest.mark.parametrize("args,line", [
-    (["--policies", "open,psychic"], "policies: psychic: unknown policy"),
-    (["--seeds", "4-1"], "seeds: 4-1: expected seeds like 0-4 or 0,2,5"),
+    (["--policies", "open,psychic"], "--policies: psychic: unknown policy"),
+    (["--seeds", "4-1"], "--seeds: 4-1: expected seeds like 0-4 or 0,2,5"),
 ])
 def test_cli_trial_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, args, line):
     world = tmp_path / "w.toml"

@@ -99,10 +99,10 @@ def _cli(*args, cwd):
 
 
 @pytest.mark.parametrize("args,words", [
-    (["--mode", "mission", "--backend", "mavsdk"], "mode: mission: needs --backend pymavlink"),
+    (["--mode", "mission", "--backend", "mavsdk"], "--mode: mission: needs --backend pymavlink"),
     (["--mode", "orbit"], "--mode: invalid choice: 'orbit'"),
-    (["--compare", "off.json"], "compare: off.json: applies to --mode mission only"),
-    (["--mode", "mission", "--compare", "missing.json"], "compare: missing.json: cannot read"),
+    (["--compare", "off.json"], "--compare: off.json: applies to --mode mission only"),
+    (["--mode", "mission", "--compare", "missing.json"], "--compare: missing.json: cannot read"),
 ])
 def test_cli_errors_are_one_line_exit_2(tmp_path, args, words):
     p = _cli(*args, "--out", str(tmp_path / "f"), cwd=tmp_path)  # wall clock: refused before any vehicle starts

@@ -160,6 +160,48 @@ def test_found_cases_are_one_line_exit_2_nothing_done(here, capsys, command, exp
     assert line.startswith(expected), line
 
 
+# ------------------------------------------------------------------ found by trying the CLI from a clean clone
+
+PROBED = [
+    ("plan s40.toml --offloading exact -o p2.json", "--offloading: exact: covers at most 24 users"),
+    ("plan big.toml -o p2.json", "big.toml: time.n_slots: must be <= 10000, got 100000000"),
+    ("plan s.toml -o s.toml", "--output: s.toml: is the scenario being planned"),
+    ("fly p.json --speedup max --world gale.toml --out f", "gale.toml: wind.speed_m_s: must be <= 30, got 800"),
+    ("fly p.json --connect udpin://127.0.0.1:24540 udpin://127.0.0.1:24540 --out f",
+     "--connect: udpin://127.0.0.1:24540: given twice"),
+    ("fly p.json --speedup max --link-faults loss=0.5,uav=5 --out f",
+     "--link-faults: uav: UAV 5 does not exist: the plan has 2 (0-1)"),
+    ("fly p.json --speedup max --link-faults blackout=5000s+3s --out f",
+     "--link-faults: blackout: 5000 s + 3 s ends past the mission (horizon_s 100 s)"),
+    ("fly p.json --speedup max --link-faults loss=0.1,loss=0.2 --out f", "--link-faults: loss: given twice"),
+    ("fly p.json --speedup max --seed 3 --out f", "--seed: 3: only applies when flying a scenario"),
+    ("fly p.json --speedup max --replan-every 5 --out f", "--replan-every: 5: applies to --control closed only"),
+    ("fly p.json --personality ardupilot --connect udpin://127.0.0.1:24540 udpin://127.0.0.1:24541 --out f",
+     "--personality: ardupilot: applies to the built-in SITL"),
+    ("fly metrics.json --speedup max --out f", "metrics.json: metrics: the stored values differ"),
+    ("export far.json --out e", "far.json: dynamics: uav 0, slot 3: exceeds the scenario's limit"),
+    ("trial s.toml --world w5.toml --seeds 0 --policies open --out t", "w5.toml: uav_loss[0].uav: UAV 5 does not exist"),
+]
+
+
+@pytest.mark.parametrize("command, expected", PROBED, ids=[c for c, _ in PROBED])
+def test_probed_cases_are_one_line_exit_2_nothing_done(here, capsys, command, expected):
+    import json
+
+    (here / "s40.toml").write_text(Scenario.paper().replace(users={"count": 40}).to_toml())
+    (here / "big.toml").write_text("[time]\nn_slots = 100000000\n")
+    (here / "gale.toml").write_text("[wind]\nspeed_m_s = 800.0\n")
+    (here / "w5.toml").write_text("[[uav_loss]]\nuav = 5\nat_s = 10.0\n")
+    plan = json.loads((here / "p.json").read_text())
+    plan["metrics"]["objective"] = 1.0
+    (here / "metrics.json").write_text(json.dumps(plan))
+    plan = json.loads((here / "p.json").read_text())
+    plan["trajectory"]["pos_m"][0][3][0] = 1e7
+    (here / "far.json").write_text(json.dumps(plan))
+    line = _refused(capsys, here, command.split())
+    assert line.startswith(expected), line
+
+
 @pytest.mark.skipif(ROOT, reason="root writes in a read-only directory; /proc covers the unwritable case")
 def test_read_only_directory_and_file(here, capsys):
     ro = here / "ro"

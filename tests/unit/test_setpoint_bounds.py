@@ -13,6 +13,7 @@ import ruckig
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from planner.model import evaluate
 from planner.plan import write_plan
 from planner.reference import circle_loop
 from planner.scenario import Scenario
@@ -108,7 +109,8 @@ def _dipping_plan():
     s = plan.scenario
     loop = circle_loop(np.asarray(s.uav.start_pos_m), 0.0, s.uav.speed_min_m_s, s.time.n_slots, s.time.slot_s)
     decisions = dataclasses.replace(plan.decisions, pos_m=loop.pos_m, vel_m_s=loop.vel_m_s, acc_m_s2=loop.acc_m_s2)
-    return dataclasses.replace(plan, decisions=decisions)
+    # its metrics are its own (fly refuses a plan whose stored metrics its decisions do not give)
+    return dataclasses.replace(plan, decisions=decisions, metrics=evaluate(s, plan.instance, decisions).metrics)
 
 
 def test_fly_refuses_a_plan_whose_setpoints_leave_the_band(tmp_path):
