@@ -17,6 +17,7 @@ mavutil's ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` and MAVSDK's
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 from typing import Any, Callable
 
 from planner.errors import InputError
@@ -40,6 +41,11 @@ def parse_url(url: str) -> tuple[str, str, int]:
     if not sep or not port_s.isdigit() or not 0 < int(port_s) < 65536:
         raise InputError("connect", url, "expected HOST:PORT with a port in 1..65535")
     host = host or ("0.0.0.0" if mode == "in" else "127.0.0.1")
+    if all(part.isdigit() for part in host.split(".")):  # dotted numbers are an address, never a name to resolve
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise InputError("connect", url, f"{host} is not an IPv4 address") from None
     if mode == "out" and host == "0.0.0.0":
         raise InputError("connect", url, "udpout needs a destination host, not 0.0.0.0")
     return mode, host, int(port_s)

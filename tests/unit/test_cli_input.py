@@ -169,6 +169,8 @@ PROBED = [
     ("fly p.json --speedup max --world gale.toml --out f", "gale.toml: wind.speed_m_s: must be <= 30, got 800"),
     ("fly p.json --connect udpin://127.0.0.1:24540 udpin://127.0.0.1:24540 --out f",
      "--connect: udpin://127.0.0.1:24540: given twice"),
+    ("fly p.json --connect udpin://999.1.1.1:24540 udpin://127.0.0.1:24541 --out f",
+     "--connect: udpin://999.1.1.1:24540: 999.1.1.1 is not an IPv4 address"),
     ("fly p.json --speedup max --link-faults loss=0.5,uav=5 --out f",
      "--link-faults: uav: UAV 5 does not exist: the plan has 2 (0-1)"),
     ("fly p.json --speedup max --link-faults blackout=5000s+3s --out f",
