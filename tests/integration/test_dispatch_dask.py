@@ -25,8 +25,9 @@ def _ledger(plan, make_executor):
 def test_dask_executor_matches_emulator():
     distributed = pytest.importorskip("distributed")
     plan = plan_mission(Scenario().replace(users={"count": 4}, time={"n_slots": 20, "horizon_s": 40.0}), "jtoratc", 3)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, distributed.Client(cluster, timeout=30) as client:
+    # in-process workers: no host to give, so each dashboard is pinned to loopback (the defaults bind 0.0.0.0:8787)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address="127.0.0.1:0",
+                                  worker_dashboard_address="127.0.0.1:0") as cluster, distributed.Client(cluster, timeout=30) as client:
         dask_ledger = _ledger(plan, lambda p, pos, clock: DaskExecutor(p, pos, clock, client, seed=9))
     emu_ledger = _ledger(plan, lambda p, pos, clock: EmulatedExecutor(p, pos, clock, seed=9))
     assert dask_ledger.summary() == emu_ledger.summary()

@@ -17,7 +17,7 @@ _KEY = ("point", "kind", "w_miss", "delay_s", "uav_energy_j", "offloaded_bits", 
 def test_dask_front_equals_serial(tmp_path):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None, death_timeout=60) as cluster:
+                                  dashboard_address="127.0.0.1:0", death_timeout=60) as cluster:
         dask = pareto(SMALL, 5, tmp_path / "dask", objectives="delay,bits,misses", cluster=cluster.scheduler_address,
                       figure=False)
     serial = pareto(SMALL, 5, tmp_path / "serial", objectives="delay,bits,misses", workers=1, figure=False)

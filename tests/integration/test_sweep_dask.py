@@ -23,7 +23,7 @@ def cluster():
     distributed = pytest.importorskip("distributed")
     # Real worker processes on loopback: cells cross a process boundary as they would on a user's cluster.
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None, death_timeout=60) as local:
+                                  dashboard_address="127.0.0.1:0", death_timeout=60) as local:
         yield local
 
 
