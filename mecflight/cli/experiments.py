@@ -116,7 +116,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     compare = sub.add_parser("compare", help="all eight methods on K seeded instances: a table and compare.csv")
-    compare.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper default)")
+    compare.add_argument("scenario", nargs="?", default=None,
+                         help="scenario TOML (default: the embedded default, queued compute)")
     _common(compare)
     compare.set_defaults(func=cmd_compare)
 
@@ -124,7 +125,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                            description="Sweeps: " + "; ".join(f"{k} ({v.label}, default {','.join(f'{x:g}' for x in v.defaults)})"
                                                               for k, v in SWEEPS.items()))
     sweep.add_argument("name", metavar="NAME", help=f"one of: {', '.join(SWEEPS)}")
-    sweep.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the paper default)")
+    sweep.add_argument("scenario", nargs="?", default=None,
+                       help="scenario TOML (default: the embedded default, queued compute)")
     sweep.add_argument("--values", default=None, help="comma-separated grid, in the sweep's unit (see above)")
     _common(sweep)
     sweep.set_defaults(func=cmd_sweep)

@@ -38,7 +38,7 @@ def add_fly_parser(subparsers) -> argparse.ArgumentParser:
         description="Plan (if given a scenario) and fly it: ruckig setpoints streamed over MAVLink to one autopilot "
                     "per UAV. Without --connect the built-in SITL runs in-process on loopback.")
     p.add_argument("source", nargs="?", default=None, metavar="SCENARIO | PLAN.json",
-                   help="scenario TOML (planned here) or a plan JSON (default: the embedded paper scenario)")
+                   help="scenario TOML (planned here) or a plan JSON (default: the embedded default)")
     p.add_argument("--connect", nargs="+", action="extend", type=cli_args.mavlink_url, default=None, metavar="URL",
                    help="one MAVLink URL per UAV, in plan order: udpin://HOST:PORT or udpout://HOST:PORT; "
                         "`--connect A B` and `--connect A --connect B` are the same (default: start the built-in SITL)")

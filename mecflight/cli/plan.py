@@ -113,7 +113,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     scen = sub.add_parser("scenario", help="scenario files")
     scen_sub = scen.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
-    init = scen_sub.add_parser("init", help="write the paper's default scenario as TOML")
+    init = scen_sub.add_parser("init", help="write the default scenario as TOML (queued compute; --paper: the paper's)")
     init.add_argument("path", nargs="?", default="scenario.toml")
     init.add_argument("--force", action="store_true", help="overwrite an existing file")
     init.add_argument("--paper", action="store_true",
@@ -122,7 +122,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     init.set_defaults(func=cmd_scenario_init)
 
     plan = sub.add_parser("plan", help="plan a mission and write PLAN.json")
-    plan.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: the embedded paper default)")
+    plan.add_argument("scenario", nargs="?", default=None,
+                      help="scenario TOML (default: the embedded default, queued compute)")
     plan.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(METHODS))
     plan.add_argument("--seed", type=cli_args.non_negative_int, default=0, help="instance seed, ≥ 0 (default 0)")
     plan.add_argument("--offloading", choices=["auto", "exact", "search", "assignment", "rounding"], default=None,

@@ -46,7 +46,8 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPars
                        help="run instances 0..M-1 (default: the scenario's uav.count, 2)")
     which.add_argument("--instance", type=int_in(0, _MAX_VEHICLES - 1), metavar="I",
                        help="run only instance I (one process per vehicle)")
-    p.add_argument("--scenario", metavar="S", help="scenario TOML (origin, start positions, limits; default: the paper's)")
+    p.add_argument("--scenario", metavar="S",
+                   help="scenario TOML (origin, start positions, limits; default: the embedded one)")
     p.add_argument("--speedup", type=positive_float, default=1.0, metavar="K",
                    help="sim seconds per wall second (default 1)")
     p.add_argument("--personality", choices=[x.value for x in Personality], default="px4")

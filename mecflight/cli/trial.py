@@ -23,7 +23,7 @@ def add_parsers(subparsers) -> argparse.ArgumentParser:
         description="Open loop, closed loop and a clairvoyant plan, each flown in every world and seed in virtual "
                     "time; DIR/trial.csv gets one row per flight and resumes.")
     p.add_argument("source", nargs="?", default=None, metavar="SCENARIO",
-                   help="scenario TOML (default: the embedded paper scenario)")
+                   help="scenario TOML (default: the embedded default scenario, queued compute)")
     # Checked in cmd_trial, not by argparse: a misspelt option is then named before a missing --world.
     p.add_argument("--world", action="append", metavar="W.toml", help="a world file (needed); repeat for more")
     p.add_argument("--policies", default=",".join(POLICIES), metavar="P,P",
