@@ -132,9 +132,9 @@ def parse_values(sweep: Sweep, text: str | None) -> tuple[float, ...]:
         except ValueError:
             raise InputError("values", text, f"{part!r} is not a number") from None
         if not math.isfinite(value) or value <= 0:
-            raise InputError("values", text, f"{part} must be a positive number")
+            raise InputError("values", part, "must be a positive number")
         if sweep.integer and not value.is_integer():
-            raise InputError("values", text, f"{part} must be a whole number for sweep {sweep.name}")
+            raise InputError("values", part, f"must be a whole number for sweep {sweep.name}")
         values.append(value)
     if len(set(values)) != len(values):
         raise InputError("values", text, "values repeat")
@@ -189,7 +189,7 @@ def sweep_cells(scenario: Scenario, sweep: Sweep, values: Iterable[float], seeds
         try:
             varied = sweep.apply(scenario, value)
         except InputError as exc:
-            raise InputError("values", f"{value:g}", f"gives an invalid scenario: {exc}") from None
+            raise InputError("values", f"{value:g}", f"gives an invalid scenario: {exc.key}: {exc.problem}") from None
         cells += [Cell(m, s, float(value), varied) for s in seeds for m in methods]
     return cells
 

@@ -109,10 +109,10 @@ FOUND = [
     ("sitl --count 0", "--count: 0: must be in 1..64"),
     ("sitl --instance 99", "--instance: 99: must be in 0..63"),
     ("sitl --speedup -1", "--speedup: -1: must be a number above 0"),
-    ("sitl --physics-hz inf", "--physics-hz: inf: must be a number above 0"),
+    ("sitl --physics-hz inf", "--physics-hz: inf: must be a number of Hz in [50, 2000]"),
     # lists the library parses
     ("sweep uavs --values 1,x", "--values: 1,x: 'x' is not a number"),
-    ("sweep uavs --values 1.5", "--values: 1.5: 1.5 must be a whole number for sweep uavs"),
+    ("sweep uavs --values 1.5", "--values: 1.5: must be a whole number for sweep uavs"),
     ("sweep uavs --values 2,,3", "--values: 2,,3: expected comma-separated numbers"),
     ("compare --methods jtoratc,magic", "--methods: magic: unknown method"),
     ("pareto --objectives delay", "--objectives: delay: a front needs at least two objectives"),

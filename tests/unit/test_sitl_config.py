@@ -135,7 +135,7 @@ def test_vehicle_config_validates():
         (["--bind", "localhost"], "bind address"),
         (["--scenario", "/no/such/file.toml"], "/no/such/file.toml: no such file"),
         (["--port-offset", "60000"], "--port-offset"),
-        (["--physics-hz", "10"], "physics_hz"),
+        (["--physics-hz", "10"], "--physics-hz: 10: must be a number of Hz in [50, 2000]"),
         (["--bogus"], "unrecognized"),
     ],
 )
