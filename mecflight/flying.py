@@ -23,6 +23,7 @@ import asyncio
 import dataclasses
 import math
 import signal
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,7 +198,11 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
 
         parse_sink(opts.rerun)
     for url in connect or ():
-        parse_url(url)
+        _, host, port = parse_url(url)
+        try:  # a name that does not resolve fails here, not at bind time after --out was rewritten
+            socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except socket.gaierror as exc:
+            raise InputError("connect", url, f"cannot resolve {host}: {exc.strerror}") from None
     if isinstance(source, (Plan, Scenario)):
         early: Plan | Scenario = source
     elif source is not None and str(source).endswith(".json"):

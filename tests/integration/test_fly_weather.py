@@ -89,7 +89,8 @@ def test_a_world_at_every_bound_flies_to_a_report(plan, tmp_path):
     world = world_from_dict({
         "wind": {"speed_m_s": MAX_WIND_M_S, "up_m_s": 10.0}, "turbulence": {"sigma_m_s": MAX_TURBULENCE_M_S},
         "gust": [{"at_s": 10.0, "peak_m_s": MAX_WIND_M_S, "duration_s": 3.0}],
-        "gps": {"noise_m": MAX_GPS_ERROR_M, "bias_m": MAX_GPS_ERROR_M, "velocity_noise_m_s": MAX_GPS_VELOCITY_ERROR_M_S},
+        "gps": {"noise_m": MAX_GPS_ERROR_M, "bias_m": MAX_GPS_ERROR_M,
+                "velocity_noise_m_s": MAX_GPS_VELOCITY_ERROR_M_S},
         "gps_glitch": [{"uav": 0, "at_s": 10.0, "offset_m": MAX_GLITCH_M}]}, source="storm.toml")
     report = fly(plan, speedup="max", out_dir=tmp_path / "storm", world=world, say=_quiet)
     saved = json.loads((tmp_path / "storm" / "report.json").read_text())

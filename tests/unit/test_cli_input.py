@@ -182,7 +182,8 @@ PROBED = [
      "--personality: ardupilot: applies to the built-in SITL"),
     ("fly metrics.json --speedup max --out f", "metrics.json: metrics: the stored values differ"),
     ("export far.json --out e", "far.json: dynamics: uav 0, slot 3: exceeds the scenario's limit"),
-    ("trial s.toml --world w5.toml --seeds 0 --policies open --out t", "w5.toml: uav_loss[0].uav: UAV 5 does not exist"),
+    ("trial s.toml --world w5.toml --seeds 0 --policies open --out t",
+     "w5.toml: uav_loss[0].uav: UAV 5 does not exist"),
 ]
 
 
@@ -315,3 +316,18 @@ def test_console_run_is_one_line_exit_2(here, argv, expected):
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.splitlines() == [proc.stderr.strip()] and proc.stderr.startswith(expected), proc.stderr
     assert _tree(here) == before
+
+
+def test_a_connect_host_that_does_not_resolve_is_refused_before_out(here, capsys, monkeypatch):
+    import socket
+
+    def no_such_name(host, *args, **kwargs):  # no lookup leaves the machine: the resolver's answer, stubbed
+        if host == "uav0.example":
+            raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+        return real(host, *args, **kwargs)
+
+    real = socket.getaddrinfo
+    monkeypatch.setattr(socket, "getaddrinfo", no_such_name)
+    argv = "fly p.json --connect udpin://uav0.example:24540 udpin://127.0.0.1:24541 --out f".split()
+    line = _refused(capsys, here, argv)
+    assert line == "--connect: udpin://uav0.example:24540: cannot resolve uav0.example: Name or service not known"

@@ -126,7 +126,8 @@ def test_weather_and_sensors_read_into_the_sitl_configs(tmp_path):
     ("[[gust]]\nat_s = 1\npeak_m_s = 1e6\nduration_s = 3\n", "w.toml: gust[0].peak_m_s: must be <= 30, got 1e+06"),
     ("[gps]\nnoise_m = 1e6\n", "w.toml: gps.noise_m: must be <= 100, got 1e+06"),
     ("[gps]\nvelocity_noise_m_s = 20.0\n", "w.toml: gps.velocity_noise_m_s: must be <= 10, got 20"),
-    ("[[gps_glitch]]\nuav = 0\nat_s = 1\noffset_m = 1e9\n", "w.toml: gps_glitch[0].offset_m: must be <= 10000, got 1e+09"),
+    ("[[gps_glitch]]\nuav = 0\nat_s = 1\noffset_m = 1e9\n",
+     "w.toml: gps_glitch[0].offset_m: must be <= 10000, got 1e+09"),
     ("[[gust]]\nat_s = 1\npeak_m_s = 3\n", "w.toml: gust[0].duration_s: missing"),
     ("[[gps_glitch]]\nuav = 0\nat_s = 1\n", "w.toml: gps_glitch[0].offset_m: missing"),
 ])
