@@ -37,12 +37,10 @@ class LinkFaults:
 
     def check(self, n_uav: int, horizon_s: float, source: str = "--link-faults") -> None:
         """Refuse what the plan cannot have: a UAV it does not fly, a blackout past its horizon (as a world's)."""
-        if self.uav is not None and self.uav >= n_uav:
-            raise InputError(source, "uav", f"UAV {self.uav} does not exist: the plan has {n_uav} (0-{n_uav - 1})")
+        if self.uav is not None:
+            check_uav(self.uav, n_uav, source, "uav")
         for start_s, length_s in self.blackouts:
-            if start_s + length_s > horizon_s:
-                raise InputError(source, "blackout", f"{start_s:g} s + {length_s:g} s ends past the mission "
-                                 f"(horizon_s {horizon_s:g} s)")
+            check_window(start_s, length_s, horizon_s, source, "blackout")
 
     def applies_to(self, uav: int) -> bool:
         return self.uav is None or self.uav == uav
@@ -103,6 +101,19 @@ def parse_link_faults(spec: str, source: str = "--link-faults") -> LinkFaults:
     if uav is not None and uav != int(uav):
         raise InputError(source, "uav", f"expected a UAV index, got {uav:g}")
     return LinkFaults(**values, blackouts=tuple(blackouts), seed=seed, uav=None if uav is None else int(uav))
+
+
+def check_uav(uav: int, n_uav: int, source: str, key: str) -> None:
+    """InputError unless UAV ``uav`` is one of the plan's ``n_uav`` (a fault's or a world event's target)."""
+    if uav >= n_uav:
+        raise InputError(source, key, f"UAV {uav} does not exist: the plan has {n_uav} (0-{n_uav - 1})")
+
+
+def check_window(start_s: float, duration_s: float, horizon_s: float, source: str, key: str) -> None:
+    """InputError unless the window ``start_s`` + ``duration_s`` ends within the mission's ``horizon_s``."""
+    if start_s + duration_s > horizon_s:
+        raise InputError(source, key, f"{start_s:g} s + {duration_s:g} s ends past the mission "
+                         f"(horizon_s {horizon_s:g} s)")
 
 
 @dataclass

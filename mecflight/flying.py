@@ -209,7 +209,8 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
         early = load_plan_source(source, opts.method)  # reads the plan; refuses a method for it
     else:
         early = load_scenario(source)  # read, not yet planned
-    n_uav = (early.scenario if isinstance(early, Plan) else early).uav.count
+    early_scenario = early.scenario if isinstance(early, Plan) else early
+    n_uav = early_scenario.uav.count
     if virtual and n_uav > len(VIRTUAL_INSTANCES):
         raise InputError("uav.count", str(n_uav), f"the built-in SITL flies at most {len(VIRTUAL_INSTANCES)} UAVs in "
                          "virtual time (sysids 1-254; 255 is the bridge's)")
@@ -224,7 +225,6 @@ def fly(source: str | Path | Plan | Scenario | None = None, options: FlyOptions 
         if repeated is not None:  # two vehicles on one socket: refused before --out is touched
             raise InputError("connect", repeated, "given twice; give one URL per UAV")
     if faults is not None:
-        early_scenario = early.scenario if isinstance(early, Plan) else early
         faults.check(n_uav, early_scenario.time.horizon_s)
     plan = load_plan_source(early, opts.method, opts.seed, opts.plan_progress)
     # Refuse a plan that breaks the scenario's limits, then an unflyable one, before any vehicle is touched.

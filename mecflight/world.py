@@ -39,6 +39,7 @@ from planner.errors import InputError
 from planner.instance import Instance, generate_instance
 from planner.plan import Plan
 from planner.scenario import Scenario, read_table, read_toml  # the scenario's own reader: both files fail alike
+from mecflight.faults import check_uav, check_window
 from sitl.config import VehicleConfig
 from sitl.sensors import GpsConfig, GpsDropout, GpsGlitch
 from sitl.weather import Gust, WeatherConfig
@@ -205,9 +206,7 @@ class World:
         lost: set[int] = set()
         for i, loss in enumerate(self.uav_loss):
             where = f"uav_loss[{i}]"
-            if loss.uav >= n_uav:
-                raise InputError(self.source, f"{where}.uav", f"UAV {loss.uav} does not exist: the plan has {n_uav} "
-                                 f"(0-{n_uav - 1})")
+            check_uav(loss.uav, n_uav, self.source, f"{where}.uav")
             if loss.uav in lost:
                 raise InputError(self.source, f"{where}.uav", f"UAV {loss.uav} is already lost by an earlier uav_loss")
             lost.add(loss.uav)
@@ -216,17 +215,11 @@ class World:
                                  f"(horizon_s {horizon_s:g} s)")
         for i, b in enumerate(self.blackout):
             where = f"blackout[{i}]"
-            if b.uav >= n_uav:
-                raise InputError(self.source, f"{where}.uav", f"UAV {b.uav} does not exist: the plan has {n_uav} "
-                                 f"(0-{n_uav - 1})")
-            if b.from_s + b.duration_s > horizon_s:
-                raise InputError(self.source, where, f"{b.from_s:g} s + {b.duration_s:g} s ends past the mission "
-                                 f"(horizon_s {horizon_s:g} s)")
+            check_uav(b.uav, n_uav, self.source, f"{where}.uav")
+            check_window(b.from_s, b.duration_s, horizon_s, self.source, where)
         for name in ("gps_glitch", "gps_dropout"):
             for i, row in enumerate(getattr(self, name)):
-                if row.uav >= n_uav:
-                    raise InputError(self.source, f"{name}[{i}].uav", f"UAV {row.uav} does not exist: the plan has "
-                                     f"{n_uav} (0-{n_uav - 1})")
+                check_uav(row.uav, n_uav, self.source, f"{name}[{i}].uav")
         for name, key in (("gust", "at_s"), ("gps_glitch", "at_s"), ("gps_dropout", "from_s")):
             for i, row in enumerate(getattr(self, name)):
                 if getattr(row, key) >= horizon_s:

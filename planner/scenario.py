@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -377,9 +378,9 @@ def _check_bounds(value: Any, meta: typing.Mapping[str, Any], source: str, key: 
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return
     shown = str(value) if isinstance(value, int) else f"{value:g}"  # a count as typed, not as 1e+07
-    for name, holds, sign in (("gt", float.__gt__, ">"), ("ge", float.__ge__, ">="), ("lt", float.__lt__, "<"),
-                              ("le", float.__le__, "<=")):
-        if meta.get(name) is not None and not holds(float(value), float(meta[name])):
+    for name, holds, sign in (("gt", operator.gt, ">"), ("ge", operator.ge, ">="), ("lt", operator.lt, "<"),
+                              ("le", operator.le, "<=")):
+        if meta.get(name) is not None and not holds(value, meta[name]):
             raise InputError(source, key, f"must be {sign} {meta[name]:g}, got {shown}")
 
 

@@ -67,17 +67,18 @@ non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
 
 
-def float_in(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
-    """A finite number in the half-open interval (lo, hi]."""
+def float_in(lo: float, hi: float, unit: str = "", closed: bool = False) -> Callable[[str], float]:
+    """A finite number in the half-open interval (lo, hi], or in [lo, hi] when ``closed``."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text}: expected a number{' of ' + unit if unit else ''}") from None
-        if not (math.isfinite(value) and lo < value <= hi):
+        if not (math.isfinite(value) and (lo <= value if closed else lo < value) and value <= hi):
             what = f"a number{' of ' + unit if unit else ''}"
-            where = "above 0" if lo == 0 and hi == math.inf else f"in ({lo:g}, {hi:g}]"
+            where = ("above 0" if lo == 0 and hi == math.inf and not closed
+                     else f"in {'[' if closed else '('}{lo:g}, {hi:g}]")
             raise argparse.ArgumentTypeError(f"{text}: must be {what} {where}")
         return value
 

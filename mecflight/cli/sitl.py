@@ -24,7 +24,7 @@ from sitl import Fleet, Personality, ports_of
 from sitl.params import defaults_from_wire
 
 from mecflight.bridge.codec import read_signing_key
-from mecflight.cli.args import int_in, positive_float
+from mecflight.cli.args import float_in, int_in, positive_float
 from mecflight.signals import LoopSignals
 from mecflight.vehicles import scenario_with_count, vehicle_configs
 from mecflight.world import load_world, world_configs
@@ -59,7 +59,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPars
     p.add_argument("--learn-partner", action="store_true",
                    help="start each link without a partner and keep the first valid sender (with signing: the "
                         "first signed one), as PX4 without -o; default: send to the fixed PX4 SITL ports")
-    p.add_argument("--physics-hz", type=_physics_hz, default=50.0, metavar="HZ",
+    p.add_argument("--physics-hz", type=float_in(50.0, 2000.0, "Hz", closed=True), default=50.0, metavar="HZ",
                    help="physics rate in sim Hz, in [50, 2000] (default 50)")
     p.add_argument("--world", metavar="W",
                    help="world TOML: its wind, turbulence, gusts and GPS errors (docs/design.md §11.8); gusts, "
@@ -69,17 +69,6 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPars
                         "units of --personality, e.g. COM_OBL_RC_ACT=4); repeatable; docs/sitl.md lists them")
     p.set_defaults(func=cmd_sitl)
     return p
-
-
-def _physics_hz(text: str) -> float:
-    """``--physics-hz``: the Fleet's range, [50, 2000] sim Hz, checked while parsing."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text}: expected a number of Hz") from None
-    if not (math.isfinite(value) and 50.0 <= value <= 2000.0):
-        raise argparse.ArgumentTypeError(f"{text}: must be a number of Hz in [50, 2000]")
-    return value
 
 
 def _param(text: str) -> tuple[str, float]:
