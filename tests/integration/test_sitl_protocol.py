@@ -22,6 +22,13 @@ def px4_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+async def _take_off_on(clock, v) -> None:
+    """Step a ManualClock until the vehicle's take-off ends in HOLD, in at most a minute of sim time."""
+    while v.state.mode is not Mode.HOLD:
+        assert clock.now() < 60.0, v.state
+        await clock.advance(0.1)
+
+
 async def wait_state(vehicle, pred, timeout: float = 20.0):
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout
@@ -351,9 +358,7 @@ async def test_offboard_loss_failsafe_fires_within_timeout(port_offset, mav_clie
         await client.recv("HEARTBEAT", timeout=5)
         assert v.set_param("COM_OF_LOSS_T", loss_s) and v.set_param("COM_OBL_RC_ACT", action)
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 5.0 + v.config.home_alt_m).ok
-        while v.state.mode is not Mode.HOLD:  # the take-off, in at most a minute of sim time
-            assert clock.now() < 60.0, v.state
-            await clock.advance(0.1)
+        await _take_off_on(clock, v)
         await _fly_offboard(client, v, clock, 2.0)
         last = v.state.setpoint.t_s
         mark = client.mark()
@@ -479,9 +484,7 @@ async def test_setpoints_fly_a_moving_reference(port_offset, mav_client):
         await clock.advance(1.0)
         await client.recv("HEARTBEAT", timeout=5)
         assert v.command(400, 1.0).ok and v.command(22, *[NAN] * 6, 10.0 + v.config.home_alt_m).ok
-        while v.state.mode is not Mode.HOLD:  # the take-off, in at most a minute of sim time
-            assert clock.now() < 60.0, v.state
-            await clock.advance(0.1)
+        await _take_off_on(clock, v)
         enc = client.mav.set_position_target_local_ned_encode
         mask = 0b110000000000
         loop = asyncio.get_running_loop()
